@@ -1,0 +1,34 @@
+# The two commands of a fresh machine: `make demo` and `make test`. Both set everything up first.
+VENV ?= .venv
+PY := $(VENV)/bin/python
+VMORALS := $(VENV)/bin/vmorals
+STAMP := $(VENV)/.installed
+DEMO_DIR ?= demo-pendulum
+export MUJOCO_GL ?= egl
+
+.PHONY: setup demo test test-all bench results clean
+
+$(STAMP): pyproject.toml constraints.txt scripts/setup.sh
+	VENV=$(VENV) ./scripts/setup.sh
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: $(STAMP)
+	$(VMORALS) --project $(DEMO_DIR) run --preset pendulum
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+test-all: $(STAMP)
+	$(PY) -m pytest -q -m ""
+
+bench: $(STAMP)
+	$(PY) benchmarks/bench_collect.py
+	$(PY) benchmarks/bench_graph.py
+
+results: $(STAMP)
+	$(PY) benchmarks/results_table.py
+
+clean:
+	rm -rf $(VENV) $(DEMO_DIR) .pytest_cache

@@ -1,0 +1,61 @@
+"""The `vmorals` Typer application: global options in the callback, one module per command."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from .. import __version__
+from ..project import Project
+from . import collect, export_dot, graph, importer, listing, mask, roa, run, score, status, train
+from .common import AppState
+
+app = typer.Typer(
+    name="vmorals",
+    help="Regions of attraction of a controlled system from camera images alone (V-MORALS), "
+    "with the state-based MORALS as a reference.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode="rich",
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"vmorals {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def main_callback(
+    ctx: typer.Context,
+    project: Path = typer.Option(
+        Path("."), "--project", "-p", help="Project directory (created if needed).", show_default="current directory"
+    ),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="More detail in the output."),
+    version: Optional[bool] = typer.Option(
+        None, "--version", callback=_version, is_eager=True, help="Show the version and exit."
+    ),
+) -> None:
+    ctx.obj = AppState(project=Project(project), verbose=verbose)
+
+
+app.command("collect")(collect.collect)
+app.command("import")(importer.import_data)
+app.command("mask")(mask.mask)
+app.command("train")(train.train)
+app.command("graph")(graph.graph)
+app.command("roa")(roa.roa)
+app.command("score")(score.score)
+app.command("export-dot")(export_dot.export_dot)
+app.command("run")(run.run)
+app.command("status")(status.status)
+app.command("envs")(listing.envs)
+app.command("controllers")(listing.controllers)
+
+
+def main() -> None:
+    app()

@@ -1,0 +1,81 @@
+"""What every command shares: the context object, the consoles, and the error handler."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from dataclasses import dataclass
+from typing import Any, Callable, TypeVar
+
+import typer
+from rich.console import Console
+
+from ..errors import VmoralsError
+from ..project import Project
+
+__all__ = ["AppState", "console", "err_console", "command_errors", "project_of", "fail"]
+
+#: Tables and results go to stdout; progress, notes and errors to stderr (so `export-dot > mg.dot` stays clean).
+console = Console()
+err_console = Console(stderr=True)
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+@dataclass
+class AppState:
+    project: Project
+    verbose: bool = False
+
+
+def project_of(ctx: typer.Context) -> Project:
+    obj = ctx.find_root().obj
+    if isinstance(obj, AppState):
+        return obj.project
+    return Project(".")
+
+
+def fail(message: str, code: int = 1) -> None:
+    """Print one error line to stderr and exit with ``code``."""
+    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def command_errors(func: F) -> F:
+    """Turn VmoralsError into one line on stderr and a non-zero exit; Ctrl-C into a note and exit 130."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except VmoralsError as exc:
+            fail(str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__, exc.exit_code)
+        except KeyboardInterrupt:
+            err_console.print("interrupted: what was already finished is kept; run the same command to resume")
+            raise typer.Exit(130)
+        except MemoryError:
+            fail("out of memory: use a smaller size, batch or --subdiv")
+
+    return wrapper  # type: ignore[return-value]
+
+
+def print_kv_table(title: str, rows: list[tuple[str, Any]]) -> None:
+    """A two-column rich table of headline figures."""
+    from rich.table import Table
+
+    table = Table(title=title, show_header=False, title_justify="left")
+    table.add_column(style="bold")
+    table.add_column()
+    for k, v in rows:
+        table.add_row(str(k), _fmt(v))
+    console.print(table)
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def _is_tty() -> bool:
+    return sys.stderr.isatty()

@@ -1,0 +1,106 @@
+"""The per-trajectory file formats shared by collect, import, mask, train, graph and score.
+
+Trajectory file ``data/traj_NNNNN.npz`` (written by collect and import)::
+
+    frames   uint8  (T, H, W, 3)   RGB frames (or (T, H, W) for already-binary imported frames)
+    states   float64 (T, n)        true states (evaluation and MORALS only; may be (T, 0) for image-only imports)
+    actions  float64 (T, m)        action applied after frame t (the last row repeats / is zero); may be (T, 0)
+    label    int64   ()            1 = success, 0 = failure
+    seed     int64   ()            the seed of its initial state (-1 for imports)
+    name     str     ()            a name (collect: traj_NNNNN; import: the source name)
+
+Mask file ``masks/traj_NNNNN.npz`` (written by mask)::
+
+    masks    uint8 (T, S, S) with values {0, 1}
+    label    int64 ()
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+from .errors import DataError
+from .fileio import atomic_save_npz, load_npz
+
+__all__ = ["Trajectory", "save_trajectory", "load_trajectory", "save_masks", "load_masks", "load_label", "iter_masks"]
+
+TRAJ_KEYS = ("frames", "states", "actions", "label", "seed", "name")
+MASK_KEYS = ("masks", "label")
+
+
+@dataclass
+class Trajectory:
+    frames: np.ndarray
+    states: np.ndarray
+    actions: np.ndarray
+    label: int
+    seed: int
+    name: str
+
+    def __len__(self) -> int:
+        return int(self.frames.shape[0])
+
+
+def save_trajectory(path: Path, traj: Trajectory) -> Path:
+    if traj.frames.dtype != np.uint8:
+        raise DataError(f"frames of {traj.name} must be uint8, got {traj.frames.dtype}")
+    if traj.label not in (0, 1):
+        raise DataError(f"label of {traj.name} must be 0 or 1, got {traj.label!r}")
+    t = len(traj)
+    for key, arr in (("states", traj.states), ("actions", traj.actions)):
+        if arr.ndim != 2 or arr.shape[0] != t:
+            raise DataError(f"{key} of {traj.name} must have shape ({t}, n), got {arr.shape}")
+    return atomic_save_npz(
+        path,
+        frames=traj.frames,
+        states=np.asarray(traj.states, dtype=np.float64),
+        actions=np.asarray(traj.actions, dtype=np.float64),
+        label=np.int64(traj.label),
+        seed=np.int64(traj.seed),
+        name=np.str_(traj.name),
+    )
+
+
+def load_trajectory(path: Path) -> Trajectory:
+    d = load_npz(path, TRAJ_KEYS, "trajectory file")
+    frames = d["frames"]
+    if frames.dtype != np.uint8 or frames.ndim not in (3, 4) or frames.shape[0] == 0:
+        raise DataError(f"trajectory file {path} has malformed frames {frames.dtype}{frames.shape}: delete it and re-run")
+    label = int(d["label"])
+    if label not in (0, 1):
+        raise DataError(f"trajectory file {path} has label {label}, expected 0 or 1: delete it and re-run")
+    return Trajectory(frames, d["states"], d["actions"], label, int(d["seed"]), str(d["name"]))
+
+
+def save_masks(path: Path, masks: np.ndarray, label: int) -> Path:
+    masks = np.asarray(masks)
+    if masks.ndim != 3 or masks.dtype != np.uint8:
+        raise DataError(f"masks must be uint8 (T, S, S), got {masks.dtype}{masks.shape}")
+    return atomic_save_npz(path, masks=masks, label=np.int64(label))
+
+
+def load_masks(path: Path) -> tuple[np.ndarray, int]:
+    d = load_npz(path, MASK_KEYS, "mask file")
+    masks = d["masks"]
+    if masks.ndim != 3 or masks.dtype != np.uint8 or masks.shape[0] == 0:
+        raise DataError(f"mask file {path} has malformed masks {masks.dtype}{masks.shape}: re-run `vmorals mask`")
+    return masks, int(d["label"])
+
+
+def load_label(path: Path) -> int:
+    """The label of a trajectory or mask file, without decompressing its frames."""
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            return int(npz["label"])
+    except Exception as exc:
+        raise DataError(f"file {path} is corrupt or truncated ({type(exc).__name__}): delete it and re-run") from exc
+
+
+def iter_masks(paths: list[Path]) -> Iterator[tuple[Path, np.ndarray, int]]:
+    for p in paths:
+        masks, label = load_masks(p)
+        yield p, masks, label

@@ -1,0 +1,138 @@
+"""Atomic writes and content hashes. Every file vmorals writes goes through here.
+
+A write goes to a temporary file in the target's directory and is then renamed over the target, so a reader (or
+a resumed stage) sees either the old file or the whole new one, never a truncated one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Iterator
+
+import numpy as np
+
+from .errors import DataError, ResourceError
+
+__all__ = [
+    "atomic_path",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "atomic_write_json",
+    "atomic_save_npz",
+    "load_npz",
+    "file_hash",
+    "hash_files",
+    "read_json",
+]
+
+
+@contextlib.contextmanager
+def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside ``target``; on success rename it over ``target``, on failure remove it."""
+    target = Path(target)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    except PermissionError as exc:
+        raise ResourceError(f"cannot write in {target.parent}: permission denied; choose a writable --project") from exc
+    except OSError as exc:
+        raise ResourceError(f"cannot write in {target.parent}: {exc.strerror}") from exc
+    os.close(fd)
+    tmp_path = Path(tmp)
+    try:
+        yield tmp_path
+        os.replace(tmp_path, target)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp_path.unlink()
+        raise
+
+
+def atomic_write_bytes(target: str | os.PathLike, data: bytes) -> Path:
+    with atomic_path(target) as tmp:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+    return Path(target)
+
+
+def atomic_write_text(target: str | os.PathLike, text: str) -> Path:
+    return atomic_write_bytes(target, text.encode("utf-8"))
+
+
+def atomic_write_json(target: str | os.PathLike, obj: Any) -> Path:
+    return atomic_write_text(target, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def read_json(path: str | os.PathLike, what: str = "file") -> Any:
+    """Read a JSON file; a corrupt one raises DataError naming the file."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise DataError(f"{what} {path} is not valid JSON (line {exc.lineno}): restore or delete it") from exc
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{what} {path} is not UTF-8 text: restore or delete it") from exc
+
+
+def atomic_save_npz(target: str | os.PathLike, compress: bool = True, **arrays: Any) -> Path:
+    """Save arrays as one .npz atomically (numpy would otherwise append '.npz' to the temporary name)."""
+    buf = io.BytesIO()
+    (np.savez_compressed if compress else np.savez)(buf, **arrays)
+    return atomic_write_bytes(target, buf.getvalue())
+
+
+def load_npz(path: str | os.PathLike, keys: tuple[str, ...] = (), what: str = "file") -> dict[str, np.ndarray]:
+    """Load a whole .npz into memory; a truncated/corrupt file or a missing key raises a one-line DataError."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            out = {k: npz[k] for k in npz.files}
+    except FileNotFoundError as exc:
+        raise DataError(f"{what} {path} does not exist") from exc
+    except Exception as exc:  # zipfile.BadZipFile, ValueError, EOFError, OSError, zlib.error ...
+        raise DataError(
+            f"{what} {path} is corrupt or truncated ({type(exc).__name__}): delete it and re-run the stage that wrote it"
+        ) from exc
+    missing = [k for k in keys if k not in out]
+    if missing:
+        raise DataError(f"{what} {path} lacks {', '.join(missing)}: delete it and re-run the stage that wrote it")
+    return out
+
+
+def file_hash(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
+    """SHA-256 of a file's content, as 'sha256:<hex>'."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        while True:
+            block = fh.read(chunk)
+            if not block:
+                break
+            h.update(block)
+    return "sha256:" + h.hexdigest()
+
+
+def hash_files(paths: list[Path]) -> str:
+    """One digest over several files (their names relative to their common folder and their contents)."""
+    h = hashlib.sha256()
+    for p in sorted(paths):
+        h.update(p.name.encode())
+        h.update(file_hash(p).encode())
+    return "sha256:" + h.hexdigest()

@@ -1,0 +1,86 @@
+"""Environments and controllers by name: entry points (groups ``vmorals.envs``, ``vmorals.controllers``) or a
+``package.module:attr`` spec. The built-ins are registered through the same entry points (pyproject.toml).
+
+Controller names may be qualified by environment: an entry point named ``pendulum.lqr`` is the controller ``lqr``
+for env ``pendulum``; an unqualified name (``mypolicy``) is offered for every env.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+from dataclasses import dataclass
+from importlib import metadata
+from typing import Any
+
+from .errors import PluginError
+
+__all__ = ["ENV_GROUP", "CONTROLLER_GROUP", "Entry", "entries", "load", "load_spec", "controller_names"]
+
+ENV_GROUP = "vmorals.envs"
+CONTROLLER_GROUP = "vmorals.controllers"
+
+
+@dataclass(frozen=True)
+class Entry:
+    name: str
+    value: str  # "module:attr"
+    dist: str  # the distribution that registered it ("vmorals-cli" for the built-ins)
+
+
+def entries(group: str) -> dict[str, Entry]:
+    """All registered entry points of a group, by name."""
+    out: dict[str, Entry] = {}
+    for ep in metadata.entry_points(group=group):
+        dist = ep.dist.name if getattr(ep, "dist", None) is not None else "?"
+        out[ep.name] = Entry(ep.name, ep.value, dist)
+    return out
+
+
+def load_spec(spec: str, what: str) -> Any:
+    """Import ``package.module:attr`` (attr may be dotted); a failure raises a one-line PluginError."""
+    module_name, _, attr = spec.partition(":")
+    if not module_name or not attr:
+        raise PluginError(f"{what} spec {spec!r} must look like package.module:attr")
+    try:
+        obj: Any = importlib.import_module(module_name)
+    except Exception as exc:
+        raise PluginError(f"{what} {spec!r} failed to import: {type(exc).__name__}: {exc}".splitlines()[0]) from exc
+    for part in attr.split("."):
+        try:
+            obj = getattr(obj, part)
+        except AttributeError as exc:
+            raise PluginError(f"{what} {spec!r}: module {module_name!r} has no attribute {attr!r}") from exc
+    return obj
+
+
+def controller_names(env: str | None = None) -> dict[str, Entry]:
+    """Controllers usable with ``env`` (all when env is None), by the name a user types."""
+    out: dict[str, Entry] = {}
+    for name, entry in entries(CONTROLLER_GROUP).items():
+        scope, dot, short = name.rpartition(".")
+        if not dot:
+            out.setdefault(name, entry)
+        elif env is None:
+            out[name] = entry
+        elif scope == env:
+            out[short] = entry
+    return out
+
+
+def _unknown(what: str, name: str, known: list[str]) -> PluginError:
+    close = difflib.get_close_matches(name, known, n=1, cutoff=0.5)
+    hint = f" Did you mean {close[0]!r}?" if close else ""
+    listed = ", ".join(sorted(known)) or "none"
+    return PluginError(f"unknown {what} {name!r} (available: {listed}).{hint}")
+
+
+def load(group: str, name: str, env: str | None = None) -> Any:
+    """The object registered as ``name`` in ``group`` (or named by a module:attr spec)."""
+    what = "environment" if group == ENV_GROUP else "controller"
+    if ":" in name:
+        return load_spec(name, what)
+    table = controller_names(env) if group == CONTROLLER_GROUP else entries(group)
+    if name not in table:
+        raise _unknown(what + (f" for env {env!r}" if env and group == CONTROLLER_GROUP else ""), name, list(table))
+    return load_spec(table[name].value, what)
