@@ -1,14 +1,78 @@
-"""Placeholder until this command lands (being built in its issue)."""
+"""`vmorals run`: the whole pipeline from a preset."""
 
 from __future__ import annotations
 
+from typing import List, Optional
+
 import typer
 
-from ..errors import VmoralsError
-from .common import command_errors
+from .common import command_errors, console, err_console, project_of
 
 
 @command_errors
-def run(ctx: typer.Context) -> None:
-    """(not built yet)"""
-    raise VmoralsError("`vmorals run` is not built yet")
+def run(
+    ctx: typer.Context,
+    preset: str = typer.Option("pendulum", "--preset", help="Tuned defaults for a system (see --list)."),
+    latent_dim: Optional[int] = typer.Option(None, "--latent-dim", "-d", help="Latent dimension (overrides the preset)."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Seed of collect, split and training (overrides the preset)."),
+    observations: str = typer.Option("image", "--observations", help="image (V-MORALS) or state (MORALS reference)."),
+    model: Optional[str] = typer.Option(None, "--model", help="Model name [default: vmorals, or morals for states]."),
+    overrides: List[str] = typer.Option([], "--set", help="Override a preset value: stage.field=value (repeatable)."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the resolved settings of every stage and stop."),
+    list_presets: bool = typer.Option(False, "--list", help="List the presets and exit."),
+) -> None:
+    """Run every stage in order (collect, mask, train, graph, roa, score) with a preset's tuned settings.
+
+    Stages already done with the same settings are skipped, so an interrupted run resumes.
+    """
+    from .. import pipeline
+    from ..errors import UsageError
+
+    if list_presets:
+        for name in pipeline.available_presets():
+            console.print(f"{name}: {pipeline.load_preset(name).get('description', '')}")
+        return
+    if observations not in ("image", "state"):
+        raise UsageError(f"--observations must be image or state, not {observations!r}")
+    project = project_of(ctx)
+    table = pipeline.load_preset(preset)
+    if latent_dim is not None:
+        table.setdefault("train", {})["latent_dim"] = latent_dim
+    if seed is not None:
+        for stage in ("collect", "train"):
+            table.setdefault(stage, {})["seed"] = seed
+    if observations == "state":
+        table.setdefault("train", {}).update(table.get("train_state", {}))
+        table["train"]["observations"] = "state"
+    for assignment in overrides:
+        pipeline.apply_override(table, assignment)
+    model = model or ("morals" if observations == "state" else "vmorals")
+    stages = ["collect", "train", "graph", "roa", "score"] if observations == "state" else [
+        "collect", "mask", "train", "graph", "roa", "score"]
+    steps = pipeline.plan(project, table, stages, model)
+    if dry_run:
+        _print_plan(preset, steps)
+        return
+    project.ensure()
+
+    def on_stage(step, event: str) -> None:
+        if event == "skip":
+            err_console.print(f"[dim]{step.stage}: {step.skip_reason}, skipped[/]")
+        elif event == "start":
+            err_console.rule(f"[bold]{step.stage}")
+
+    pipeline.run_pipeline(project, steps, on_stage)
+
+
+def _print_plan(preset: str, steps) -> None:
+    from rich.table import Table
+
+    table = Table(title=f"preset {preset}", title_justify="left")
+    for col in ("stage", "setting", "value", "state"):
+        table.add_column(col)
+    for step in steps:
+        first = True
+        for key, value in step.params.items():
+            table.add_row(step.stage if first else "", key, str(value), (step.skip_reason or "to run") if first else "")
+            first = False
+    console.print(table)
