@@ -1,0 +1,233 @@
+"""The networks and losses of V-MORALS (images) and MORALS (states).
+
+* :class:`ConvEncoder` -- 3D convolutions over a stack of ``h`` binary masks, input ``(B, 1, h, S, S)``; each conv
+  halves the spatial size (stride (1, 2, 2)) and keeps the time axis, until the map is at most 4 px wide; then a
+  linear layer and ``tanh``, so ``z`` lies in ``[-1, 1]^d``.
+* :class:`ConvDecoder` -- the mirror image: linear layer, 3D transposed convolutions that double the spatial size,
+  and a sigmoid (the network computes logits; :meth:`LatentModel.decode` applies the sigmoid, the BCE is taken on
+  the logits for numerical stability -- the same function).
+* :class:`MLPEncoder` / :class:`MLPDecoder` -- MORALS: MLPs over the normalised true state (tanh latent, linear
+  output).
+* :class:`LatentDynamics` -- MLP in the latent space with a ``tanh`` output.
+
+Losses (paper eqs. 1-5): reconstruction BCE (MSE for states), latent dynamics MSE, reconstruction-of-prediction
+BCE (MSE for states), and the contrastive loss of eq. 4 -- **with means instead of the paper's sums** (each of its
+three terms is averaged over its pairs, as the reference code does), so that its weight λ4 does not scale with the
+batch size. Every torch import of vmorals goes through this module and ``train``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+__all__ = [
+    "ModelSpec",
+    "ConvEncoder",
+    "ConvDecoder",
+    "MLPEncoder",
+    "MLPDecoder",
+    "LatentDynamics",
+    "LatentModel",
+    "build_model",
+    "contrastive_loss",
+    "pair_losses",
+    "LOSS_TERMS",
+]
+
+#: Names of the loss terms, in the order of the paper (recon, dynamics, recon_pred, contrast) plus the total.
+LOSS_TERMS = ("total", "recon", "dynamics", "recon_pred", "contrast")
+
+
+@dataclass(frozen=True)
+class ModelSpec:
+    """Everything that fixes the architecture (a checkpoint is only resumed when this is unchanged)."""
+
+    observations: str  # "image" or "state"
+    latent_dim: int  # d
+    history: int  # h, stack length (1 for states)
+    size: int  # S, mask side in px (0 for states)
+    state_dim: int  # n, state dimension (0 for images)
+    width: int  # channels of the first conv layer (doubled per layer, at most 8x), or MLP hidden units for states
+    hidden: int  # hidden units of the encoder/decoder linear layer (images) and of the latent dynamics MLP
+    dyn_layers: int  # hidden layers of the latent dynamics MLP
+
+
+def _n_down(size: int) -> int:
+    """Number of stride-2 spatial convolutions: halve while the map is wider than 4 px and even."""
+    n = 0
+    while size > 4 and size % 2 == 0:
+        size //= 2
+        n += 1
+    return n
+
+
+class ConvEncoder(nn.Module):
+    def __init__(self, size: int, history: int, latent_dim: int, width: int = 8, hidden: int = 128):
+        super().__init__()
+        layers: list[nn.Module] = []
+        ch_in, ch = 1, width
+        s = size
+        for _ in range(_n_down(size)):
+            layers += [nn.Conv3d(ch_in, ch, kernel_size=(3, 4, 4), stride=(1, 2, 2), padding=(1, 1, 1)), nn.ReLU()]
+            ch_in, ch, s = ch, min(ch * 2, width * 8), s // 2
+        self.conv = nn.Sequential(*layers)
+        self.out_shape = (ch_in, history, s, s)
+        flat = ch_in * history * s * s
+        self.head = nn.Sequential(nn.Flatten(), nn.Linear(flat, hidden), nn.ReLU(), nn.Linear(hidden, latent_dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.head(self.conv(x)))
+
+
+class ConvDecoder(nn.Module):
+    """Mirror of :class:`ConvEncoder`; ``forward`` returns logits (apply a sigmoid for the image)."""
+
+    def __init__(self, size: int, history: int, latent_dim: int, width: int = 8, hidden: int = 128):
+        super().__init__()
+        n = _n_down(size)
+        chans = [width]
+        for _ in range(n - 1):
+            chans.append(min(chans[-1] * 2, width * 8))
+        s = size >> n
+        self.in_shape = (chans[-1], history, s, s)
+        flat = chans[-1] * history * s * s
+        self.head = nn.Sequential(nn.Linear(latent_dim, hidden), nn.ReLU(), nn.Linear(hidden, flat), nn.ReLU())
+        layers: list[nn.Module] = []
+        rev = chans[::-1] + [1]
+        for i in range(n):
+            layers.append(nn.ConvTranspose3d(rev[i], rev[i + 1], kernel_size=(3, 4, 4), stride=(1, 2, 2), padding=(1, 1, 1)))
+            if i < n - 1:
+                layers.append(nn.ReLU())
+        self.deconv = nn.Sequential(*layers)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.deconv(self.head(z).view(z.shape[0], *self.in_shape))
+
+
+def _mlp(n_in: int, n_out: int, hidden: int, layers: int) -> nn.Sequential:
+    mods: list[nn.Module] = []
+    d = n_in
+    for _ in range(layers):
+        mods += [nn.Linear(d, hidden), nn.ReLU()]
+        d = hidden
+    mods.append(nn.Linear(d, n_out))
+    return nn.Sequential(*mods)
+
+
+class MLPEncoder(nn.Module):
+    def __init__(self, state_dim: int, latent_dim: int, hidden: int = 64, layers: int = 2):
+        super().__init__()
+        self.net = _mlp(state_dim, latent_dim, hidden, layers)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.net(x))
+
+
+class MLPDecoder(nn.Module):
+    def __init__(self, state_dim: int, latent_dim: int, hidden: int = 64, layers: int = 2):
+        super().__init__()
+        self.net = _mlp(latent_dim, state_dim, hidden, layers)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return self.net(z)
+
+
+class LatentDynamics(nn.Module):
+    """LD: (B, d) -> (B, d), an MLP with a tanh output."""
+
+    def __init__(self, latent_dim: int, hidden: int = 128, layers: int = 2):
+        super().__init__()
+        self.net = _mlp(latent_dim, latent_dim, hidden, layers)
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        return torch.tanh(self.net(z))
+
+
+class LatentModel(nn.Module):
+    """Encoder, decoder and latent dynamics together."""
+
+    def __init__(self, spec: ModelSpec, encoder: nn.Module, decoder: nn.Module, dynamics: nn.Module):
+        super().__init__()
+        self.spec = spec
+        self.encoder = encoder
+        self.decoder = decoder
+        self.dynamics = dynamics
+
+    @property
+    def is_image(self) -> bool:
+        return self.spec.observations == "image"
+
+    def encode(self, x: torch.Tensor) -> torch.Tensor:
+        return self.encoder(x)
+
+    def decode(self, z: torch.Tensor) -> torch.Tensor:
+        """The reconstruction: a sigmoid image stack, or the (normalised) state."""
+        out = self.decoder(z)
+        return torch.sigmoid(out) if self.is_image else out
+
+    def recon_error(self, z: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """BCE (mean over pixels) for images, MSE (mean over components) for states."""
+        out = self.decoder(z)
+        if self.is_image:
+            return F.binary_cross_entropy_with_logits(out, target)
+        return F.mse_loss(out, target)
+
+
+def build_model(spec: ModelSpec) -> LatentModel:
+    if spec.latent_dim < 1:
+        raise ValueError("latent dimension must be >= 1")
+    if spec.observations == "image":
+        enc = ConvEncoder(spec.size, spec.history, spec.latent_dim, spec.width, spec.hidden)
+        dec = ConvDecoder(spec.size, spec.history, spec.latent_dim, spec.width, spec.hidden)
+    elif spec.observations == "state":
+        enc = MLPEncoder(spec.state_dim, spec.latent_dim, spec.width)
+        dec = MLPDecoder(spec.state_dim, spec.latent_dim, spec.width)
+    else:
+        raise ValueError(f"unknown observations {spec.observations!r}")
+    dyn = LatentDynamics(spec.latent_dim, spec.hidden, spec.dyn_layers)
+    return LatentModel(spec, enc, dec, dyn)
+
+
+def contrastive_loss(z: torch.Tensor, labels: torch.Tensor, margin: float) -> torch.Tensor:
+    """Paper eq. 4 with means: mean over (success, failure) pairs of max(0, m - |z_p - z_n|^2), plus the mean
+    squared distance over distinct pairs within the success class and within the failure class. A term whose
+    class (or pair of classes) is absent from ``z`` contributes 0."""
+    d2 = torch.cdist(z, z).pow(2)
+    pos = labels.bool()
+    neg = ~pos
+    zero = z.new_zeros(())
+    inter = F.relu(margin - d2[pos][:, neg]).mean() if pos.any() and neg.any() else zero
+    total = inter
+    for cls in (pos, neg):
+        n = int(cls.sum())
+        if n >= 2:
+            block = d2[cls][:, cls]
+            total = total + block.sum() / (n * (n - 1))  # the diagonal is 0: mean over i != j
+    return total
+
+
+def pair_losses(
+    model: LatentModel,
+    x: torch.Tensor,
+    x_next: torch.Tensor,
+    labels: torch.Tensor,
+    weights: tuple[float, float, float, float],
+    margin: float,
+) -> dict[str, torch.Tensor]:
+    """The four losses of one batch of pairs (x_k, x_{k+τ}, y) and their weighted total."""
+    z = model.encode(x)
+    z_next = model.encode(x_next)
+    z_pred = model.dynamics(z)
+    terms = {
+        "recon": model.recon_error(z, x),
+        "dynamics": F.mse_loss(z_pred, z_next),
+        "recon_pred": model.recon_error(z_pred, x_next),
+        "contrast": contrastive_loss(torch.cat([z, z_next]), torch.cat([labels, labels]), margin),
+    }
+    l1, l2, l3, l4 = weights
+    terms["total"] = l1 * terms["recon"] + l2 * terms["dynamics"] + l3 * terms["recon_pred"] + l4 * terms["contrast"]
+    return terms
