@@ -4,6 +4,7 @@ Layout of a project folder::
 
     manifest.json                 written only by vmorals (atomically)
     data/traj_00000.npz ...       one file per trajectory: frames, states, actions, label, seed (collect/import)
+    data/import.json              what `vmorals import` read per trajectory (source hashes, for resuming)
     masks/traj_00000.npz ...      one file per trajectory: binary masks (mask)
     masks/preview.png
     split.json                    the train/validation split by trajectory (made once, by the first train)
@@ -112,6 +113,11 @@ class Project:
     @property
     def split_path(self) -> Path:
         return self.root / "split.json"
+
+    @property
+    def import_log_path(self) -> Path:
+        """data/import.json: what `vmorals import` has read per trajectory (lets an import resume)."""
+        return self.data_dir / "import.json"
 
     def traj_path(self, index: int) -> Path:
         return self.data_dir / f"traj_{index:05d}.npz"

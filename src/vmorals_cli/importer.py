@@ -1,0 +1,610 @@
+"""`vmorals import`: the user's own recordings and published datasets, written exactly as `collect` writes.
+
+Three source layouts (see docs/import.md)::
+
+    frames   DIR/<name>/frame_0000.png ...   one folder of PNG/JPEG frames per trajectory (ordered by the number
+                                             in the file name: frame_2 before frame_10)
+    video    DIR/<name>.mp4 | .avi ...       one video per trajectory (read with OpenCV)
+    states   DIR/<name>.csv | .txt ...       one state per row (the MORALS layout), rendered through an env
+
+plus a labels file of ``name,label`` lines (optional header; 1 = success, 0 = failure). Every trajectory becomes
+``data/traj_NNNNN.npz`` (index = position of its name in natural order), written atomically through
+``data.save_trajectory``.
+
+Resuming: ``data/import.json`` (the import log, written after each trajectory) records per index the source name
+and a hash of what was read for it (its files' contents, its label) and the settings used. A re-run with the same
+source and settings skips every trajectory whose hash is unchanged, so an interrupted or failed import continues
+where it stopped. A project that holds another dataset (collected, imported from another folder or with other
+settings) is refused unless ``force``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from .data import Trajectory, save_trajectory
+from .errors import DataError, PluginError, UsageError
+from .fileio import atomic_write_json, file_hash, read_json
+from .project import Project
+
+__all__ = ["ImportConfig", "run", "read_labels", "read_state_file", "natural_key", "discover", "FORMATS"]
+
+FORMATS = ("auto", "frames", "video", "states")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm")
+STATE_SUFFIXES = (".csv", ".txt")
+LABEL_FILE_NAMES = ("labels.csv", "labels.txt")
+LOG_FORMAT = 1
+
+
+@dataclass
+class ImportConfig:
+    #: the folder holding the trajectories (sub-folders of frames, video files or CSV/TXT state files)
+    source: str = "."
+    #: the labels file of `name,label` lines (default: labels.csv or labels.txt inside the source folder)
+    labels: str | None = None
+    #: the source layout: auto (detected), frames, video or states
+    format: str = "auto"
+    #: the environment whose renderer draws state trajectories (format states only)
+    env: str | None = None
+    #: rendered frame size in pixels (format states only)
+    size: int = 64
+    #: which CSV columns, in the env's state order, e.g. "0,1" (default: all columns, which must match the env)
+    columns: str | None = None
+    #: store the states as the env's get_state() reports them (angles wrapped to [-pi, pi), as collect stores them)
+    wrap_angles: bool = True
+    #: keep every N-th frame (or state row), starting with the first
+    subsample: int = 1
+    #: import at most this many trajectories (the first ones in natural order of their names)
+    max_trajectories: int | None = None
+    #: replace a different dataset already in the project
+    force: bool = False
+
+
+# ------------------------------------------------------------------------------------------------- helpers
+def natural_key(name: str) -> tuple:
+    """Sort key that orders the numbers inside a name numerically: 'traj_2' before 'traj_10'."""
+    return tuple((0, int(t), "") if t.isdigit() else (1, 0, t) for t in re.split(r"(\d+)", name) if t != "")
+
+
+def _names(items: list[str], n: int = 5) -> str:
+    shown = ", ".join(items[:n])
+    return shown + (f", ... ({len(items)} in all)" if len(items) > n else "")
+
+
+def _count(items: list) -> str:
+    return f"{len(items)} trajectory" if len(items) == 1 else f"{len(items)} trajectories"
+
+
+def _split_fields(line: str) -> list[str]:
+    parts = line.split(",") if "," in line else line.split()
+    return [p.strip().strip('"').strip("'").strip() for p in parts]
+
+
+def _read_text(path: Path, what: str) -> list[str]:
+    try:
+        return path.read_text(encoding="utf-8-sig").splitlines()
+    except FileNotFoundError as exc:
+        raise DataError(f"{what} {path} does not exist") from exc
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{what} {path} is not UTF-8 text") from exc
+    except OSError as exc:
+        raise DataError(f"{what} {path} cannot be read: {exc.strerror}") from exc
+
+
+def _content_lines(path: Path, what: str) -> Iterator[tuple[int, str, list[str], bool]]:
+    """(line number, line, fields, whether it may be a header) for each non-blank, non-'#' line."""
+    first = True
+    for lineno, raw in enumerate(_read_text(path, what), 1):
+        line = raw.strip()
+        if line and not line.startswith("#"):
+            yield lineno, line, _split_fields(line), first
+            first = False
+
+
+def read_labels(path: Path) -> dict[str, int]:
+    """Parse a labels file: `name,label` (or whitespace-separated) lines, an optional header, '#' comments."""
+    labels: dict[str, int] = {}
+    first_line: dict[str, int] = {}
+    for lineno, line, parts, header_allowed in _content_lines(path, "labels file"):
+        if len(parts) != 2:
+            if header_allowed:
+                continue
+            raise DataError(f"labels file {path} line {lineno}: expected 'name,label', got {line!r}")
+        name, lab = parts
+        try:
+            value = float(lab)
+        except ValueError:
+            if header_allowed:
+                continue
+            raise DataError(f"labels file {path} line {lineno}: label {lab!r} of {name!r} is not 0 or 1") from None
+        if value not in (0.0, 1.0) or not name:
+            raise DataError(f"labels file {path} line {lineno}: label {lab!r} of {name!r} is not 0 or 1")
+        if name in labels:
+            raise DataError(f"labels file {path} line {lineno}: {name!r} is labelled twice (line {first_line[name]})")
+        labels[name] = int(value)
+        first_line[name] = lineno
+    if not labels:
+        raise DataError(f"labels file {path} holds no 'name,label' lines")
+    return labels
+
+
+def read_state_file(path: Path) -> np.ndarray:
+    """Rows of numbers (comma or whitespace separated, optional header, '#' comments) -> float64 (T, n)."""
+    rows: list[list[float]] = []
+    width_line = 0
+    for lineno, _line, parts, header_allowed in _content_lines(path, "state file"):
+        try:
+            row = [float(p) for p in parts]
+        except ValueError:
+            if header_allowed:
+                continue
+            bad = next(p for p in parts if not _is_float(p))
+            raise DataError(f"state file {path} row {lineno}: {bad!r} is not a number") from None
+        if not all(np.isfinite(row)):
+            raise DataError(f"state file {path} row {lineno}: holds a non-finite value (nan or inf)")
+        if rows and len(row) != len(rows[0]):
+            raise DataError(
+                f"state file {path} row {lineno} has {len(row)} columns, row {width_line} has {len(rows[0])}"
+            )
+        if not rows:
+            width_line = lineno
+        rows.append(row)
+    if not rows:
+        raise DataError(f"state file {path} holds no rows of numbers")
+    return np.asarray(rows, dtype=np.float64)
+
+
+def _is_float(s: str) -> bool:
+    try:
+        float(s)
+        return True
+    except ValueError:
+        return False
+
+
+def _frame_files(folder: Path) -> list[Path]:
+    """The image files of a trajectory folder, ordered by the (last) number in their names."""
+    files = [p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+    numbered: dict[int, Path] = {}
+    for p in files:
+        nums = re.findall(r"\d+", p.stem)
+        if not nums:
+            raise DataError(f"frame file {p} has no frame number in its name (expected e.g. frame_0000.png)")
+        n = int(nums[-1])
+        if n in numbered:
+            raise DataError(f"frame files {numbered[n]} and {p} have the same frame number {n}")
+        numbered[n] = p
+    return [numbered[n] for n in sorted(numbered)]
+
+
+# ----------------------------------------------------------------------------------------------- discovery
+@dataclass
+class Item:
+    name: str
+    label: int
+    files: list[Path]  # frame files (frames), or the one video / state file
+
+
+def _kinds(source: Path, labels_path: Path) -> dict[str, dict[str, Path]]:
+    """name -> path for each layout found in ``source``."""
+    out: dict[str, dict[str, Path]] = {"frames": {}, "video": {}, "states": {}}
+    for p in source.iterdir():
+        if p.name.startswith("."):
+            continue
+        if p.is_dir():
+            if any(c.is_file() and c.suffix.lower() in IMAGE_SUFFIXES for c in p.iterdir()):
+                out["frames"][p.name] = p
+        elif p.suffix.lower() in VIDEO_SUFFIXES:
+            out["video"][p.stem] = p
+        elif p.suffix.lower() in STATE_SUFFIXES and p.resolve() != labels_path.resolve():
+            out["states"][p.stem] = p
+    return out
+
+
+def discover(cfg: ImportConfig) -> tuple[str, Path, Path, list[Item]]:
+    """Check the source folder and its labels file; -> (format, source, labels path, items in natural order)."""
+    if cfg.format not in FORMATS:
+        raise UsageError(f"--format {cfg.format!r} is not one of {', '.join(FORMATS)}")
+    source = Path(cfg.source).expanduser().resolve()
+    if not source.is_dir():
+        raise DataError(f"source folder {source} does not exist or is not a folder")
+    if cfg.labels:
+        labels_path = Path(cfg.labels).expanduser().resolve()
+    else:
+        found = [source / n for n in LABEL_FILE_NAMES if (source / n).is_file()]
+        if not found:
+            raise UsageError(f"no labels file in {source}: pass --labels FILE (lines 'name,label', 1 = success)")
+        labels_path = found[0]
+    labels = read_labels(labels_path)
+    kinds = _kinds(source, labels_path)
+    fmt = cfg.format
+    if fmt == "auto":
+        present = [k for k, v in kinds.items() if v]
+        if cfg.env and "states" in present:
+            present = ["states"]
+        if not present:
+            raise DataError(
+                f"source folder {source} holds no trajectories: expected sub-folders of frames, video files "
+                f"({'/'.join(VIDEO_SUFFIXES)}) or state files (.csv/.txt); see docs/import.md"
+            )
+        if len(present) > 1:
+            raise UsageError(f"source folder {source} holds {' and '.join(present)} trajectories: choose with --format")
+        fmt = present[0]
+    found = kinds[fmt]
+    if not found:
+        what = {"frames": "sub-folders of frames", "video": "video files", "states": "state files (.csv/.txt)"}[fmt]
+        raise DataError(f"source folder {source} holds no {what} (--format {fmt})")
+    # a labels file may name a file with its extension
+    by_label = {}
+    for name, lab in labels.items():
+        key = name if name in found else Path(name).stem if fmt != "frames" and Path(name).stem in found else name
+        by_label[key] = lab
+    unknown = sorted(set(by_label) - set(found), key=natural_key)
+    if unknown:
+        raise DataError(
+            f"labels file {labels_path} names {_count(unknown)} that {'is' if len(unknown) == 1 else 'are'} not in "
+            f"{source}: {_names(unknown)}"
+        )
+    unlabelled = sorted(set(found) - set(by_label), key=natural_key)
+    if unlabelled:
+        raise DataError(
+            f"labels file {labels_path} has no label for {_count(unlabelled)} found in {source}: "
+            f"{_names(unlabelled)}"
+        )
+    items = []
+    for name in sorted(found, key=natural_key):
+        p = found[name]
+        files = _frame_files(p) if fmt == "frames" else [p]
+        items.append(Item(name, by_label[name], files))
+    return fmt, source, labels_path, items
+
+
+# ------------------------------------------------------------------------------------------------- readers
+def _decode_image(path: Path) -> np.ndarray:
+    """One frame file -> uint8 (H, W) grey or (H, W, 3) RGB."""
+    import cv2
+
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise DataError(f"frame file {path} cannot be read: {exc.strerror}") from exc
+    if not raw:
+        raise DataError(f"frame file {path} is empty")
+    img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None or img.size == 0:
+        raise DataError(f"frame file {path} is not a readable PNG/JPEG image")
+    if img.dtype == np.uint16:
+        img = (img >> 8).astype(np.uint8)
+    elif img.dtype != np.uint8:
+        raise DataError(f"frame file {path} has {img.dtype} pixels: expected 8- or 16-bit")
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim == 3:
+        if img.shape[2] == 4:
+            img = img[:, :, :3]
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return img
+
+
+def _binary_frames(frames: list[np.ndarray]) -> np.ndarray | None:
+    """(T, H, W) with values {0, 255} when every frame is grey (or grey stored as RGB) with two levels only."""
+    out = []
+    for f in frames:
+        if f.ndim == 3:
+            if not (np.array_equal(f[..., 0], f[..., 1]) and np.array_equal(f[..., 0], f[..., 2])):
+                return None
+            f = f[..., 0]
+        vals = np.unique(f)
+        if not (set(vals.tolist()) <= {0, 255} or set(vals.tolist()) <= {0, 1}):
+            return None
+        out.append(np.where(f > 0, 255, 0).astype(np.uint8))
+    return np.stack(out)
+
+
+def _check_size(path: Path, shape: tuple, first: tuple, first_path: Path) -> None:
+    if shape[:2] != first[:2]:
+        raise DataError(
+            f"frame {path} is {shape[1]}x{shape[0]} but {first_path.name} of the same trajectory is "
+            f"{first[1]}x{first[0]}: all frames of a trajectory must have one size"
+        )
+
+
+def read_frames(item: Item, subsample: int) -> np.ndarray:
+    files = item.files[::subsample]
+    frames = []
+    for p in files:
+        img = _decode_image(p)
+        if frames:
+            _check_size(p, img.shape, frames[0].shape, files[0])
+        frames.append(img)
+    binary = _binary_frames(frames)
+    if binary is not None:
+        return binary
+    return np.stack([np.repeat(f[:, :, None], 3, axis=2) if f.ndim == 2 else f for f in frames])
+
+
+def read_video(item: Item, subsample: int) -> np.ndarray:
+    import cv2
+
+    path = item.files[0]
+    if path.stat().st_size == 0:
+        raise DataError(f"video {path} is empty")
+    cap = cv2.VideoCapture(str(path))
+    try:
+        if not cap.isOpened():
+            raise DataError(f"video {path} cannot be opened (unreadable, or a codec OpenCV lacks)")
+        frames: list[np.ndarray] = []
+        k = 0
+        while True:
+            ok, img = cap.read()
+            if not ok or img is None:
+                break
+            if k % subsample == 0:
+                if frames and img.shape != frames[0].shape:
+                    raise DataError(f"video {path} frame {k} is {img.shape[1]}x{img.shape[0]}, frame 0 is "
+                                    f"{frames[0].shape[1]}x{frames[0].shape[0]}: all frames must have one size")
+                frames.append(cv2.cvtColor(img, cv2.COLOR_BGR2RGB) if img.ndim == 3 else img)
+            k += 1
+    finally:
+        cap.release()
+    if not frames:
+        raise DataError(f"video {path} has no readable frames (empty, truncated or a codec OpenCV lacks)")
+    arr = np.stack(frames)
+    return arr if arr.ndim == 4 else np.repeat(arr[..., None], 3, axis=3)
+
+
+# ---------------------------------------------------------------------------------------------- state path
+class StateRenderer:
+    """Maps CSV columns onto an env's state and renders each row through ``set_state`` + ``render``."""
+
+    def __init__(self, cfg: ImportConfig):
+        from . import registry
+
+        if not cfg.env:
+            names = ", ".join(sorted(registry.entries(registry.ENV_GROUP))) or "none"
+            raise UsageError(f"state trajectories need --env NAME to render them (available: {names})")
+        cls = registry.load(registry.ENV_GROUP, cfg.env)
+        try:
+            self.env = cls(render_mode="rgb_array", size=cfg.size)
+        except Exception as exc:
+            raise PluginError(f"environment {cfg.env!r} failed to start: {type(exc).__name__}: {exc}".splitlines()[0])
+        self.name = cfg.env
+        self.state_names = tuple(getattr(self.env, "state_names", ()))
+        if not self.state_names:
+            raise PluginError(f"environment {cfg.env!r} has no state_names: it cannot render state files")
+        self.columns = _parse_columns(cfg.columns)
+        if self.columns is not None and len(self.columns) != len(self.state_names):
+            raise UsageError(
+                f"--columns {cfg.columns} picks {len(self.columns)} columns but env {cfg.env!r} has "
+                f"{len(self.state_names)} state variables ({', '.join(self.state_names)})"
+            )
+        self.wrap = cfg.wrap_angles
+        self.env.reset(seed=0)
+
+    def map_states(self, path: Path, raw: np.ndarray) -> np.ndarray:
+        n = len(self.state_names)
+        if self.columns is None:
+            if raw.shape[1] != n:
+                raise DataError(
+                    f"state file {path} has {raw.shape[1]} columns but env {self.name!r} expects {n} "
+                    f"({', '.join(self.state_names)}): pick them with --columns"
+                )
+            states = raw.copy()
+        else:
+            if max(self.columns) >= raw.shape[1]:
+                raise DataError(
+                    f"state file {path} has {raw.shape[1]} columns; --columns asks for column {max(self.columns)} "
+                    f"(env {self.name!r} expects {', '.join(self.state_names)})"
+                )
+            states = raw[:, list(self.columns)].copy()
+        return states
+
+    def render(self, path: Path, states: np.ndarray) -> np.ndarray:
+        """Frames of the rows of ``states``; with wrap_angles the rows become the env's own ``get_state()`` (which
+        wraps its angles, as collect stores them)."""
+        frames = []
+        for k, s in enumerate(states):
+            try:
+                self.env.set_state(s)
+                frames.append(np.asarray(self.env.render(), dtype=np.uint8))
+                if self.wrap:
+                    states[k] = self.env.get_state()
+            except Exception as exc:
+                raise DataError(
+                    f"state file {path} row {k + 1}: env {self.name!r} cannot render it: {type(exc).__name__}: {exc}"
+                    .splitlines()[0]
+                ) from exc
+        return np.stack(frames)
+
+    def close(self) -> None:
+        close = getattr(self.env, "close", None)
+        if close is not None:
+            close()
+
+
+def _parse_columns(spec: str | None) -> tuple[int, ...] | None:
+    if spec is None or spec == "":
+        return None
+    try:
+        cols = tuple(int(c) for c in spec.split(","))
+    except ValueError:
+        raise UsageError(f"--columns {spec!r} must be comma-separated column numbers, e.g. 0,1") from None
+    if any(c < 0 for c in cols) or len(set(cols)) != len(cols):
+        raise UsageError(f"--columns {spec!r} must be distinct column numbers >= 0")
+    return cols
+
+
+# --------------------------------------------------------------------------------------------- bookkeeping
+def _settings(cfg: ImportConfig, fmt: str, source: Path) -> dict[str, Any]:
+    """What, beside the source files, decides the imported data (a change makes it a different dataset)."""
+    s: dict[str, Any] = {"source": str(source), "format": fmt, "subsample": cfg.subsample}
+    if fmt == "states":
+        s.update(env=cfg.env, size=cfg.size, columns=cfg.columns, wrap_angles=cfg.wrap_angles)
+    return s
+
+
+def _item_hash(item: Item, fmt: str) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps([item.name, item.label, fmt]).encode())
+    base = item.files[0].parent
+    for p in item.files:
+        h.update(str(p.relative_to(base)).encode())
+        try:
+            h.update(file_hash(p).encode())
+        except OSError as exc:
+            raise DataError(f"file {p} cannot be read: {exc.strerror}") from exc
+    return "sha256:" + h.hexdigest()
+
+
+def _describe_existing(project: Project, log: dict[str, Any] | None, settings: dict[str, Any]) -> str:
+    old = (log or {}).get("settings") or {}
+    if old.get("source") == settings["source"]:
+        diff = [f"{k} {old.get(k)!r}" for k in sorted(set(old) | set(settings)) if old.get(k) != settings.get(k)]
+        return f"imported from the same folder with other settings: {', '.join(diff)}"
+    if old.get("source"):
+        return f"imported from {old['source']}"
+    rec = project.record("data")
+    if rec:
+        return f"written by `vmorals {rec.get('command', 'collect')}`"
+    return "of unknown origin"
+
+
+def _load_log(project: Project) -> dict[str, Any] | None:
+    path = project.import_log_path
+    if not path.exists():
+        return None
+    try:
+        log = read_json(path, "import log")
+    except DataError:
+        return None
+    return log if isinstance(log, dict) and log.get("format") == LOG_FORMAT else None
+
+
+def _check_target(project: Project, settings: dict, planned: dict[int, str], force: bool) -> dict[str, dict]:
+    """-> the log's {index: {"hash", "frames"}} of trajectories that can be kept; refuses another dataset unless force."""
+    existing = project.trajectory_indices()
+    log = _load_log(project)
+    same = log is not None and log.get("settings") == settings
+    extra = [i for i in existing if i not in planned]
+    if existing and (not same or extra):
+        if not force:
+            why = "" if same else f" ({_describe_existing(project, log, settings)})"
+            if same and extra:
+                why = f" ({len(existing)} trajectories, more than the {len(planned)} asked for now)"
+            raise UsageError(
+                f"project {project.root} already holds a different dataset of {len(existing)} trajectories{why}: "
+                "use a new --project or --force to replace it"
+            )
+        for i in existing:
+            project.traj_path(i).unlink(missing_ok=True)
+        project.import_log_path.unlink(missing_ok=True)
+        return {}
+    if not same:
+        return {}
+    kept = {int(k): v for k, v in (log.get("items") or {}).items() if isinstance(v, dict)}
+    return {str(i): kept[i] for i in existing if i in kept}
+
+
+def _write_log(project: Project, settings: dict, items: dict[str, dict]) -> None:
+    atomic_write_json(project.import_log_path, {"format": LOG_FORMAT, "settings": settings, "items": items})
+
+
+def _iter_progress(seq: list, show: bool, label: str) -> Iterator:
+    if not show:
+        yield from seq
+        return
+    from rich.console import Console
+    from rich.progress import track
+
+    yield from track(seq, description=label, console=Console(stderr=True), transient=True)
+
+
+# ---------------------------------------------------------------------------------------------------- run
+def run(project: Project, cfg: ImportConfig, progress: bool = True) -> dict[str, Any]:
+    """Import the trajectories of ``cfg.source`` into ``project``'s data/ and record the ``data`` stage."""
+    if cfg.subsample < 1:
+        raise UsageError(f"--subsample must be >= 1, got {cfg.subsample}")
+    if cfg.max_trajectories is not None and cfg.max_trajectories < 1:
+        raise UsageError(f"--max-trajectories must be >= 1, got {cfg.max_trajectories}")
+    if cfg.size < 8:
+        raise UsageError(f"--size must be >= 8 pixels, got {cfg.size}")
+    fmt, source, labels_path, items = discover(cfg)
+    if cfg.max_trajectories is not None:
+        items = items[: cfg.max_trajectories]
+    classes = {it.label for it in items}
+    if len(classes) < 2:
+        only = items[0].label
+        raise DataError(
+            f"labels file {labels_path} labels all {len(items)} imported trajectories {only} "
+            f"({'success' if only else 'failure'}): the contrastive loss and the score need both success (1) "
+            "and failure (0) trajectories"
+        )
+    renderer = StateRenderer(cfg) if fmt == "states" else None
+    if renderer is None and (cfg.env or cfg.columns):
+        raise UsageError(f"--env/--columns apply to state files only, but {source} holds {fmt} trajectories")
+    settings = _settings(cfg, fmt, source)
+    hashes = {i: _item_hash(it, fmt) for i, it in enumerate(items)}
+    rec = project.start("data", params=asdict(cfg))
+    done = _check_target(project, settings, dict(hashes), cfg.force)
+    reader: Callable[[Item], tuple[np.ndarray, np.ndarray]]
+    if fmt == "frames":
+        reader = lambda it: _no_states(read_frames(it, cfg.subsample))  # noqa: E731
+    elif fmt == "video":
+        reader = lambda it: _no_states(read_video(it, cfg.subsample))  # noqa: E731
+    else:
+        assert renderer is not None
+
+        def reader(it: Item) -> tuple[np.ndarray, np.ndarray]:
+            states = renderer.map_states(it.files[0], read_state_file(it.files[0])[:: cfg.subsample])
+            return renderer.render(it.files[0], states), states
+
+    imported = skipped = frames_total = 0
+    log_items = dict(done)
+    try:
+        for i, it in _iter_progress(list(enumerate(items)), progress, f"importing {fmt}"):
+            path = project.traj_path(i)
+            if done.get(str(i), {}).get("hash") == hashes[i] and path.exists():
+                skipped += 1
+                frames_total += int(done[str(i)].get("frames", 0))
+                continue
+            frames, states = reader(it)
+            traj = Trajectory(frames, states, np.zeros((len(frames), 0)), it.label, -1, it.name)
+            save_trajectory(path, traj)
+            log_items[str(i)] = {"hash": hashes[i], "frames": len(frames), "name": it.name}
+            frames_total += len(frames)
+            _write_log(project, settings, log_items)
+            imported += 1
+    finally:
+        if renderer is not None:
+            renderer.close()
+    outputs = [project.traj_path(i) for i in range(len(items))]
+    source_hash = "sha256:" + hashlib.sha256(
+        json.dumps({"settings": settings, "items": [hashes[i] for i in range(len(items))]}).encode()
+    ).hexdigest()
+    figures = {
+        "trajectories": len(items),
+        "frames": frames_total,
+        "success_fraction": round(sum(it.label for it in items) / len(items), 4),
+        "format": fmt,
+        "imported": imported,
+        "skipped": skipped,
+    }
+    return rec.finish(
+        inputs={"source": str(source), "source_hash": source_hash, "labels": str(labels_path)},
+        outputs=outputs,
+        figures=figures,
+        command="import",
+    )
+
+
+def _no_states(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return frames, np.zeros((len(frames), 0), dtype=np.float64)
+
