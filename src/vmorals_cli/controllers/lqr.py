@@ -1,0 +1,99 @@
+"""Torque-limited LQR on the linearised control-step map of an environment.
+
+The linearisation is numerical: central differences of one control step (``control_dt`` of MuJoCo physics, the
+action held) around the upright equilibrium, so the gains fit exactly the discrete system collect simulates. The
+gains solve the discrete algebraic Riccati equation; the action is clipped to the action space (the torque limit),
+which is what makes the outcome depend on the initial state.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+import scipy.linalg
+
+__all__ = ["LQRController", "PendulumLQR", "CartPoleLQR", "linearise", "dlqr"]
+
+
+def _step_map(env: Any, data: Any, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    import mujoco
+
+    nq = env.model.nq
+    mujoco.mj_resetData(env.model, data)
+    data.qpos[:] = x[:nq]
+    data.qvel[:] = x[nq:]
+    data.ctrl[:] = u
+    mujoco.mj_step(env.model, data, nstep=env.n_substeps)
+    return np.concatenate([data.qpos, data.qvel]).astype(np.float64)
+
+
+def linearise(env: Any, x0: np.ndarray, u0: np.ndarray, eps: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of x_{k+1} = f(x_k, u_k) around (x0, u0), by central differences of the env's own physics."""
+    import mujoco
+
+    data = mujoco.MjData(env.model)
+    n, m = x0.shape[0], u0.shape[0]
+    A = np.zeros((n, n))
+    B = np.zeros((n, m))
+    for i in range(n):
+        d = np.zeros(n)
+        d[i] = eps
+        A[:, i] = (_step_map(env, data, x0 + d, u0) - _step_map(env, data, x0 - d, u0)) / (2 * eps)
+    for j in range(m):
+        d = np.zeros(m)
+        d[j] = eps
+        B[:, j] = (_step_map(env, data, x0, u0 + d) - _step_map(env, data, x0, u0 - d)) / (2 * eps)
+    return A, B
+
+
+def dlqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Gain K (u = -K x) and the Riccati solution P of the discrete LQR problem."""
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    return K, P
+
+
+class LQRController:
+    """u = clip(-K (x - x*)), x* the upright equilibrium (all zeros), angles wrapped to [-pi, pi)."""
+
+    #: Diagonal of the state cost Q (in the env's state order).
+    q_diag: ClassVar[tuple[float, ...]] = ()
+    #: Diagonal of the action cost R (in ctrl units of the action space).
+    r_diag: ClassVar[tuple[float, ...]] = (1.0,)
+    uses_frames: ClassVar[bool] = False
+
+    def __init__(self, env: Any):
+        n = env.observation_space.shape[0]
+        m = env.action_space.shape[0]
+        self.low = np.asarray(env.action_space.low, dtype=np.float64)
+        self.high = np.asarray(env.action_space.high, dtype=np.float64)
+        self.angle_mask = np.concatenate([env._hinges, np.zeros(env.model.nv, dtype=bool)])
+        self.x_star = np.zeros(n)
+        A, B = linearise(env, self.x_star, np.zeros(m))
+        self.K, self.P = dlqr(A, B, np.diag(self.q_diag), np.diag(self.r_diag))
+
+    def error(self, obs: np.ndarray) -> np.ndarray:
+        e = np.asarray(obs, dtype=np.float64) - self.x_star
+        e[self.angle_mask] = (e[self.angle_mask] + np.pi) % (2 * np.pi) - np.pi
+        return e
+
+    def reset(self, state: np.ndarray) -> None:
+        pass
+
+    def act(self, obs: np.ndarray, frame: np.ndarray | None = None) -> np.ndarray:
+        return np.clip(-self.K @ self.error(obs), self.low, self.high).astype(np.float32)
+
+
+class PendulumLQR(LQRController):
+    """LQR balance of the pendulum; the 1 N·m limit makes large starts fall over."""
+
+    q_diag = (10.0, 1.0)
+    r_diag = (1.0,)
+
+
+class CartPoleLQR(LQRController):
+    """LQR balance of the pole that also brings the cart to the centre; the force limit makes large starts fail."""
+
+    q_diag = (1.0, 10.0, 0.1, 0.5)
+    r_diag = (1.0,)
