@@ -119,19 +119,21 @@ def test_png_folders_end_to_end_layout(cli, tmp_path):
 
 def test_frames_are_ordered_by_number_not_string(cli, tmp_path):
     src = tmp_path / "src"
-    for name, label in (("a", 1), ("b", 0)):
+    for name, ext in (("a", "png"), ("b", "jpg")):
         d = src / name
         d.mkdir(parents=True)
         for k in (0, 1, 2, 10, 11):  # string order would put frame_10 before frame_2
-            cv2.imwrite(str(d / f"frame_{k}.png"), np.full((16, 16, 3), 10 * k + 5, np.uint8))
+            cv2.imwrite(str(d / f"frame_{k}.{ext}"), np.full((16, 16, 3), (10 * k + 5, 0, 200), np.uint8))
     write_labels(src / "labels.csv", {"a": 1, "b": 0})
     res = cli("import", str(src))
     assert res.exit_code == 0, res.output
-    t = trajs(cli.project)[0]
-    assert t.frames[:, 0, 0, 0].tolist() == [5, 15, 25, 105, 115]
+    png, jpg = trajs(cli.project)
+    assert png.frames[:, 0, 0, 2].tolist() == [5, 15, 25, 105, 115]  # BGR written, RGB stored
+    assert png.frames[:, 0, 0, 0].tolist() == [200] * 5
+    assert np.abs(jpg.frames[:, 0, 0, 2].astype(int) - [5, 15, 25, 105, 115]).max() <= 4
 
 
-def test_binary_grey_jpeg_and_png_frames(cli, tmp_path):
+def test_binary_grey_frames_and_subsample(cli, tmp_path):
     src = tmp_path / "src"
     for i in range(2):
         d = src / f"m{i}"
