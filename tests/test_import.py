@@ -205,6 +205,7 @@ def test_states_rendered_through_pendulum(cli, tmp_path):
     assert t0.frames.shape == (10, 32, 32, 3) and t0.states.shape == (10, 2)
     np.testing.assert_allclose(t0.states[:, 0], (raw[:, 0] + np.pi) % (2 * np.pi) - np.pi)  # wrapped
     np.testing.assert_allclose(t0.states[:, 1], raw[:, 1])
+    assert Project(cli.project).record("data")["state_names"] == ["theta", "omega"]
     env = PendulumEnv(render_mode="rgb_array", size=32)
     env.reset(seed=0)
     env.set_state(raw[5])

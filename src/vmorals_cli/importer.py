@@ -602,6 +602,7 @@ def run(project: Project, cfg: ImportConfig, progress: bool = True) -> dict[str,
         outputs=outputs,
         figures=figures,
         command="import",
+        extra={"state_names": list(renderer.state_names) if renderer is not None else []},
     )
 
 
