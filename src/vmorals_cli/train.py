@@ -421,8 +421,13 @@ def run(project: Project, cfg: TrainConfig, progress: bool = True, hooks: TrainH
     ck_path = model_dir / "checkpoint.pt"
     upstream_run = (project.record(upstream) or {}).get("run_id")
     ck = None
-    if ck_path.exists() and not (cfg.fresh or cfg.resplit or split_new):
+    if ck_path.exists() and not (cfg.fresh or cfg.resplit):
         ck = _load_checkpoint(ck_path)
+        if sorted(ck.get("split", {}).get("val", [])) != sorted(val_ids):
+            raise UsageError(
+                f"model '{cfg.model}' was trained on another split than {project.relpath(project.split_path)}: "
+                "pass --fresh to retrain it"
+            )
         old = ck["config"]
         changed = [f for f in ARCH_FIELDS if old.get(f) != getattr(cfg, f)]
         if changed:
@@ -474,7 +479,7 @@ def run(project: Project, cfg: TrainConfig, progress: bool = True, hooks: TrainH
             "history": history,
             "norm": (data.mean, data.std) if data.mean is not None else None,
             "upstream_run": upstream_run,
-            "split": {"seed": split["seed"], "n_train": len(train_ids), "n_val": len(val_ids)},
+            "split": {"seed": split["seed"], "train": train_ids, "val": val_ids},
             "versions": library_versions(),
             "device": device,
         }
@@ -501,9 +506,10 @@ def run(project: Project, cfg: TrainConfig, progress: bool = True, hooks: TrainH
                 terms = pair_losses(model, x, xn, y, cfg.weights, cfg.margin)
                 loss = terms["total"]
                 if not torch.isfinite(loss):
+                    kept = f"the last good checkpoint (epoch {epoch - 1}) is kept" if epoch > 1 else "no checkpoint yet"
                     raise TrainingError(
-                        f"the loss became {float(loss)} in epoch {epoch}: the last good checkpoint (epoch "
-                        f"{epoch - 1}) is kept; lower --lr or the loss weights and run again"
+                        f"the loss became {float(loss.detach())} in epoch {epoch}: {kept}; "
+                        "lower --lr or the loss weights and run again"
                     )
                 opt.zero_grad(set_to_none=True)
                 loss.backward()

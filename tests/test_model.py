@@ -1,0 +1,107 @@
+"""The networks' shapes and ranges, and the losses on hand-made tensors with known values."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from vmorals_cli.model import (
+    LatentDynamics,
+    ModelSpec,
+    build_model,
+    contrastive_loss,
+    pair_losses,
+)
+
+
+def _spec(**kw) -> ModelSpec:
+    base = dict(observations="image", latent_dim=3, history=4, size=16, state_dim=0, width=4, hidden=16, dyn_layers=1)
+    base.update(kw)
+    return ModelSpec(**base)
+
+
+@pytest.mark.parametrize("size", [16, 32, 64])
+def test_conv_autoencoder_shapes_and_ranges(size):
+    torch.manual_seed(0)
+    model = build_model(_spec(size=size))
+    x = (torch.rand(3, 1, 4, size, size) > 0.7).float()
+    z = model.encode(x)
+    assert z.shape == (3, 3)
+    assert z.abs().max() <= 1.0
+    out = model.decode(z)
+    assert out.shape == x.shape
+    assert 0.0 < float(out.min()) and float(out.max()) < 1.0
+    assert model.dynamics(z).shape == (3, 3)
+
+
+def test_mlp_model_for_states():
+    model = build_model(_spec(observations="state", history=1, size=0, state_dim=5))
+    x = torch.randn(7, 5)
+    z = model.encode(x)
+    assert z.shape == (7, 3) and z.abs().max() <= 1.0
+    assert model.decode(z).shape == (7, 5)
+    # state reconstruction error is the MSE of the decoder's (linear) output
+    assert torch.isclose(model.recon_error(z, x), F.mse_loss(model.decode(z), x))
+
+
+def test_latent_dynamics_tanh_output():
+    ld = LatentDynamics(2, hidden=8, layers=2)
+    with torch.no_grad():
+        for p in ld.parameters():
+            p.fill_(10.0)
+    out = ld(torch.ones(4, 2))
+    assert out.shape == (4, 2) and out.abs().max() <= 1.0
+
+
+def test_latent_dim_below_one_is_refused():
+    with pytest.raises(ValueError):
+        build_model(_spec(latent_dim=0))
+
+
+def test_contrastive_zero_when_classes_tight_and_farther_than_margin():
+    z = torch.tensor([[1.0, 0.0], [1.0, 0.0], [-1.0, 0.0], [-1.0, 0.0]])
+    y = torch.tensor([1, 1, 0, 0])
+    assert float(contrastive_loss(z, y, margin=1.0)) == pytest.approx(0.0, abs=1e-6)
+    # a margin beyond the classes' squared distance (4) makes the inter-class hinge bite: 5 - 4 = 1
+    assert float(contrastive_loss(z, y, margin=5.0)) == pytest.approx(1.0, abs=1e-5)
+
+
+def test_contrastive_known_values():
+    # inter: one (pos, neg) pair at squared distance 0.25 -> hinge 1 - 0.25 = 0.75
+    z = torch.tensor([[0.0, 0.0], [0.5, 0.0]])
+    assert float(contrastive_loss(z, torch.tensor([1, 0]), 1.0)) == pytest.approx(0.75, abs=1e-5)
+    # intra: two positives at squared distance 1 (mean over i != j = 1), two negatives far away and tight
+    z = torch.tensor([[0.0, 0.0], [0.0, 1.0], [5.0, 5.0], [5.0, 5.0]])
+    assert float(contrastive_loss(z, torch.tensor([1, 1, 0, 0]), 1.0)) == pytest.approx(1.0, abs=1e-5)
+    # one class only: the intra term alone (squared distances 4, 4 and 16 over 3 pairs -> 8)
+    z = torch.tensor([[0.0, 0.0], [2.0, 0.0], [4.0, 0.0]])
+    assert float(contrastive_loss(z, torch.tensor([0, 0, 0]), 1.0)) == pytest.approx(8.0, abs=1e-4)
+
+
+def test_contrastive_is_a_mean_not_a_sum():
+    """Repeating the same configuration (two tight clusters too close together) keeps the loss the same."""
+    z = torch.tensor([[0.0, 0.0], [0.3, 0.0]])
+    y = torch.tensor([1, 0])
+    small = contrastive_loss(z, y, 1.0)
+    big = contrastive_loss(z.repeat(8, 1), y.repeat(8), 1.0)
+    assert float(big) == pytest.approx(float(small), abs=1e-5)
+
+
+def test_pair_losses_weighted_total_and_terms():
+    torch.manual_seed(1)
+    model = build_model(_spec())
+    x = (torch.rand(4, 1, 4, 16, 16) > 0.8).float()
+    xn = (torch.rand(4, 1, 4, 16, 16) > 0.8).float()
+    y = torch.tensor([1, 0, 1, 0])
+    w = (0.5, 2.0, 3.0, 0.25)
+    t = pair_losses(model, x, xn, y, w, margin=1.0)
+    z, zn = model.encode(x), model.encode(xn)
+    zp = model.dynamics(z)
+    assert float(t["recon"]) == pytest.approx(float(F.binary_cross_entropy(model.decode(z), x)), rel=1e-4)
+    assert float(t["recon_pred"]) == pytest.approx(float(F.binary_cross_entropy(model.decode(zp), xn)), rel=1e-4)
+    assert float(t["dynamics"]) == pytest.approx(float(F.mse_loss(zp, zn)), rel=1e-4)
+    expected = 0.5 * t["recon"] + 2.0 * t["dynamics"] + 3.0 * t["recon_pred"] + 0.25 * t["contrast"]
+    assert float(t["total"]) == pytest.approx(float(expected), rel=1e-5)
+    t["total"].backward()
+    assert all(p.grad is not None for p in model.encoder.parameters())

@@ -1,0 +1,256 @@
+"""`vmorals train`: end to end on tiny synthetic masks/states, resume, the split, balanced batches, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from vmorals_cli.data import Trajectory, save_masks, save_trajectory
+from vmorals_cli.project import Project
+from vmorals_cli.train import (
+    TrainConfig,
+    TrainHooks,
+    balanced_batches,
+    load_latent_dynamics,
+    load_model,
+    make_split,
+    run,
+)
+
+S, T = 16, 12
+FAST = ["--epochs", "1", "--width", "2", "--hidden", "16", "--batch-size", "16", "--history", "3"]
+
+
+def _blob(label: int, rng: np.random.Generator) -> np.ndarray:
+    """A disc that moves right (success) or left (failure) from a random start."""
+    x, y = rng.uniform(0.3, 0.7, size=2) * S
+    v = (1 if label else -1) * S / (3 * T)
+    yy, xx = np.mgrid[0:S, 0:S]
+    out = np.zeros((T, S, S), np.uint8)
+    for t in range(T):
+        out[t] = (xx - x - v * t) ** 2 + (yy - y) ** 2 < (S / 5) ** 2
+    return out
+
+
+def make_project(root, n: int = 8, labels=None, length: int = T) -> Project:
+    """What collect + mask would write: trajectory files, mask files and their manifest records."""
+    rng = np.random.default_rng(0)
+    proj = Project(root).ensure()
+    labels = labels if labels is not None else [i % 2 for i in range(n)]
+    for i, lab in enumerate(labels):
+        states = np.cumsum(rng.normal(size=(length, 2)) + (0.3 if lab else -0.3), axis=0)
+        frames = np.zeros((length, 4, 4, 3), np.uint8)
+        save_trajectory(proj.traj_path(i), Trajectory(frames, states, np.zeros((length, 1)), lab, i, f"traj_{i:05d}"))
+        save_masks(proj.mask_path(i), _blob(lab, rng)[:length], lab)
+    proj.start("data").finish(outputs=[proj.traj_path(i) for i in range(len(labels))])
+    proj.start("mask").finish(outputs=[proj.mask_path(i) for i in range(len(labels))], upstream=["data"])
+    return proj
+
+
+def _cfg(**kw) -> TrainConfig:
+    base = dict(epochs=1, width=2, hidden=16, batch_size=16, history=3)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+# ------------------------------------------------------------------------------------------- end to end (CLI)
+def test_train_end_to_end_cli(cli):
+    proj = make_project(cli.project)
+    res = cli("train", "--latent-dim", "2", *FAST)
+    assert res.exit_code == 0, res.output
+    assert "val_recon" in res.stdout
+    mdir = proj.model_dir("vmorals")
+    for name in ("checkpoint.pt", "losses.csv", "loss_curve.png", "recon_preview.png", "latents.npz"):
+        assert (mdir / name).stat().st_size > 0, name
+    rec = proj.record("train:vmorals")
+    assert rec["params"]["latent_dim"] == 2 and rec["params"]["history"] == 3
+    assert rec["upstream"] == {"mask": proj.record("mask")["run_id"]}
+    assert np.isfinite(rec["figures"]["val_recon"]) and rec["figures"]["epochs"] == 1
+    # latents.npz as CONTRACTS.md says: every stack (k = h-1 .. T-1) of every trajectory
+    lat = np.load(mdir / "latents.npz")
+    n_stacks = 8 * (T - 2)
+    assert lat["z"].shape == (n_stacks, 2) and lat["z"].dtype == np.float32
+    assert lat["traj"].shape == lat["k"].shape == (n_stacks,)
+    assert lat["k"].min() == 2 and lat["k"].max() == T - 1
+    assert lat["z0"].shape == lat["zT"].shape == (8, 2)
+    assert list(lat["traj_index"]) == list(range(8)) and list(lat["traj_label"]) == [i % 2 for i in range(8)]
+    first = (lat["traj"] == 5) & (lat["k"] == 2)
+    np.testing.assert_array_equal(lat["z0"][5], lat["z"][first][0])
+    # the latents are what the stored model gives, and the dynamics load for the graph stage
+    net, meta = load_model(proj, "vmorals")
+    from vmorals_cli.data import load_masks
+
+    masks, _ = load_masks(proj.mask_path(5))
+    with torch.no_grad():
+        z0 = net.encode(torch.from_numpy(masks[:3][None, None].astype(np.float32)))
+    np.testing.assert_allclose(z0.numpy()[0], lat["z0"][5], atol=1e-5)
+    ld = load_latent_dynamics(proj, "vmorals")
+    assert not ld.training
+    out = ld(torch.zeros(5, 2))
+    assert out.shape == (5, 2) and out.dtype == torch.float32 and out.abs().max() <= 1
+    # the split is stored and shown by status
+    split = json.loads(proj.split_path.read_text())
+    assert sorted(split["train"] + split["val"]) == list(range(8)) and len(split["val"]) == 2
+    assert "2 validation" in cli("status").stdout
+
+
+def test_morals_on_states(cli):
+    proj = make_project(cli.project, n=6)
+    res = cli("train", "--observations", "state", "--epochs", "2", "--batch-size", "16", "--width", "8")
+    assert res.exit_code == 0, res.output
+    mdir = proj.model_dir("morals")
+    lat = np.load(mdir / "latents.npz")
+    assert lat["z"].shape == (6 * T, 3)  # h = 1: one latent per state
+    assert lat["k"].min() == 0
+    net, meta = load_model(proj, "morals")
+    mean, std = meta["norm"]
+    states = np.concatenate([np.load(proj.traj_path(i))["states"] for i in json.loads(proj.split_path.read_text())["train"]])
+    np.testing.assert_allclose(mean, states.mean(axis=0), rtol=1e-6)
+    assert meta["config"]["history"] == 1 and meta["config"]["observations"] == "state"
+    rec = proj.record("train:morals")
+    assert rec["upstream"] == {"data": proj.record("data")["run_id"]}
+    assert (mdir / "recon_preview.png").exists()
+
+
+# -------------------------------------------------------------------------------------------- split & batches
+def test_make_split_stratified_seeded():
+    labels = {i: int(i < 30) for i in range(100)}
+    a, b = make_split(labels, 0.2, 3), make_split(labels, 0.2, 3)
+    assert a == b
+    assert set(a["train"]).isdisjoint(a["val"]) and sorted(a["train"] + a["val"]) == list(range(100))
+    assert sum(labels[i] for i in a["val"]) == 6 and len(a["val"]) == 20
+    assert make_split(labels, 0.2, 4)["val"] != a["val"]
+
+
+def test_balanced_batches_half_each_class():
+    g = np.arange(100)
+    lab = (g < 10).astype(np.int64)  # 10 % success
+    batches = balanced_batches(g, lab, 20, np.random.default_rng(0))
+    assert len(batches) == 5
+    for b in batches:
+        assert lab[b].sum() == 10 and b.size == 20
+    assert len(set(np.concatenate(batches)[lab[np.concatenate(batches)] == 0])) == 50  # no failure pair twice
+
+
+def test_no_validation_trajectory_in_any_training_batch(tmp_path):
+    proj = make_project(tmp_path / "p", n=10)
+    seen: list[np.ndarray] = []
+    run(proj, _cfg(epochs=2), progress=False, hooks=TrainHooks(on_batch=lambda ep, traj: seen.append(traj.copy())))
+    split = json.loads(proj.split_path.read_text())
+    used = set(np.concatenate(seen).tolist())
+    assert used and used.isdisjoint(split["val"])
+    assert used == set(split["train"])
+    labels = {int(k): v for k, v in split["labels"].items()}
+    for traj in seen:  # class-balanced: half success, half failure
+        assert sum(labels[int(t)] for t in traj) == len(traj) // 2
+
+
+def test_stored_split_is_reused_and_guarded(cli):
+    make_project(cli.project)
+    assert cli("train", *FAST, "--val-fraction", "0.25").exit_code == 0
+    before = cli.project.joinpath("split.json").read_text()
+    res = cli("train", *FAST, "--val-fraction", "0.5")
+    assert res.exit_code == 2 and "--resplit" in res.stderr and "Traceback" not in res.output
+    # another seed for the model reuses the stored split
+    res = cli("train", *FAST, "--seed", "7", "--model", "other")
+    assert res.exit_code == 0, res.output
+    assert cli.project.joinpath("split.json").read_text() == before
+
+
+# ------------------------------------------------------------------------------------------------------ resume
+def _weights(proj: Project, model: str = "vmorals") -> dict[str, torch.Tensor]:
+    ck = torch.load(proj.model_dir(model) / "checkpoint.pt", weights_only=False)
+    return ck["state"]["model"]
+
+
+def test_resume_after_interrupt_matches_uninterrupted(tmp_path):
+    ref = make_project(tmp_path / "ref")
+    run(ref, _cfg(epochs=2), progress=False)
+
+    proj = make_project(tmp_path / "p")
+
+    def interrupt(epoch, row):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run(proj, _cfg(epochs=2), progress=False, hooks=TrainHooks(on_epoch_end=interrupt))
+    assert proj.record("train:vmorals") is None  # nothing claimed
+    ck = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert ck["epoch"] == 1 and len(ck["history"]) == 1
+
+    epochs_run: list[int] = []
+    rec = run(proj, _cfg(epochs=2), progress=False, hooks=TrainHooks(on_batch=lambda ep, t: epochs_run.append(ep)))
+    assert set(epochs_run) == {2}  # continued at epoch 2
+    assert rec["figures"]["epochs"] == 2
+    for k, v in _weights(ref).items():
+        torch.testing.assert_close(_weights(proj)[k], v)
+    rows = [r for r in (proj.model_dir("vmorals") / "losses.csv").read_text().splitlines()[1:]]
+    assert [r.split(",")[0] for r in rows] == ["1", "1", "2", "2"]
+
+
+def test_extend_finished_run_and_refuse_changed_architecture(cli):
+    proj = make_project(cli.project)
+    assert cli("train", *FAST).exit_code == 0
+    w1 = _weights(proj)
+    assert cli("train", *FAST).exit_code == 0  # same epochs: nothing to train, weights unchanged
+    for k, v in w1.items():
+        torch.testing.assert_close(_weights(proj)[k], v)
+    res = cli("train", *FAST[2:], "--epochs", "2")
+    assert res.exit_code == 0, res.output
+    ck = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert ck["epoch"] == 2 and [r["epoch"] for r in ck["history"]] == [1, 2]
+    res = cli("train", *FAST, "--latent-dim", "4")
+    assert res.exit_code == 2 and "--fresh" in res.stderr and "latent_dim 3 -> 4" in res.stderr
+    assert cli("train", *FAST, "--latent-dim", "4", "--fresh").exit_code == 0
+
+
+# --------------------------------------------------------------------------------------------------- bad input
+def test_train_before_mask(cli):
+    res = cli("train", *FAST)
+    assert res.exit_code != 0 and "vmorals mask" in res.stderr and "Traceback" not in res.output
+
+
+@pytest.mark.parametrize(
+    "args, text",
+    [
+        (["--history", "12"], "--history 12"),
+        (["--latent-dim", "0"], "--latent-dim must be at least 1"),
+        (["--observations", "pixels"], "--observations must be image or state"),
+        (["--device", "tpu"], "--device must be"),
+    ],
+)
+def test_bad_options_one_line(cli, args, text):
+    make_project(cli.project, n=4)
+    res = cli("train", *FAST, *args)
+    assert res.exit_code == 2, res.output
+    assert text in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    assert not cli.project.joinpath("models").exists()
+
+
+def test_single_class_dataset(cli):
+    make_project(cli.project, labels=[1, 1, 1, 1])
+    res = cli("train", *FAST)
+    assert res.exit_code == 1 and "contrastive loss" in res.stderr and "both" in res.stderr
+
+
+def test_unreadable_checkpoint(cli):
+    proj = make_project(cli.project, n=4)
+    ck = proj.model_dir("vmorals") / "checkpoint.pt"
+    ck.parent.mkdir(parents=True)
+    ck.write_bytes(b"not a checkpoint")
+    res = cli("train", *FAST)
+    assert res.exit_code == 1 and "unreadable" in res.stderr and "--fresh" in res.stderr
+    assert ck.read_bytes() == b"not a checkpoint"  # nothing lost
+
+
+def test_nan_loss_keeps_last_good_checkpoint(cli):
+    proj = make_project(cli.project, n=4)
+    assert cli("train", *FAST).exit_code == 0
+    ck = proj.model_dir("vmorals") / "checkpoint.pt"
+    good = ck.read_bytes()
+    res = cli("train", *FAST[2:], "--epochs", "3", "--lr", "1e10")
+    assert res.exit_code == 1 and "loss became" in res.stderr and "epoch 1" in res.stderr
+    assert ck.read_bytes() == good
