@@ -362,3 +362,22 @@ def test_bad_input_after_a_good_import_loses_nothing(cli, tmp_path):
     one_line_error(cli("import", str(src)), "no label", "run1")
     assert (proj.record("data"), [proj.traj_path(i).read_bytes() for i in (0, 1)]) == before
     assert json.loads(proj.import_log_path.read_text())["items"].keys() == {"0", "1"}
+
+
+# ------------------------------------------------------------------------ end to end: later stages on imports
+def downstream(cli, *train_args: str) -> None:
+    """The stages after import, as after collect, each asserted to succeed on the imported data."""
+    for args in (("train", "--epochs", "1", "--latent-dim", "2", "--threads", "1", "--batch-size", "16", *train_args),):
+        res = cli(*args)
+        assert res.exit_code == 0, (args, res.output)
+
+
+def test_states_import_then_morals_pipeline(cli, tmp_path):
+    src = tmp_path / "states"
+    make_state_dataset(src, n=8)
+    assert cli("import", str(src), "--env", "pendulum", "--size", "16").exit_code == 0
+    downstream(cli, "--observations", "state")
+    proj = Project(cli.project)
+    assert proj.is_fresh("train:morals")
+    split = json.loads(proj.split_path.read_text())
+    assert sorted(split["train"] + split["val"]) == list(range(8))
