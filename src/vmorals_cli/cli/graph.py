@@ -1,14 +1,42 @@
-"""Placeholder until this command lands (being built in its issue)."""
+"""`vmorals graph`: the cell graph of g = LD^R, its Morse sets and Morse graph."""
 
 from __future__ import annotations
 
+from typing import Optional
+
 import typer
 
-from ..errors import VmoralsError
-from .common import command_errors
+from .common import command_errors, err_console, print_kv_table, project_of
 
 
 @command_errors
-def graph(ctx: typer.Context) -> None:
-    """(not built yet)"""
-    raise VmoralsError("`vmorals graph` is not built yet")
+def graph(
+    ctx: typer.Context,
+    model: str = typer.Option("vmorals", "--model", "-m", help="Trained model (models/<model>/)."),
+    subdiv: int = typer.Option(6, "--subdiv", "-k", help="K: 2^K cells per axis."),
+    steps: int = typer.Option(12, "--steps", "-r", help="R: the map is g = LD^R."),
+    delta: Optional[float] = typer.Option(None, "--delta", help="Padding δ by hand (else from the Lipschitz estimate)."),
+    lipschitz_factor: float = typer.Option(1.0, "--lipschitz-factor", help="δ = factor · L · half cell diagonal."),
+    domain: str = typer.Option("unit", "--domain", help="'unit' = [-1,1]^d, 'data' = the latents' box + margin."),
+    batch_size: int = typer.Option(65536, "--batch-size", help="Vertices per call of LD."),
+    device: str = typer.Option("cpu", "--device", help="Torch device for LD."),
+    engine: str = typer.Option("vmorals", "--engine", help="'vmorals' (numpy + scipy) or 'cmgdb'."),
+    max_memory_gb: Optional[float] = typer.Option(None, "--max-memory-gb", help="Refuse grids needing more."),
+) -> None:
+    """Build the cell graph over the valid cells and its Morse graph."""
+    from ..graph import GraphConfig, run
+
+    cfg = GraphConfig(model=model, subdiv=subdiv, steps=steps, delta=delta, lipschitz_factor=lipschitz_factor,
+                      domain=domain, batch_size=batch_size, device=device, engine=engine, max_memory_gb=max_memory_gb)
+    cfg.check()
+    err_console.print(f"graph: {2 ** subdiv} cells per axis, g = LD^{steps}, engine {engine}")
+    rec = run(project_of(ctx), cfg)
+    f = rec["figures"]
+    rows = [("cells", f["cells"]), ("valid cells", f["valid_cells"]), ("vertices", f["vertices"]),
+            ("edges", f["edges"]), ("Morse sets", f["morse_sets"]), ("attractors", f["attractors"]),
+            ("L (estimate)", f["lipschitz"]), ("δ", f["delta"]), ("cells leaving the grid", f["cells_leaving_grid"]),
+            ("cells leaving the valid cells", f["cells_leaving_valid"])]
+    rows += [(f"time {k} (s)", v) for k, v in rec["timings_s"].items()]
+    print_kv_table(f"Morse graph of model '{model}'", rows)
+    if f["attractors"] == 0:
+        err_console.print("warning: no attractor; `vmorals roa` will refuse: try more --steps or a larger --delta")

@@ -1,14 +1,27 @@
-"""Placeholder until this command lands (being built in its issue)."""
+"""`vmorals roa`: basins of the attractors, success attractors, ROA and Morse graph plots."""
 
 from __future__ import annotations
 
 import typer
 
-from ..errors import VmoralsError
-from .common import command_errors
+from .common import command_errors, print_kv_table, project_of
 
 
 @command_errors
-def roa(ctx: typer.Context) -> None:
-    """(not built yet)"""
-    raise VmoralsError("`vmorals roa` is not built yet")
+def roa(
+    ctx: typer.Context,
+    model: str = typer.Option("vmorals", "--model", "-m", help="Trained model (models/<model>/)."),
+    labels_from: str = typer.Option("train", "--labels-from", help="Final stacks labelling the attractors: train|val."),
+    plot: bool = typer.Option(True, "--plot/--no-plot", help="Write roa.png and morse_graph.png."),
+) -> None:
+    """Regions of attraction of the Morse graph's attractors, and which of them mean success."""
+    from ..roa import RoaConfig, run
+
+    project = project_of(ctx)
+    rec = run(project, RoaConfig(model=model, labels_from=labels_from, plot=plot))
+    f = rec["figures"]
+    rows = [("attractors", f["attractors"]), ("success attractors", f["success_attractors"]),
+            ("ambiguous cells", f["ambiguous_cells"]), ("cells reaching no attractor", f["cells_without_attractor"]),
+            ("final latents in no basin", f["unassigned_final_latents"])]
+    rows += [("wrote", k) for k in rec["outputs"]]
+    print_kv_table(f"Regions of attraction of model '{model}'", rows)

@@ -1,14 +1,44 @@
-"""Placeholder until this command lands (being built in its issue)."""
+"""`vmorals score`: precision/recall/F1 of the Morse graph's prediction, beside the baselines."""
 
 from __future__ import annotations
 
 import typer
 
-from ..errors import VmoralsError
-from .common import command_errors
+from .common import command_errors, console, err_console, project_of
+
+
+def _f(v) -> str:
+    return "undefined" if v is None else f"{v:.3f}"
 
 
 @command_errors
-def score(ctx: typer.Context) -> None:
-    """(not built yet)"""
-    raise VmoralsError("`vmorals score` is not built yet")
+def score(
+    ctx: typer.Context,
+    model: str = typer.Option("vmorals", "--model", "-m", help="Trained model (models/<model>/)."),
+    split: str = typer.Option("val", "--split", help="Trajectories to score: val, train or all."),
+    ambiguous: str = typer.Option("strict", "--ambiguous", help="Ambiguous cells: strict (all succeed) or lenient."),
+    outside: str = typer.Option("nearest", "--outside", help="z0 outside the valid cells: nearest or failure."),
+    knn_k: int = typer.Option(5, "--knn-k", help="k of the k-NN baseline."),
+) -> None:
+    """Score the outcome prediction from each trajectory's initial latent (positive = success)."""
+    from rich.table import Table
+
+    from ..score import ScoreConfig, run
+
+    rec = run(project_of(ctx), ScoreConfig(model=model, split=split, ambiguous=ambiguous, outside=outside, knn_k=knn_k))
+    res = rec["result"]
+    table = Table(title=f"Score of model '{model}' on split '{split}' ({res['trajectories']} trajectories, "
+                  f"{res['successes']} successes)", title_justify="left")
+    for col in ("method", "precision", "recall", "F1", "accuracy", "TP", "FP", "FN", "TN"):
+        table.add_column(col, justify="right" if col != "method" else "left")
+    for name, m in res["methods"].items():
+        c = m["confusion"]
+        table.add_row(name, _f(m["precision"]), _f(m["recall"]), _f(m["f1"]), _f(m["accuracy"]),
+                      str(c["tp"]), str(c["fp"]), str(c["fn"]), str(c["tn"]))
+    console.print(table)
+    cs = res["cases"]
+    console.print(f"coverage {res['coverage']:.3f} (z0 in a unique basin: {cs['basin']}, ambiguous: "
+                  f"{cs['ambiguous']}, outside the valid cells or reaching no attractor: {cs['outside']})")
+    console.print(f"rule: ambiguous cells {ambiguous}, outside cells {outside} (see docs/graph.md)")
+    if res["methods"]["morse_graph"]["precision"] is None:
+        err_console.print("note: the Morse graph predicted no success, so its precision is undefined")

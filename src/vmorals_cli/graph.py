@@ -1,0 +1,342 @@
+"""`vmorals graph`: the cell graph F of g = LD^R over the valid cells, its Morse sets and Morse graph.
+
+Reads ``models/<model>/latents.npz`` (the latents of the TRAINING trajectories only, chosen through split.json)
+and the latent dynamics (``vmorals_cli.train.load_latent_dynamics``); writes ``models/<model>/graph/graph.npz``
+(grid, valid cells, F as CSR, Morse set of each cell, out-of-grid flags) and ``graph/morse_graph.json``.
+The construction is documented in :mod:`vmorals_cli.morse.cellgraph` and :mod:`vmorals_cli.morse.morse`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from .errors import DataError, ResourceError, UsageError
+from .fileio import atomic_save_npz, atomic_write_json, load_npz, read_json
+from .morse import cellgraph as cg
+from .morse import morse as ms
+from .morse.grid import DENSE_LIMIT, Grid, bounding_grid, cell_vertices, unit_grid, valid_cells
+from .project import Project, stage_key
+
+__all__ = ["GraphConfig", "GraphResult", "run", "build", "estimate_bytes", "latent_map", "load_graph", "load_latents"]
+
+LATENT_KEYS = ("z", "traj", "z0", "zT", "traj_index", "traj_label")
+
+
+@dataclass
+class GraphConfig:
+    model: str = "vmorals"  # which trained model (models/<model>/)
+    subdiv: int = 6  # K: 2^K cells per axis
+    steps: int = 12  # R: the map is g = LD^R
+    delta: float | None = None  # padding δ set by hand (then lipschitz_factor is unused)
+    lipschitz_factor: float = 1.0  # δ = factor · L · (half the cell diagonal), L estimated on the vertices
+    domain: str = "unit"  # "unit" = [-1, 1]^d (the tanh range), "data" = training latents' box with a margin
+    margin: float = 0.1  # margin of the "data" domain, as a fraction of its extent on each side
+    batch_size: int = 65536  # vertices per call of LD
+    device: str = "cpu"  # torch device for LD ("cpu", "cuda")
+    engine: str = "vmorals"  # "vmorals" (numpy + scipy) or "cmgdb" (Morse sets and graph through CMGDB)
+    max_memory_gb: float | None = None  # refuse a grid whose estimate exceeds this (default: 80% of free RAM)
+
+    def check(self) -> None:
+        if self.steps < 1:
+            raise UsageError(f"--steps must be >= 1 (got {self.steps}): g = LD^steps needs at least one step")
+        if not 0 <= self.subdiv <= 20:
+            raise UsageError(f"--subdiv must be between 0 and 20 (got {self.subdiv})")
+        if self.delta is not None and self.delta < 0:
+            raise UsageError(f"--delta must be >= 0 (got {self.delta})")
+        if self.lipschitz_factor < 0:
+            raise UsageError(f"--lipschitz-factor must be >= 0 (got {self.lipschitz_factor})")
+        if self.domain not in ("unit", "data"):
+            raise UsageError(f"--domain must be 'unit' or 'data' (got {self.domain!r})")
+        if self.engine not in ("vmorals", "cmgdb"):
+            raise UsageError(f"--engine must be 'vmorals' or 'cmgdb' (got {self.engine!r})")
+        if self.batch_size < 1:
+            raise UsageError("--batch-size must be >= 1")
+
+
+@dataclass
+class GraphResult:
+    grid: Grid
+    cells: np.ndarray  # sorted flat ids of the valid cells
+    graph: cg.CellGraph
+    morse: ms.MorseDecomposition
+    lipschitz: float
+    delta: float
+    num_vertices: int
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def figures(self) -> dict[str, Any]:
+        return {
+            "cells": self.grid.num_cells,
+            "valid_cells": int(self.cells.size),
+            "vertices": self.num_vertices,
+            "edges": self.graph.num_edges,
+            "morse_sets": self.morse.num_morse_sets,
+            "attractors": len(self.morse.attractors),
+            "lipschitz": round(self.lipschitz, 6),
+            "delta": round(self.delta, 6),
+            "cells_leaving_grid": int(self.graph.leaves_grid.sum()),
+            "cells_leaving_valid": int(self.graph.outside_valid.sum()),
+            "dropped_targets": int(self.graph.dropped_targets),
+        }
+
+
+# --------------------------------------------------------------------------------------------- pure parts
+def estimate_bytes(grid: Grid, num_valid: int) -> int:
+    """Peak memory of `build`, estimated before it runs (padded boxes assumed about 3 cells wide per axis)."""
+    d = grid.dim
+    per_cell = 2**d * 8 * 2 + 64 + d * 8 * 4  # corners (+ temporary), flags, image boxes
+    per_vertex = d * 8 * 3 + 16
+    per_edge = 4 + 8 + 12 + 24  # CSR indices + data, transpose, chunk temporaries amortised
+    dense = 0
+    if grid.num_cells <= DENSE_LIMIT:
+        dense += grid.num_cells * (1 + 8 + 4)
+    if grid.num_lattice_vertices <= DENSE_LIMIT:
+        dense += grid.num_lattice_vertices * (1 + 8)
+    return int(num_valid * (per_cell + 2**d * per_vertex // 2 + 3**d * per_edge) + dense)
+
+
+def _available_bytes() -> int:
+    try:
+        with open("/proc/meminfo") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return int(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_AVPHYS_PAGES"))
+
+
+def make_grid(cfg: GraphConfig, z_train: np.ndarray, subdiv: int | None = None) -> Grid:
+    k = cfg.subdiv if subdiv is None else subdiv
+    if cfg.domain == "unit":
+        return unit_grid(z_train.shape[1], k)
+    return bounding_grid(z_train, k, cfg.margin)
+
+
+def check_memory(cfg: GraphConfig, z_train: np.ndarray) -> tuple[Grid, np.ndarray]:
+    """The grid and its valid cells, or a ResourceError with the estimate and the largest --subdiv that fits."""
+    limit = cfg.max_memory_gb * 1e9 if cfg.max_memory_gb is not None else 0.8 * _available_bytes()
+    grid = make_grid(cfg, z_train)
+    cells = valid_cells(grid, z_train)
+    need = estimate_bytes(grid, cells.size)
+    if need <= limit:
+        return grid, cells
+    fit = None
+    for k in range(cfg.subdiv - 1, -1, -1):
+        gk = make_grid(cfg, z_train, k)
+        if estimate_bytes(gk, valid_cells(gk, z_train).size) <= limit:
+            fit = k
+            break
+    hint = f"use --subdiv {fit} or less" if fit is not None else "no --subdiv fits"
+    raise ResourceError(
+        f"a {grid.n}^{grid.dim} grid with {cells.size} valid cells needs about {need / 1e9:.2f} GB, "
+        f"more than the {limit / 1e9:.2f} GB allowed: {hint}"
+    )
+
+
+def latent_map(dynamics: Any, steps: int, device: str = "cpu") -> Callable[[np.ndarray], np.ndarray]:
+    """g = dynamics^steps on (B, d) numpy arrays; a torch module runs in torch (no grad) for all the steps."""
+    if hasattr(dynamics, "parameters") and callable(getattr(dynamics, "forward", None)):
+        import torch
+
+        module = dynamics.to(device).eval()
+
+        def g(x: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                t = torch.as_tensor(np.asarray(x, dtype=np.float32), device=device)
+                for _ in range(steps):
+                    t = module(t)
+                return t.detach().cpu().numpy()
+
+        return g
+
+    def g_np(x: np.ndarray) -> np.ndarray:
+        y = np.asarray(x, dtype=np.float64)
+        for _ in range(steps):
+            y = np.asarray(dynamics(y), dtype=np.float64)
+        return y
+
+    return g_np
+
+
+def build(
+    grid: Grid,
+    cells: np.ndarray,
+    g: Callable[[np.ndarray], np.ndarray],
+    *,
+    delta: float | None = None,
+    lipschitz_factor: float = 1.0,
+    batch_size: int = 65536,
+    engine: str = "vmorals",
+) -> GraphResult:
+    """Vertices -> g once per vertex -> L, δ -> F -> Morse decomposition (no file I/O)."""
+    t: dict[str, float] = {}
+    t0 = time.perf_counter()
+    verts, corners = cell_vertices(grid, cells)
+    points = grid.vertex_coords(verts)
+    t["vertices"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    try:
+        images = cg.evaluate_vertices(g, points, batch_size)
+    except ValueError as exc:
+        raise DataError(f"the latent dynamics cannot be evaluated on the grid: {exc}") from exc
+    t["evaluate"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    lip = cg.lipschitz_estimate(grid, verts, images)
+    dlt = float(delta) if delta is not None else cg.delta_from_lipschitz(grid, lip, lipschitz_factor)
+    t["lipschitz"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    graph = cg.build_cell_graph(grid, cells, corners, images, dlt)
+    del corners, images
+    t["edges"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    if engine == "cmgdb":
+        from .morse.cmgdb_engine import cmgdb_morse_graph
+
+        res = cmgdb_morse_graph(grid, g, dlt, cells)
+        decomp = _decomposition_from_cells(cells, res.morse_sets, res.edges, res.attractors)
+    else:
+        decomp = ms.morse_decomposition(graph.adjacency)
+    t["morse"] = time.perf_counter() - t0
+    return GraphResult(grid, cells, graph, decomp, lip, dlt, int(verts.size), t)
+
+
+def _decomposition_from_cells(
+    cells: np.ndarray, sets: list[np.ndarray], edges: list[tuple[int, int]], attractors: list[int]
+) -> ms.MorseDecomposition:
+    morse_of_cell = np.full(cells.size, -1, dtype=np.int32)
+    pos_sets = []
+    for i, s in enumerate(sets):
+        pos = np.searchsorted(cells, s)
+        pos_sets.append(pos)
+        morse_of_cell[pos] = i
+    reach: dict[int, set[int]] = {i: set() for i in range(len(sets))}
+    for a, b in edges:
+        reach[a].add(b)
+    return ms.MorseDecomposition(-1, pos_sets, morse_of_cell, list(edges), reach, list(attractors))
+
+
+# ------------------------------------------------------------------------------------------------ I/O
+def load_latents(project: Project, model: str, stage: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """latents.npz and split.json, checked; a missing one names `vmorals train`."""
+    project.require("train", model)
+    path = project.model_dir(model) / "latents.npz"
+    if not path.exists():
+        raise DataError(f"{path} is missing: re-run `vmorals train` (the {stage} stage reads it)")
+    lat = load_npz(path, LATENT_KEYS, what="latents")
+    if not project.split_path.exists():
+        raise DataError(f"{project.split_path} is missing: re-run `vmorals train` (it makes the split)")
+    split = read_json(project.split_path, "split")
+    if not isinstance(split, dict) or not all(k in split for k in ("train", "val")):
+        raise DataError(f"{project.split_path} lacks 'train'/'val' lists: re-run `vmorals train`")
+    z = lat["z"]
+    if z.ndim != 2 or z.shape[0] == 0 or not np.all(np.isfinite(z)):
+        raise DataError(f"latents {path} are empty or not finite: re-run `vmorals train`")
+    return lat, split
+
+
+def train_latents(lat: dict[str, np.ndarray], split: dict[str, Any]) -> np.ndarray:
+    keep = np.isin(lat["traj"], np.asarray(split["train"], dtype=np.int64))
+    if not np.any(keep):
+        raise DataError("no latent belongs to a training trajectory of split.json: re-run `vmorals train`")
+    return np.asarray(lat["z"][keep], dtype=np.float64)
+
+
+def _load_dynamics(project: Project, model: str, device: str) -> Any:
+    from .train import load_latent_dynamics
+
+    return load_latent_dynamics(project, model, device)
+
+
+def run(project: Project, cfg: GraphConfig, progress: bool = True, dynamics: Any = None) -> dict[str, Any]:
+    """The graph stage. ``dynamics`` (a one-step callable or torch module) replaces the trained LD (tests)."""
+    cfg.check()
+    lat, split = load_latents(project, cfg.model, "graph")
+    z_train = train_latents(lat, split)
+    if cfg.domain == "unit" and np.any(np.abs(z_train) > 1.0 + 1e-6):
+        worst = float(np.abs(z_train).max())
+        raise DataError(f"a training latent lies outside the grid [-1, 1]^d (|z| = {worst:.3g}): use --domain data")
+    grid, cells = check_memory(cfg, z_train)
+    if dynamics is None:
+        dynamics = _load_dynamics(project, cfg.model, cfg.device)
+    rec = project.start("graph", cfg.model, params=dataclasses.asdict(cfg))
+    res = build(
+        grid,
+        cells,
+        latent_map(dynamics, cfg.steps, cfg.device),
+        delta=cfg.delta,
+        lipschitz_factor=cfg.lipschitz_factor,
+        batch_size=cfg.batch_size,
+        engine=cfg.engine,
+    )
+    rec.timings.update(res.timings)
+    out_dir = project.stage_dir("graph", cfg.model)
+    adj = res.graph.adjacency
+    npz = atomic_save_npz(
+        out_dir / "graph.npz",
+        compress=False,
+        lower=grid.lower,
+        upper=grid.upper,
+        subdiv=np.int64(grid.subdiv),
+        cells=res.cells,
+        indptr=adj.indptr,
+        indices=adj.indices,
+        morse_of_cell=res.morse.morse_of_cell,
+        leaves_grid=res.graph.leaves_grid,
+        outside_valid=res.graph.outside_valid,
+    )
+    figures = res.figures()
+    mg = {
+        "engine": cfg.engine,
+        "steps": cfg.steps,
+        "subdiv": grid.subdiv,
+        "lower": grid.lower.tolist(),
+        "upper": grid.upper.tolist(),
+        "delta": res.delta,
+        "lipschitz": res.lipschitz,
+        "delta_rule": "set by hand" if cfg.delta is not None else f"{cfg.lipschitz_factor} * L * half cell diagonal",
+        "morse_sets": [
+            {"id": i, "size": int(s.size), "attractor": i in res.morse.attractors}
+            for i, s in enumerate(res.morse.morse_sets)
+        ],
+        "edges": [list(e) for e in res.morse.edges],
+        "attractors": res.morse.attractors,
+        "figures": figures,
+        "timings_s": {k: round(v, 4) for k, v in res.timings.items()},
+    }
+    js = atomic_write_json(out_dir / "morse_graph.json", mg)
+    device = cfg.device if not callable(dynamics) or hasattr(dynamics, "parameters") else "cpu"
+    return rec.finish(
+        inputs=[project.model_dir(cfg.model) / "latents.npz", project.split_path],
+        outputs=[npz, js],
+        figures=figures,
+        upstream=[stage_key("train", cfg.model)],
+        device=device,
+        command="graph",
+    )
+
+
+def load_graph(project: Project, model: str, stage: str) -> tuple[Grid, dict[str, np.ndarray], dict[str, Any]]:
+    """(grid, graph.npz arrays, morse_graph.json) of a finished graph stage."""
+    import scipy.sparse as sp
+
+    project.require("graph", model)
+    d = project.stage_dir("graph", model)
+    arrs = load_npz(
+        d / "graph.npz", ("lower", "upper", "subdiv", "cells", "indptr", "indices", "morse_of_cell"), what="graph"
+    )
+    if not (d / "morse_graph.json").exists():
+        raise DataError(f"{d / 'morse_graph.json'} is missing: re-run `vmorals graph` (the {stage} stage reads it)")
+    mg = read_json(d / "morse_graph.json", "Morse graph")
+    grid = Grid(arrs["lower"], arrs["upper"], int(arrs["subdiv"]))
+    c = arrs["cells"].size
+    arrs["adjacency"] = sp.csr_matrix(
+        (np.ones(arrs["indices"].size), arrs["indices"], arrs["indptr"]), shape=(c, c)
+    )
+    return grid, arrs, mg

@@ -1,0 +1,176 @@
+"""A uniform cubical grid of 2^K cells per axis over a box, its valid cells and their corner vertices.
+
+Cells are numbered by the C-order flat index of their multi-index ``(i_0, ..., i_{d-1})`` in ``n^d`` (n = 2^K);
+vertices by the flat index of theirs in the ``(n+1)^d`` lattice. A cell ``i`` is the closed box
+``[lower + i*h, lower + (i+1)*h]``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "Grid",
+    "unit_grid",
+    "bounding_grid",
+    "neighbour_offsets",
+    "valid_cells",
+    "cell_vertices",
+    "compact_ids",
+]
+
+#: Above this many entries a dense lookup table over all cells / vertices is replaced by sorting.
+DENSE_LIMIT = 1 << 27
+
+
+@dataclass(frozen=True)
+class Grid:
+    """2^subdiv cells per axis over the box [lower, upper]."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    subdiv: int
+
+    def __post_init__(self) -> None:
+        lo = np.asarray(self.lower, dtype=np.float64).reshape(-1)
+        up = np.asarray(self.upper, dtype=np.float64).reshape(-1)
+        if lo.shape != up.shape or lo.size == 0 or np.any(up <= lo):
+            raise ValueError("grid bounds must be non-empty with upper > lower on every axis")
+        if self.subdiv < 0:
+            raise ValueError("subdiv must be >= 0")
+        object.__setattr__(self, "lower", lo)
+        object.__setattr__(self, "upper", up)
+
+    @property
+    def dim(self) -> int:
+        return int(self.lower.size)
+
+    @property
+    def n(self) -> int:
+        """Cells per axis."""
+        return 1 << self.subdiv
+
+    @property
+    def num_cells(self) -> int:
+        return self.n**self.dim
+
+    @property
+    def num_lattice_vertices(self) -> int:
+        return (self.n + 1) ** self.dim
+
+    @property
+    def h(self) -> np.ndarray:
+        """Cell width per axis."""
+        return (self.upper - self.lower) / self.n
+
+    @property
+    def half_diagonal(self) -> float:
+        return 0.5 * float(np.linalg.norm(self.h))
+
+    # ------------------------------------------------------------------ indices
+    def cell_multi_index(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(multi-index (N, d) int64, inside (N,) bool) of the cell holding each point.
+
+        A point on the grid's upper face belongs to the last cell; a point outside the box gets inside=False
+        (its multi-index is clipped into the grid, not to be used as a cell).
+        """
+        p = np.asarray(points, dtype=np.float64).reshape(-1, self.dim)
+        inside = np.all((p >= self.lower) & (p <= self.upper), axis=1)
+        idx = np.floor((p - self.lower) / self.h).astype(np.int64)
+        np.clip(idx, 0, self.n - 1, out=idx)
+        return idx, inside
+
+    def ravel(self, multi: np.ndarray) -> np.ndarray:
+        return np.ravel_multi_index(tuple(np.asarray(multi).T), (self.n,) * self.dim).astype(np.int64)
+
+    def unravel(self, flat: np.ndarray) -> np.ndarray:
+        return np.stack(np.unravel_index(np.asarray(flat, dtype=np.int64), (self.n,) * self.dim), axis=1)
+
+    def cell_of(self, points: np.ndarray) -> np.ndarray:
+        """Flat cell id of each point, -1 for points outside the grid."""
+        idx, inside = self.cell_multi_index(points)
+        out = self.ravel(idx)
+        out[~inside] = -1
+        return out
+
+    def cell_centers(self, flat: np.ndarray) -> np.ndarray:
+        return self.lower + (self.unravel(flat) + 0.5) * self.h
+
+    def cell_boxes(self, flat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lo = self.lower + self.unravel(flat) * self.h
+        return lo, lo + self.h
+
+    def vertex_coords(self, vertex_flat: np.ndarray) -> np.ndarray:
+        multi = np.stack(np.unravel_index(np.asarray(vertex_flat), (self.n + 1,) * self.dim), axis=1)
+        return self.lower + multi * self.h
+
+
+def unit_grid(dim: int, subdiv: int) -> Grid:
+    """The paper's domain [-1, 1]^d (the encoder's tanh range)."""
+    return Grid(-np.ones(dim), np.ones(dim), subdiv)
+
+
+def bounding_grid(points: np.ndarray, subdiv: int, margin: float = 0.1) -> Grid:
+    """The points' bounding box, widened by ``margin`` times its extent on each side (at least 1e-3)."""
+    p = np.asarray(points, dtype=np.float64)
+    lo, up = p.min(axis=0), p.max(axis=0)
+    pad = np.maximum(margin * (up - lo), 1e-3)
+    return Grid(lo - pad, up + pad, subdiv)
+
+
+def neighbour_offsets(dim: int) -> np.ndarray:
+    """The 3^d offsets in {-1, 0, 1}^d (the cell itself included), shape (3^d, d)."""
+    return np.array(list(itertools.product((-1, 0, 1), repeat=dim)), dtype=np.int64)
+
+
+def compact_ids(ids: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(sorted unique ids, position of each input id in it); dense table when ``size`` is small enough."""
+    ids = np.asarray(ids, dtype=np.int64)
+    if size <= DENSE_LIMIT:
+        mark = np.zeros(size, dtype=bool)
+        mark[ids] = True
+        uniq = np.flatnonzero(mark)
+        pos = np.full(size, -1, dtype=np.int64)
+        pos[uniq] = np.arange(uniq.size)
+        return uniq, pos[ids]
+    uniq, inverse = np.unique(ids, return_inverse=True)
+    return uniq, inverse.reshape(ids.shape)
+
+
+def valid_cells(grid: Grid, points: np.ndarray, neighbours: bool = True) -> np.ndarray:
+    """Sorted flat ids of the cells holding a point plus (if ``neighbours``) their 3^d - 1 neighbours in the grid.
+
+    Points outside the grid are ignored (the caller decides whether that is an error).
+    """
+    idx, inside = grid.cell_multi_index(points)
+    idx = idx[inside]
+    occupied = np.unique(grid.ravel(idx)) if idx.size else np.zeros(0, dtype=np.int64)
+    if not neighbours or occupied.size == 0:
+        return occupied
+    multi = grid.unravel(occupied)
+    parts = []
+    for off in neighbour_offsets(grid.dim):
+        m = multi + off
+        ok = np.all((m >= 0) & (m < grid.n), axis=1)
+        parts.append(grid.ravel(m[ok]))
+    uniq, _ = compact_ids(np.concatenate(parts), grid.num_cells)
+    return uniq
+
+
+def cell_vertices(grid: Grid, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(vertex lattice ids (M,) sorted, corners (C, 2^d) int64 positions into them) of the given cells.
+
+    Each vertex appears once however many cells share it; corner k of a cell is its vertex at offset
+    ``((k >> (d-1-j)) & 1)_j`` (itertools.product order over {0,1}^d).
+    """
+    d, n1 = grid.dim, grid.n + 1
+    multi = grid.unravel(cells)
+    strides = np.array([n1 ** (d - 1 - j) for j in range(d)], dtype=np.int64)
+    base = multi @ strides
+    corner_off = np.array(list(itertools.product((0, 1), repeat=d)), dtype=np.int64) @ strides
+    flat = base[:, None] + corner_off[None, :]
+    verts, pos = compact_ids(flat.reshape(-1), grid.num_lattice_vertices)
+    return verts, pos.reshape(flat.shape)

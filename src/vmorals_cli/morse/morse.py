@@ -1,0 +1,143 @@
+"""Morse sets, the Morse graph, attractors and basins of a cell graph F (a scipy CSR matrix).
+
+- Morse sets: strongly connected components of F that hold a cycle (more than one cell, or one cell with a
+  self-loop), numbered by their smallest cell position (a stable order, the same for every engine).
+- Morse graph: i -> j when Morse set j is reachable from Morse set i in F, transitively reduced (networkx on the
+  small DAG). Attractors: Morse sets from which no other Morse set is reachable (the leaves).
+- Basins: for each attractor, the cells with a path in F to it (one reverse breadth-first search per attractor on
+  F transposed). A cell is in the basin of A when A is the only attractor it reaches, ambiguous when it reaches
+  several, and has none when it reaches no attractor (all its paths leave the model).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import breadth_first_order, connected_components
+
+__all__ = [
+    "MorseDecomposition",
+    "Basins",
+    "AMBIGUOUS",
+    "NO_BASIN",
+    "strong_components",
+    "morse_decomposition",
+    "reduced_morse_graph",
+    "basins",
+]
+
+AMBIGUOUS = -1
+NO_BASIN = -2
+
+
+@dataclass
+class MorseDecomposition:
+    """Morse sets of F (cell positions), the reduced Morse graph and its attractors."""
+
+    num_sccs: int
+    morse_sets: list[np.ndarray]  # sorted cell positions of each Morse set
+    morse_of_cell: np.ndarray  # (C,) int32: Morse set id of each cell, -1 when in none
+    edges: list[tuple[int, int]]  # transitively reduced Morse graph
+    reachable: dict[int, set[int]]  # Morse sets reachable from each one (the full order)
+    attractors: list[int]  # Morse set ids with no other Morse set reachable
+
+    @property
+    def num_morse_sets(self) -> int:
+        return len(self.morse_sets)
+
+
+@dataclass
+class Basins:
+    """Which attractors each cell reaches."""
+
+    attractors: list[int]  # Morse set id of each column of ``reach``
+    reach: np.ndarray  # (C, a) bool: cell reaches attractor
+    basin: np.ndarray  # (C,) int32: attractor's Morse set id, AMBIGUOUS (-1) or NO_BASIN (-2)
+
+    def counts(self) -> dict[str, int]:
+        out = {f"basin_{a}": int(np.count_nonzero(self.basin == a)) for a in self.attractors}
+        out["ambiguous"] = int(np.count_nonzero(self.basin == AMBIGUOUS))
+        out["none"] = int(np.count_nonzero(self.basin == NO_BASIN))
+        return out
+
+
+def _as_graph(adj: sp.spmatrix) -> sp.csr_matrix:
+    adj = sp.csr_matrix(adj)
+    if adj.dtype != np.float64:
+        adj = adj.astype(np.float64)
+    return adj
+
+
+def strong_components(adj: sp.spmatrix) -> tuple[int, np.ndarray, np.ndarray]:
+    """(number of SCCs, label of each cell, whether each SCC holds a cycle)."""
+    adj = _as_graph(adj)
+    n = adj.shape[0]
+    if n == 0:
+        return 0, np.zeros(0, dtype=np.int32), np.zeros(0, dtype=bool)
+    ncomp, labels = connected_components(adj, directed=True, connection="strong")
+    sizes = np.bincount(labels, minlength=ncomp)
+    rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(adj.indptr))
+    loops = rows[adj.indices == rows]
+    cyclic = sizes > 1
+    cyclic[labels[loops]] = True
+    return int(ncomp), labels.astype(np.int32), cyclic
+
+
+def reduced_morse_graph(num: int, reachable: dict[int, set[int]]) -> list[tuple[int, int]]:
+    """The transitive reduction of the reachability order among ``num`` Morse sets, as sorted edges."""
+    import networkx as nx
+
+    dag = nx.DiGraph()
+    dag.add_nodes_from(range(num))
+    dag.add_edges_from((i, j) for i, js in reachable.items() for j in js)
+    return sorted(nx.transitive_reduction(dag).edges())
+
+
+def morse_decomposition(adj: sp.spmatrix) -> MorseDecomposition:
+    """Morse sets, Morse graph and attractors of F (see module doc)."""
+    adj = _as_graph(adj)
+    ncomp, labels, cyclic = strong_components(adj)
+    n = adj.shape[0]
+    comp_ids = np.flatnonzero(cyclic)
+    # Number Morse sets by their smallest cell position.
+    first = np.full(ncomp, n, dtype=np.int64)
+    np.minimum.at(first, labels, np.arange(n, dtype=np.int64))
+    comp_ids = comp_ids[np.argsort(first[comp_ids], kind="stable")]
+    comp_to_morse = np.full(max(ncomp, 1), -1, dtype=np.int32)
+    comp_to_morse[comp_ids] = np.arange(comp_ids.size, dtype=np.int32)
+    morse_of_cell = comp_to_morse[labels] if n else np.zeros(0, dtype=np.int32)
+    order = np.argsort(morse_of_cell, kind="stable")
+    bounds = np.searchsorted(morse_of_cell[order], np.arange(comp_ids.size + 1))
+    morse_sets = [np.sort(order[bounds[i] : bounds[i + 1]]) for i in range(comp_ids.size)]
+    reachable: dict[int, set[int]] = {}
+    for i, cells in enumerate(morse_sets):
+        seen = breadth_first_order(adj, int(cells[0]), directed=True, return_predecessors=False)
+        hit = np.unique(morse_of_cell[seen])
+        reachable[i] = {int(j) for j in hit if j >= 0 and j != i}
+    attractors = [i for i in range(len(morse_sets)) if not reachable[i]]
+    edges = reduced_morse_graph(len(morse_sets), reachable)
+    return MorseDecomposition(ncomp, morse_sets, morse_of_cell.astype(np.int32), edges, reachable, attractors)
+
+
+def basins(adj: sp.spmatrix, morse_sets: list[np.ndarray], attractors: list[int]) -> Basins:
+    """Each cell's attractors by reverse breadth-first search from every attractor (see module doc).
+
+    ``morse_sets`` are cell positions; ``attractors`` Morse set ids (from any engine).
+    """
+    adj = _as_graph(adj)
+    rev = _as_graph(adj.T)
+    n = adj.shape[0]
+    atts = [int(a) for a in attractors]
+    reach = np.zeros((n, len(atts)), dtype=bool)
+    for col, a in enumerate(atts):
+        start = int(morse_sets[a][0])
+        reach[breadth_first_order(rev, start, directed=True, return_predecessors=False), col] = True
+    num = reach.sum(axis=1)
+    basin = np.full(n, NO_BASIN, dtype=np.int32)
+    basin[num > 1] = AMBIGUOUS
+    one = num == 1
+    if np.any(one):
+        basin[one] = np.asarray(atts, dtype=np.int32)[np.argmax(reach[one], axis=1)]
+    return Basins(attractors=atts, reach=reach, basin=basin)

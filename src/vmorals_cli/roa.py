@@ -1,0 +1,227 @@
+"""`vmorals roa`: basins of the attractors, which attractors mean success, and the plots.
+
+Success attractors (the paper's rule, "L_s vs L_f"): every encoded FINAL stack of a training trajectory is
+assigned to an attractor — the attractor whose Morse set holds its cell, else the unique basin its cell lies in,
+else none (counted as unassigned). An attractor is a success attractor when it holds strictly more final latents
+of successful trajectories than of failed ones (a tie, 0 = 0 included, means failure). ``labels_from="val"`` is the
+paper's variant: the same rule over the validation trajectories' final stacks.
+
+Writes models/<model>/roa/: roa.npz (basin, reach), roa.json (attractors, counts, success), roa.png,
+morse_graph.dot and morse_graph.png (through Graphviz's `dot` when installed).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .dot import AMBIGUOUS_COLOUR, NONE_COLOUR, attractor_colours, morse_graph_dot
+from .errors import DataError, UsageError
+from .fileio import atomic_path, atomic_save_npz, atomic_write_json, atomic_write_text
+from .graph import load_graph, load_latents
+from .morse import morse as ms
+from .morse.grid import Grid
+from .project import Project, stage_key
+
+__all__ = ["RoaConfig", "run", "cell_positions", "label_attractors", "plot_roa", "render_dot"]
+
+
+@dataclass
+class RoaConfig:
+    model: str = "vmorals"  # which trained model (models/<model>/)
+    labels_from: str = "train"  # final stacks that label the attractors: "train" (default) or "val" (paper)
+    plot: bool = True  # write roa.png and morse_graph.png
+
+    def check(self) -> None:
+        if self.labels_from not in ("train", "val"):
+            raise UsageError(f"--labels-from must be 'train' or 'val' (got {self.labels_from!r})")
+
+
+def cell_positions(grid: Grid, cells: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Position of each point's cell among the sorted valid ``cells``; -1 outside the grid or the valid cells."""
+    flat = grid.cell_of(points)
+    pos = np.searchsorted(cells, flat)
+    pos[pos >= cells.size] = 0
+    ok = (flat >= 0) & (cells[pos] == flat) if cells.size else np.zeros(flat.shape, dtype=bool)
+    return np.where(ok, pos, -1)
+
+
+def label_attractors(
+    attractors: list[int], morse_of_cell: np.ndarray, basin: np.ndarray, final_pos: np.ndarray, labels: np.ndarray
+) -> dict[str, Any]:
+    """Majority rule (module doc): {"success": {att: bool}, "counts": {att: [n_success, n_failure]}, "unassigned"}."""
+    att_set = set(int(a) for a in attractors)
+    counts = {int(a): [0, 0] for a in attractors}
+    unassigned = 0
+    for p, y in zip(final_pos, labels):
+        a = -1
+        if p >= 0:
+            m = int(morse_of_cell[p])
+            a = m if m in att_set else int(basin[p])
+        if a < 0:
+            unassigned += 1
+            continue
+        counts[a][0 if int(y) == 1 else 1] += 1
+    success = {a: c[0] > c[1] for a, c in counts.items()}
+    return {"success": success, "counts": counts, "unassigned": unassigned}
+
+
+def _cell_rgb(basin: np.ndarray, attractors: list[int]) -> np.ndarray:
+    from matplotlib.colors import to_rgb
+
+    col = attractor_colours(attractors)
+    rgb = np.empty((basin.size, 3))
+    rgb[:] = to_rgb(AMBIGUOUS_COLOUR)
+    rgb[basin == ms.NO_BASIN] = to_rgb(NONE_COLOUR)
+    for a, c in col.items():
+        rgb[basin == a] = to_rgb(c)
+    return rgb
+
+
+def plot_roa(
+    path: Path,
+    grid: Grid,
+    cells: np.ndarray,
+    basin: np.ndarray,
+    morse_of_cell: np.ndarray,
+    attractors: list[int],
+    success: dict[int, bool],
+    z0: np.ndarray,
+    zT: np.ndarray,
+    labels: np.ndarray,
+) -> None:
+    """ROA partition (2D map; 3D: 4 slices along the last axis) with Morse sets and the encoded data overlaid."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    d, n = grid.dim, grid.n
+    rgb = _cell_rgb(basin, attractors)
+    rgb[morse_of_cell >= 0] *= 0.45  # Morse sets drawn darker in their basin's colour
+    full = np.ones((grid.num_cells, 3))
+    full[cells] = rgb
+    img = full.reshape((n,) * d + (3,)) if d >= 2 else full.reshape(1, n, 3)
+    if d == 1:
+        img = img.transpose(0, 1, 2)
+    slices = [None] if d <= 2 else sorted(set(np.linspace(0, n - 1, 4).round().astype(int)))
+    fig, axes = plt.subplots(1, len(slices), figsize=(5 * len(slices), 5), squeeze=False)
+    ext_y = (grid.lower[1], grid.upper[1]) if d >= 2 else (0, 1)
+    for ax, s in zip(axes[0], slices):
+        if d >= 3:
+            sl = img[:, :, s, :]
+            lo3 = grid.lower[2] + s * grid.h[2]
+            ax.set_title(f"z3 in [{lo3:.2f}, {lo3 + grid.h[2]:.2f}]")
+            sel0 = (z0[:, 2] >= lo3 - 2 * grid.h[2]) & (z0[:, 2] <= lo3 + 3 * grid.h[2])
+            selT = (zT[:, 2] >= lo3 - 2 * grid.h[2]) & (zT[:, 2] <= lo3 + 3 * grid.h[2])
+        else:
+            sl = img if d == 1 else img
+            sel0 = np.ones(len(z0), dtype=bool)
+            selT = np.ones(len(zT), dtype=bool)
+        # img axes are (axis0, axis1): show axis0 horizontally.
+        show = np.transpose(sl, (1, 0, 2)) if d >= 2 else sl
+        ax.imshow(show, origin="lower", extent=(grid.lower[0], grid.upper[0], *ext_y), interpolation="nearest")
+        y0 = z0[:, 1] if d >= 2 else np.full(len(z0), 0.3)
+        yT = zT[:, 1] if d >= 2 else np.full(len(zT), 0.7)
+        for lab, mk, name in ((1, "o", "success"), (0, "x", "failure")):
+            m0 = sel0 & (labels == lab)
+            ax.scatter(z0[m0, 0], y0[m0], marker=mk, s=14, c="k", linewidths=0.8, label=f"initial ({name})")
+            mT = selT & (labels == lab)
+            ax.scatter(zT[mT, 0], yT[mT], marker=mk, s=14, c="w", edgecolors="k", linewidths=0.8,
+                       label=f"final ({name})")
+        ax.set_xlabel("z1")
+        ax.set_ylabel("z2" if d >= 2 else "")
+    col = attractor_colours(attractors)
+    handles = [Patch(color=c, label=f"basin of M{a} ({'success' if success.get(a) else 'failure'})")
+               for a, c in col.items()]
+    handles += [Patch(color=AMBIGUOUS_COLOUR, label="ambiguous"), Patch(color=NONE_COLOUR, label="no attractor")]
+    h2, l2 = axes[0][0].get_legend_handles_labels()
+    fig.legend(handles + h2, [h.get_label() for h in handles] + l2, loc="lower center", ncol=4, fontsize=8)
+    fig.suptitle("Regions of attraction (Morse sets darker)")
+    fig.tight_layout(rect=(0, 0.12, 1, 0.95))
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+
+
+def render_dot(dot_text: str, path: Path) -> bool:
+    """PNG of DOT text through Graphviz's `dot`; False (nothing written) when `dot` is not installed."""
+    exe = shutil.which("dot")
+    if exe is None:
+        return False
+    proc = subprocess.run([exe, "-Tpng"], input=dot_text.encode(), capture_output=True, timeout=120)
+    if proc.returncode != 0:
+        raise DataError(f"graphviz `dot` failed: {proc.stderr.decode(errors='replace').strip()[:200]}")
+    from .fileio import atomic_write_bytes
+
+    atomic_write_bytes(path, proc.stdout)
+    return True
+
+
+def run(project: Project, cfg: RoaConfig, progress: bool = True) -> dict[str, Any]:
+    cfg.check()
+    grid, arrs, mg = load_graph(project, cfg.model, "roa")
+    lat, split = load_latents(project, cfg.model, "roa")
+    attractors = [int(a) for a in mg["attractors"]]
+    if not attractors:
+        raise DataError(
+            "the Morse graph has no attractor (no Morse set at all): re-run `vmorals graph` with more --steps, "
+            "a larger --delta or another --subdiv"
+        )
+    rec = project.start("roa", cfg.model, params=dataclasses.asdict(cfg))
+    cells, morse_of_cell, adj = arrs["cells"], arrs["morse_of_cell"], arrs["adjacency"]
+    sets_pos = [np.flatnonzero(morse_of_cell == i) for i in range(len(mg["morse_sets"]))]
+    b = ms.basins(adj, sets_pos, attractors)
+    ids = np.asarray(split[cfg.labels_from], dtype=np.int64)
+    sel = np.isin(lat["traj_index"], ids)
+    if not np.any(sel):
+        raise DataError(f"split '{cfg.labels_from}' has no trajectory in latents.npz: re-run `vmorals train`")
+    zT, yT = lat["zT"][sel].astype(np.float64), lat["traj_label"][sel]
+    lab = label_attractors(attractors, morse_of_cell, b.basin, cell_positions(grid, cells, zT), yT)
+    success = lab["success"]
+    out = project.stage_dir("roa", cfg.model)
+    npz = atomic_save_npz(out / "roa.npz", basin=b.basin, reach=b.reach, attractors=np.asarray(attractors))
+    counts = b.counts()
+    info = {
+        "attractors": attractors,
+        "success_attractors": [a for a in attractors if success[a]],
+        "final_latent_counts": {str(a): {"success": c[0], "failure": c[1]} for a, c in lab["counts"].items()},
+        "unassigned_final_latents": lab["unassigned"],
+        "labels_from": cfg.labels_from,
+        "rule": "an attractor is a success attractor when more final latents of successful than of failed "
+        f"{cfg.labels_from} trajectories fall in it (its Morse set, else its unique basin); ties mean failure",
+        "cells": counts,
+    }
+    js = atomic_write_json(out / "roa.json", info)
+    dot_text = morse_graph_dot(mg, success)
+    dotf = atomic_write_text(out / "morse_graph.dot", dot_text)
+    outputs = [npz, js, dotf]
+    if cfg.plot:
+        sel_all = np.isin(lat["traj_index"], np.asarray(split["train"], dtype=np.int64))
+        plot_roa(out / "roa.png", grid, cells, b.basin, morse_of_cell, attractors, success,
+                 lat["z0"][sel_all].astype(np.float64), lat["zT"][sel_all].astype(np.float64),
+                 lat["traj_label"][sel_all])
+        outputs.append(out / "roa.png")
+        if render_dot(dot_text, out / "morse_graph.png"):
+            outputs.append(out / "morse_graph.png")
+    figures = {
+        "attractors": len(attractors),
+        "success_attractors": len(info["success_attractors"]),
+        "ambiguous_cells": counts["ambiguous"],
+        "cells_without_attractor": counts["none"],
+        "unassigned_final_latents": lab["unassigned"],
+    }
+    return rec.finish(
+        inputs=[project.stage_dir("graph", cfg.model) / "graph.npz", project.model_dir(cfg.model) / "latents.npz"],
+        outputs=outputs,
+        figures=figures,
+        upstream=[stage_key("graph", cfg.model), stage_key("train", cfg.model)],
+        command="roa",
+    )

@@ -1,0 +1,231 @@
+"""`vmorals score`: how well the Morse graph predicts each trajectory's outcome from its initial latent z0.
+
+Decision rule (written into every score file):
+- z0's cell is a valid cell in the basin of one attractor A: predict success iff A is a success attractor.
+- ambiguous cell (reaches several attractors): ``ambiguous="strict"`` (default) predicts success iff EVERY
+  attractor it reaches is a success attractor; ``"lenient"`` iff ANY is.
+- z0 outside the grid, in a cell that is not valid, or in a valid cell that reaches no attractor:
+  ``outside="nearest"`` (default) uses the valid cell with an attractor whose centre is nearest to z0 (then the
+  two rules above); ``outside="failure"`` predicts failure.
+Coverage = fraction of the split's z0 in a valid cell with a unique basin.
+
+Baselines on the same z0, trained on the TRAIN split: majority class, logistic regression (Newton's method,
+standardised features, L2 1e-3) and k-NN (Euclidean, majority of the k nearest, ties -> success).
+Positive class = success. Precision is undefined without positive predictions (reported as null, not 0).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .errors import DataError, UsageError
+from .fileio import atomic_write_json, load_npz, read_json
+from .graph import load_graph, load_latents
+from .morse.grid import Grid
+from .project import Project, stage_key
+from .roa import cell_positions
+
+__all__ = [
+    "ScoreConfig",
+    "run",
+    "morse_predict",
+    "binary_metrics",
+    "majority_baseline",
+    "logistic_baseline",
+    "knn_baseline",
+    "RULE",
+]
+
+RULE = __doc__.split("Decision rule (written into every score file):\n", 1)[1].split("\n\nBaselines", 1)[0]
+
+
+@dataclass
+class ScoreConfig:
+    model: str = "vmorals"  # which trained model (models/<model>/)
+    split: str = "val"  # trajectories scored: "val", "train" or "all"
+    ambiguous: str = "strict"  # ambiguous cells: "strict" (all reachable attractors succeed) or "lenient" (any)
+    outside: str = "nearest"  # z0 outside the valid cells / no attractor: "nearest" valid cell's basin or "failure"
+    knn_k: int = 5  # k of the k-NN baseline
+
+    def check(self) -> None:
+        if self.split not in ("val", "train", "all"):
+            raise UsageError(f"--split must be val, train or all (got {self.split!r})")
+        if self.ambiguous not in ("strict", "lenient"):
+            raise UsageError(f"--ambiguous must be strict or lenient (got {self.ambiguous!r})")
+        if self.outside not in ("nearest", "failure"):
+            raise UsageError(f"--outside must be nearest or failure (got {self.outside!r})")
+        if self.knn_k < 1:
+            raise UsageError("--knn-k must be >= 1")
+
+
+def morse_predict(
+    grid: Grid,
+    cells: np.ndarray,
+    reach: np.ndarray,
+    attractors: list[int],
+    success: set[int],
+    z0: np.ndarray,
+    ambiguous: str = "strict",
+    outside: str = "nearest",
+) -> tuple[np.ndarray, np.ndarray]:
+    """(prediction (n,) bool, case (n,) str: 'basin' | 'ambiguous' | 'outside') by the module's rule."""
+    succ_col = np.array([a in success for a in attractors], dtype=bool)
+    nreach = reach.sum(axis=1)
+    if ambiguous == "strict":
+        cell_pred = (nreach > 0) & np.all(reach <= succ_col[None, :], axis=1)
+    else:
+        cell_pred = np.any(reach & succ_col[None, :], axis=1)
+    pos = cell_positions(grid, cells, z0)
+    has = np.zeros(len(z0), dtype=bool)
+    has[pos >= 0] = nreach[pos[pos >= 0]] > 0
+    case = np.where(has, np.where(nreach[np.maximum(pos, 0)] == 1, "basin", "ambiguous"), "outside")
+    pred = np.zeros(len(z0), dtype=bool)
+    pred[has] = cell_pred[pos[has]]
+    miss = ~has
+    if outside == "nearest" and np.any(miss) and np.any(nreach > 0):
+        from scipy.spatial import cKDTree
+
+        cand = np.flatnonzero(nreach > 0)
+        tree = cKDTree(grid.cell_centers(cells[cand]))
+        _, j = tree.query(np.asarray(z0, dtype=np.float64)[miss])
+        pred[miss] = cell_pred[cand[j]]
+    return pred, case
+
+
+def binary_metrics(y: np.ndarray, pred: np.ndarray) -> dict[str, Any]:
+    """Precision, recall, F1 (positive = success), accuracy, confusion matrix; None where undefined."""
+    y = np.asarray(y).astype(bool)
+    pred = np.asarray(pred).astype(bool)
+    tp = int(np.sum(y & pred))
+    fp = int(np.sum(~y & pred))
+    fn = int(np.sum(y & ~pred))
+    tn = int(np.sum(~y & ~pred))
+    precision = tp / (tp + fp) if tp + fp else None
+    recall = tp / (tp + fn) if tp + fn else None
+    f1 = 2 * tp / (2 * tp + fp + fn) if tp + fn else None
+    return {
+        "precision": precision,
+        "recall": recall,
+        "f1": f1,
+        "accuracy": (tp + tn) / len(y) if len(y) else None,
+        "confusion": {"tp": tp, "fp": fp, "fn": fn, "tn": tn},
+    }
+
+
+def majority_baseline(y_train: np.ndarray, n: int) -> np.ndarray:
+    """The training split's majority class for every trajectory (ties -> success)."""
+    return np.full(n, np.mean(np.asarray(y_train) == 1) >= 0.5, dtype=bool)
+
+
+def logistic_baseline(x_train: np.ndarray, y_train: np.ndarray, x: np.ndarray, l2: float = 1e-3) -> np.ndarray:
+    """Logistic regression fitted by Newton's method on standardised features; predicts p >= 0.5."""
+    mu, sd = x_train.mean(axis=0), x_train.std(axis=0) + 1e-12
+
+    def feats(a: np.ndarray) -> np.ndarray:
+        return np.hstack([np.ones((len(a), 1)), (a - mu) / sd])
+
+    X, y = feats(np.asarray(x_train, dtype=np.float64)), np.asarray(y_train, dtype=np.float64)
+    w = np.zeros(X.shape[1])
+    reg = l2 * np.eye(X.shape[1])
+    reg[0, 0] = 0.0
+    for _ in range(50):
+        p = 1.0 / (1.0 + np.exp(-np.clip(X @ w, -30, 30)))
+        grad = X.T @ (p - y) + reg @ w
+        hess = (X * (p * (1 - p))[:, None]).T @ X + reg + 1e-9 * np.eye(X.shape[1])
+        step = np.linalg.solve(hess, grad)
+        w -= step
+        if np.max(np.abs(step)) < 1e-8:
+            break
+    return feats(np.asarray(x, dtype=np.float64)) @ w >= 0.0
+
+
+def knn_baseline(x_train: np.ndarray, y_train: np.ndarray, x: np.ndarray, k: int = 5) -> np.ndarray:
+    """Majority vote of the k nearest training z0 (Euclidean; ties -> success)."""
+    from scipy.spatial import cKDTree
+
+    k = min(k, len(x_train))
+    _, j = cKDTree(np.asarray(x_train, dtype=np.float64)).query(np.asarray(x, dtype=np.float64), k=k)
+    j = np.asarray(j).reshape(len(x), k)
+    return np.asarray(y_train)[j].mean(axis=1) >= 0.5
+
+
+def _split_ids(split: dict[str, Any], name: str) -> np.ndarray:
+    if name == "all":
+        return np.asarray(list(split["train"]) + list(split["val"]), dtype=np.int64)
+    return np.asarray(split[name], dtype=np.int64)
+
+
+def _check_classes(y: np.ndarray, name: str, what: str) -> None:
+    pos, neg = int(np.sum(y == 1)), int(np.sum(y != 1))
+    if len(y) == 0:
+        raise DataError(f"split '{name}' has no trajectory: {what}")
+    if pos == 0 or neg == 0:
+        only = "failure" if pos == 0 else "success"
+        raise DataError(
+            f"split '{name}' holds only {only} trajectories ({pos} success, {neg} failure): "
+            f"F1 and the baselines are undefined; {what}"
+        )
+
+
+def run(project: Project, cfg: ScoreConfig, progress: bool = True) -> dict[str, Any]:
+    cfg.check()
+    project.require("roa", cfg.model)
+    grid, arrs, mg = load_graph(project, cfg.model, "score")
+    lat, split = load_latents(project, cfg.model, "score")
+    roa_dir = project.stage_dir("roa", cfg.model)
+    roa = load_npz(roa_dir / "roa.npz", ("basin", "reach", "attractors"), what="regions of attraction")
+    info = read_json(roa_dir / "roa.json", "regions of attraction")
+    attractors = [int(a) for a in roa["attractors"]]
+    success = {int(a) for a in info["success_attractors"]}
+    ids = _split_ids(split, cfg.split)
+    sel = np.isin(lat["traj_index"], ids)
+    z0, y = lat["z0"][sel].astype(np.float64), lat["traj_label"][sel].astype(np.int64)
+    _check_classes(y, cfg.split, "score a split with both classes (collect more trajectories)")
+    tr = np.isin(lat["traj_index"], np.asarray(split["train"], dtype=np.int64))
+    z_tr, y_tr = lat["z0"][tr].astype(np.float64), lat["traj_label"][tr].astype(np.int64)
+    _check_classes(y_tr, "train", "the baselines need both classes in the training split")
+    rec = project.start("score", cfg.model, params=dataclasses.asdict(cfg))
+    pred, case = morse_predict(grid, arrs["cells"], roa["reach"], attractors, success, z0, cfg.ambiguous, cfg.outside)
+    methods = {
+        "morse_graph": binary_metrics(y, pred),
+        "majority": binary_metrics(y, majority_baseline(y_tr, len(y))),
+        "logistic": binary_metrics(y, logistic_baseline(z_tr, y_tr, z0)),
+        f"knn_{cfg.knn_k}": binary_metrics(y, knn_baseline(z_tr, y_tr, z0, cfg.knn_k)),
+    }
+    cases = {c: int(np.sum(case == c)) for c in ("basin", "ambiguous", "outside")}
+    result = {
+        "split": cfg.split,
+        "trajectories": int(len(y)),
+        "successes": int(np.sum(y == 1)),
+        "coverage": cases["basin"] / len(y),
+        "cases": cases,
+        "rule": {"ambiguous": cfg.ambiguous, "outside": cfg.outside, "text": RULE},
+        "success_attractors": sorted(success),
+        "methods": methods,
+    }
+    out = atomic_write_json(project.stage_dir("score", cfg.model) / f"score_{cfg.split}.json", result)
+    mm = methods["morse_graph"]
+    figures = {
+        "split": cfg.split,
+        "f1": mm["f1"],
+        "precision": mm["precision"],
+        "recall": mm["recall"],
+        "accuracy": mm["accuracy"],
+        "coverage": result["coverage"],
+        "f1_logistic": methods["logistic"]["f1"],
+        f"f1_knn_{cfg.knn_k}": methods[f"knn_{cfg.knn_k}"]["f1"],
+        "f1_majority": methods["majority"]["f1"],
+    }
+    rec_out = rec.finish(
+        inputs=[roa_dir / "roa.npz", project.model_dir(cfg.model) / "latents.npz", project.split_path],
+        outputs=[out],
+        figures=figures,
+        upstream=[stage_key("roa", cfg.model), stage_key("graph", cfg.model), stage_key("train", cfg.model)],
+        command="score",
+    )
+    rec_out["result"] = result
+    return rec_out

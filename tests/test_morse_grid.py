@@ -1,0 +1,76 @@
+"""The grid, valid cells, shared vertices, the Lipschitz estimate and the edge rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vmorals_cli.morse import cellgraph as cg
+from vmorals_cli.morse.grid import Grid, cell_vertices, unit_grid, valid_cells
+
+
+def test_cell_of_and_boundaries():
+    g = unit_grid(2, 2)  # 4x4 cells of width 0.5
+    ids = g.cell_of(np.array([[-1.0, -1.0], [1.0, 1.0], [0.1, -0.6], [1.2, 0.0]]))
+    assert ids.tolist() == [0, 15, 2 * 4 + 0, -1]
+    assert np.allclose(g.cell_centers(np.array([0, 15])), [[-0.75, -0.75], [0.75, 0.75]])
+
+
+def test_valid_cells_are_occupied_plus_neighbours():
+    g = unit_grid(2, 2)
+    assert valid_cells(g, np.array([[0.1, 0.1]])).size == 9  # interior cell + 8 neighbours
+    assert valid_cells(g, np.array([[-0.99, -0.99]])).tolist() == [0, 1, 4, 5]  # corner: 4
+    assert valid_cells(unit_grid(3, 2), np.array([[0.1, 0.1, 0.1]])).size == 27
+    assert valid_cells(g, np.array([[5.0, 5.0]])).size == 0
+
+
+def test_vertices_are_shared_and_corners_consistent():
+    g = unit_grid(2, 2)
+    cells = np.array([0, 1, 4, 5])  # a 2x2 block
+    verts, corners = cell_vertices(g, cells)
+    assert verts.size == 9 and corners.shape == (4, 4)
+    lo, hi = g.cell_boxes(cells)
+    coords = g.vertex_coords(verts)[corners]  # (4, 4, 2)
+    assert np.allclose(coords.min(axis=1), lo) and np.allclose(coords.max(axis=1), hi)
+
+
+def test_lipschitz_estimate_of_a_linear_map():
+    g = Grid(np.array([-1.0, -1.0]), np.array([1.0, 1.0]), 3)
+    verts, _ = cell_vertices(g, np.arange(g.num_cells))
+    pts = g.vertex_coords(verts)
+    imgs = pts * np.array([2.0, 0.5])
+    assert cg.lipschitz_estimate(g, verts, imgs) == pytest.approx(2.0)
+    assert cg.delta_from_lipschitz(g, 2.0, 1.5) == pytest.approx(1.5 * 2.0 * 0.5 * np.hypot(0.25, 0.25))
+
+
+def _cell_graph(grid, cells, f, delta):
+    verts, corners = cell_vertices(grid, cells)
+    imgs = cg.evaluate_vertices(f, grid.vertex_coords(verts))
+    return cg.build_cell_graph(grid, cells, corners, imgs, delta)
+
+
+def test_edges_of_a_contraction_to_an_interior_point():
+    g = Grid(np.array([0.0, 0.0]), np.array([1.0, 1.0]), 2)
+    cells = np.arange(16)
+    p = np.array([0.6, 0.35])  # inside cell (2, 1) = 9
+    res = _cell_graph(g, cells, lambda x: p + 0.01 * (x - p), 0.001)
+    assert res.adjacency.indices.tolist() == [9] * 16
+    assert not res.leaves_grid.any() and res.dropped_targets == 0
+
+
+def test_padding_reaches_neighbours_and_touching_counts():
+    g = Grid(np.array([0.0]), np.array([1.0]), 2)  # cells [0,.25] [.25,.5] [.5,.75] [.75,1]
+    res = _cell_graph(g, np.arange(4), lambda x: np.full_like(x, 0.375), 0.2)  # box [0.175, 0.575]
+    assert res.adjacency[0].indices.tolist() == [0, 1, 2]
+    res = _cell_graph(g, np.arange(4), lambda x: np.full_like(x, 0.375), 0.125)  # [0.25, 0.5]: closed, touches 0 and 2
+    assert res.adjacency[0].indices.tolist() == [0, 1, 2]
+
+
+def test_images_leaving_the_grid_and_the_valid_cells():
+    g = unit_grid(2, 2)
+    res = _cell_graph(g, np.arange(16), lambda x: x + 10.0, 0.01)
+    assert res.num_edges == 0 and res.leaves_grid.all()
+    cells = np.array([0, 1, 4, 5])
+    res = _cell_graph(g, cells, lambda x: np.full_like(x, 0.75), 0.01)  # lands in cell 15, not valid
+    assert res.num_edges == 0 and res.dropped_targets == 4 and res.outside_valid.all()
+    assert not res.leaves_grid.any()
