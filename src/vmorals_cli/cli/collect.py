@@ -1,14 +1,45 @@
-"""Placeholder until this command lands (being built in its issue)."""
+"""`vmorals collect`: roll out a controller in an environment into per-trajectory files (resumable)."""
 
 from __future__ import annotations
 
+from typing import Optional
+
 import typer
 
-from ..errors import VmoralsError
-from .common import command_errors
+from .common import command_errors, console, print_kv_table, project_of
 
 
 @command_errors
-def collect(ctx: typer.Context) -> None:
-    """(not built yet)"""
-    raise VmoralsError("`vmorals collect` is not built yet")
+def collect(
+    ctx: typer.Context,
+    env: str = typer.Option("pendulum", "--env", "-e", help="Environment name (see `vmorals envs`) or package.module:Class."),
+    controller: Optional[str] = typer.Option(
+        None, "--controller", "-c", help="Controller name (see `vmorals controllers`) or package.module:attr.",
+        show_default="the env's default",
+    ),
+    n: int = typer.Option(200, "-n", "--n", help="Number of trajectories."),
+    steps: Optional[int] = typer.Option(None, "--steps", help="Control steps per trajectory.", show_default="the env's default"),
+    size: int = typer.Option(64, "--size", help="Frame size in pixels (square)."),
+    workers: int = typer.Option(1, "--workers", "-w", help="Worker processes."),
+    seed: int = typer.Option(0, "--seed", help="Base seed of the initial states."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing dataset made with other parameters."),
+    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar on stderr."),
+) -> None:
+    """Collect labelled image trajectories (frames, states, actions, label, seed) into data/."""
+    from ..collect import CollectConfig, run
+
+    cfg = CollectConfig(env=env, controller=controller, n=n, steps=steps, size=size, workers=workers, seed=seed, force=force)
+    rec = run(project_of(ctx), cfg, progress=progress)
+    f = rec["figures"]
+    p = rec["params"]
+    print_kv_table(
+        f"collect {p['env']} / {p['controller']}",
+        [
+            ("trajectories", f["trajectories"]),
+            ("frames", f["frames"]),
+            ("success fraction", f["success_fraction"]),
+            ("collected now / resumed", f"{f['collected']} / {f['resumed']}"),
+            ("frames/s", f["frames_per_s"] if f["frames_per_s"] is not None else "-"),
+        ],
+    )
+    console.print(f"next: vmorals mask", highlight=False)

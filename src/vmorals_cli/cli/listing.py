@@ -1,20 +1,52 @@
-"""Placeholder until this command lands (being built in its issue)."""
+"""`vmorals envs` and `vmorals controllers`: what is registered (built-ins and plugins)."""
 
 from __future__ import annotations
 
+from typing import Optional
+
 import typer
 
-from ..errors import VmoralsError
-from .common import command_errors
+from .common import command_errors, console
 
 
 @command_errors
 def envs(ctx: typer.Context) -> None:
-    """(not built yet)"""
-    raise VmoralsError("`vmorals envs` is not built yet")
+    """List the environments (entry points in group vmorals.envs, plugins included)."""
+    from rich.table import Table
+
+    from .. import registry
+
+    table = Table(title="environments", title_justify="left")
+    for col in ("name", "state", "default controller", "steps", "control dt", "from"):
+        table.add_column(col)
+    for name, entry in sorted(registry.entries(registry.ENV_GROUP).items()):
+        try:
+            cls = registry.load_spec(entry.value, "environment")
+            state = ", ".join(getattr(cls, "state_names", ()))
+            row = (state, str(getattr(cls, "default_controller", "")), str(getattr(cls, "default_steps", "")),
+                   str(getattr(cls, "control_dt", "")))
+        except Exception as exc:  # a broken plugin is listed with its error, not fatal for the listing
+            row = (f"[red]cannot load: {str(exc).splitlines()[0]}[/]", "", "", "")
+        table.add_row(name, *row, entry.dist)
+    console.print(table)
 
 
 @command_errors
-def controllers(ctx: typer.Context) -> None:
-    """(not built yet)"""
-    raise VmoralsError("`vmorals controllers` is not built yet")
+def controllers(
+    ctx: typer.Context,
+    env: Optional[str] = typer.Option(None, "--env", "-e", help="Only the controllers usable with this env."),
+) -> None:
+    """List the controllers (entry points in group vmorals.controllers, plugins included)."""
+    from rich.table import Table
+
+    from .. import registry
+
+    if env is not None:
+        registry.load(registry.ENV_GROUP, env)  # unknown env -> one-line error with a suggestion
+    table = Table(title="controllers" + (f" for {env}" if env else ""), title_justify="left")
+    for col in ("name", "env", "target", "from"):
+        table.add_column(col)
+    for name, entry in sorted(registry.controller_names(env).items()):
+        scope, dot, short = entry.name.rpartition(".")
+        table.add_row(name if env else (short if dot else name), scope if dot else "any", entry.value, entry.dist)
+    console.print(table)

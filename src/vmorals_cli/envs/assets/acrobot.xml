@@ -26,11 +26,11 @@
     <body name="upper_arm" pos="0 0 2">
       <joint name="shoulder" type="hinge" axis="0 1 0"/>
       <geom name="upper_arm" fromto="0 0 0 0 0 1" size="0.05" rgba="0 0 0 0" group="3"/>
-      <geom name="upper_visual" fromto="0 0 0 0 0 1" size="0.08" mass="0" contype="0" conaffinity="0" material="upper"/>
+      <geom name="upper_visual" fromto="0 0 0 0 0 1" size="0.12" mass="0" contype="0" conaffinity="0" material="upper"/>
       <body name="lower_arm" pos="0 0 1">
         <joint name="elbow" type="hinge" axis="0 1 0"/>
         <geom name="lower_arm" fromto="0 0 0 0 0 1" size="0.049" rgba="0 0 0 0" group="3"/>
-        <geom name="lower_visual" fromto="0 0 0 0 0 1" size="0.08" mass="0" contype="0" conaffinity="0" material="lower"/>
+        <geom name="lower_visual" fromto="0 0 0 0 0 1" size="0.12" mass="0" contype="0" conaffinity="0" material="lower"/>
       </body>
     </body>
   </worldbody>

@@ -25,7 +25,7 @@
       <body name="pole_1">
         <joint name="hinge_1" type="hinge" axis="0 1 0" damping="2e-6"/>
         <geom name="pole_1" type="capsule" fromto="0 0 0 0 0 1" size="0.045" mass="0.1" rgba="0 0 0 0" group="3"/>
-        <geom name="pole_visual" type="capsule" fromto="0 0 0 0 0 1" size="0.075" mass="0" contype="0"
+        <geom name="pole_visual" type="capsule" fromto="0 0 0 0 0 1" size="0.11" mass="0" contype="0"
               conaffinity="0" material="pole"/>
       </body>
     </body>

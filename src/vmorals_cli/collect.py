@@ -1,0 +1,318 @@
+"""The ``collect`` stage: roll out a controller in an environment from seeded initial states and store, per
+trajectory, the rendered frames, true states, actions, success label and seed (``data/traj_NNNNN.npz``).
+
+Trajectory ``i`` starts from a state drawn with the seed ``trajectory_seed(cfg.seed, i)``, so the dataset does
+not depend on the number of workers or on the order they finish in. Files are written atomically one trajectory at
+a time: an interrupted collect keeps what it finished, and re-running the same command resumes (a corrupt file
+already there is reported and collected again). The parameters of the dataset being built are kept in
+``data/.collect.json`` from the start, so a different collect into the same project is refused instead of mixed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing as mp
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from . import registry
+from .data import Trajectory, load_label, load_trajectory, save_trajectory
+from .errors import DataError, PluginError, UsageError, VmoralsError
+from .fileio import atomic_write_json, read_json
+from .project import Project
+
+__all__ = ["CollectConfig", "run", "trajectory_seed", "rollout", "make_env", "make_controller", "resolve"]
+
+IDENTITY_KEYS = ("env", "controller", "steps", "size", "seed")
+
+
+@dataclass
+class CollectConfig:
+    #: environment name (entry point in `vmorals.envs`) or package.module:Class
+    env: str = "pendulum"
+    #: controller name for that env, or package.module:attr; None = the env's default controller
+    controller: str | None = None
+    #: number of trajectories
+    n: int = 200
+    #: control steps per trajectory (frames = steps + 1); None = the env's default
+    steps: int | None = None
+    #: frame size in pixels (square)
+    size: int = 64
+    #: worker processes (each builds its env and renderer once)
+    workers: int = 1
+    #: base seed; trajectory i's initial state is drawn from a seed derived from (seed, i)
+    seed: int = 0
+    #: replace an existing dataset made with other parameters (otherwise refused)
+    force: bool = False
+
+
+def trajectory_seed(seed: int, index: int) -> int:
+    """The seed of trajectory ``index``'s initial state: independent of worker count and order."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1, dtype=np.uint32)[0])
+
+
+def make_env(name: str, size: int) -> Any:
+    cls = registry.load(registry.ENV_GROUP, name)
+    try:
+        env = cls(render_mode="rgb_array", size=size)
+    except VmoralsError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"environment {name!r} failed to build: {type(exc).__name__}: {exc}".splitlines()[0]) from exc
+    for attr in ("get_state", "set_state", "sample_initial_state", "is_success", "render"):
+        if not callable(getattr(env, attr, None)):
+            raise PluginError(f"environment {name!r} has no {attr}(): see docs/environments.md for the env contract")
+    return env
+
+
+def make_controller(name: str, env_name: str, env: Any) -> Any:
+    factory = registry.load(registry.CONTROLLER_GROUP, name, env=env_name)
+    try:
+        ctrl = factory(env)
+    except VmoralsError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"controller {name!r} failed to build: {type(exc).__name__}: {exc}".splitlines()[0]) from exc
+    if not callable(getattr(ctrl, "act", None)):
+        raise PluginError(f"controller {name!r} has no act(obs, frame) method")
+    return ctrl
+
+
+def resolve(cfg: CollectConfig) -> CollectConfig:
+    """Check the options and fill in the env's defaults (controller, steps)."""
+    if cfg.n <= 0:
+        raise UsageError(f"-n must be positive, got {cfg.n}")
+    if cfg.steps is not None and cfg.steps <= 0:
+        raise UsageError(f"--steps must be positive, got {cfg.steps}")
+    if cfg.size <= 0:
+        raise UsageError(f"--size must be positive, got {cfg.size}")
+    if cfg.size > 1024:
+        raise UsageError(f"--size {cfg.size} is too large (at most 1024)")
+    if cfg.workers <= 0:
+        raise UsageError(f"--workers must be positive, got {cfg.workers}")
+    cls = registry.load(registry.ENV_GROUP, cfg.env)
+    controller = cfg.controller or getattr(cls, "default_controller", "") or None
+    if controller is None:
+        raise UsageError(f"environment {cfg.env!r} has no default controller: pass --controller")
+    steps = cfg.steps if cfg.steps is not None else int(getattr(cls, "default_steps", 100))
+    return dataclasses.replace(cfg, controller=controller, steps=steps)
+
+
+def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int) -> Trajectory:
+    """One trajectory: frames/states at t = 0..steps, the action applied after each (the last row is zero)."""
+    obs, _ = env.reset(seed=seed)
+    if hasattr(ctrl, "reset"):
+        ctrl.reset(np.array(obs))
+    uses_frames = bool(getattr(ctrl, "uses_frames", False))
+    space = env.action_space
+    lo, hi = np.asarray(space.low, dtype=np.float64), np.asarray(space.high, dtype=np.float64)
+    m = int(np.prod(space.shape))
+    frames = np.empty((steps + 1, env.size, env.size, 3), dtype=np.uint8)
+    states = np.empty((steps + 1, len(obs)), dtype=np.float64)
+    actions = np.zeros((steps + 1, m), dtype=np.float64)
+    for t in range(steps + 1):
+        frame = env.render()
+        frames[t] = frame
+        states[t] = env.get_state()
+        if t == steps:
+            break
+        try:
+            a = ctrl.act(np.array(obs), frame if uses_frames else None)
+        except VmoralsError:
+            raise
+        except Exception as exc:
+            raise PluginError(f"controller {name!r} failed: {type(exc).__name__}: {exc}".splitlines()[0]) from exc
+        a = np.asarray(a, dtype=np.float64).reshape(-1)
+        tol = 1e-6 * np.maximum(1.0, np.abs(hi - lo))
+        if a.shape != (m,) or not np.all(np.isfinite(a)) or np.any(a < lo - tol) or np.any(a > hi + tol):
+            raise PluginError(
+                f"controller {name!r} returned action {np.round(a, 4).tolist()} outside the action space "
+                f"[{lo.tolist()}, {hi.tolist()}] (trajectory {index}): it must clip its output"
+            )
+        actions[t] = a
+        obs, *_ = env.step(a.astype(space.dtype))
+    label = int(bool(env.is_success(states[-1])))
+    return Trajectory(frames, states, actions, label, seed, f"traj_{index:05d}")
+
+
+# --------------------------------------------------------------------------- workers
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(cfg_dict: dict[str, Any], root: str) -> None:
+    cfg = CollectConfig(**cfg_dict)
+    env = make_env(cfg.env, cfg.size)
+    _WORKER.update(cfg=cfg, env=env, ctrl=make_controller(cfg.controller, cfg.env, env), project=Project(root))
+
+
+def _collect_one(index: int) -> tuple[int, int, int]:
+    w = _WORKER
+    cfg: CollectConfig = w["cfg"]
+    traj = rollout(w["env"], w["ctrl"], cfg.controller, cfg.steps, trajectory_seed(cfg.seed, index), index)
+    save_trajectory(w["project"].traj_path(index), traj)
+    return index, traj.label, len(traj)
+
+
+def _identity(cfg: CollectConfig) -> dict[str, Any]:
+    return {k: getattr(cfg, k) for k in IDENTITY_KEYS}
+
+
+def _params_path(project: Project) -> Path:
+    return project.data_dir / ".collect.json"
+
+
+def _check_dataset(project: Project, cfg: CollectConfig, log: Callable[[str], None]) -> None:
+    """Refuse to mix datasets; with --force, remove the other dataset first."""
+    existing = project.trajectory_indices()
+    mine = _identity(cfg)
+    theirs: dict[str, Any] | None = None
+    rec = project.record("data")
+    if _params_path(project).exists():
+        try:
+            theirs = read_json(_params_path(project), "collect parameters")
+        except DataError:
+            theirs = None
+    elif rec is not None:
+        theirs = {k: rec.get("params", {}).get(k) for k in IDENTITY_KEYS} if rec.get("command") == "collect" else {"import": True}
+    elif existing:
+        theirs = {"unknown": True}
+    differs = bool(existing) and theirs is not None and theirs != mine
+    extra = [i for i in existing if i >= cfg.n]
+    if (differs or extra) and not cfg.force:
+        why = (
+            f"holds {len(existing)} trajectories made with other parameters ({_describe(theirs)})"
+            if differs
+            else f"holds trajectories up to index {extra[-1]}, more than -n {cfg.n}"
+        )
+        raise UsageError(f"{project.data_dir} {why}: use a new --project, or --force to replace them")
+    if (differs or extra) and cfg.force:
+        for i in existing if differs else extra:
+            project.traj_path(i).unlink(missing_ok=True)
+        log(f"--force: removed {len(existing) if differs else len(extra)} trajectories of the previous dataset")
+    atomic_write_json(_params_path(project), mine)
+
+
+def _describe(d: dict[str, Any] | None) -> str:
+    if not d:
+        return "unknown"
+    if d.get("import"):
+        return "vmorals import"
+    if d.get("unknown"):
+        return "no record"
+    return ", ".join(f"{k}={v}" for k, v in d.items())
+
+
+def _valid_existing(project: Project, cfg: CollectConfig, log: Callable[[str], None]) -> set[int]:
+    """Indices already collected whole; corrupt or mismatched ones are reported (and collected again)."""
+    done = set()
+    for i in project.trajectory_indices():
+        if i >= cfg.n:
+            continue
+        path = project.traj_path(i)
+        try:
+            traj = load_trajectory(path)
+        except DataError as exc:
+            log(f"{exc}; collecting it again")
+            continue
+        if len(traj) != cfg.steps + 1 or traj.frames.shape[1:] != (cfg.size, cfg.size, 3) or traj.seed != trajectory_seed(cfg.seed, i):
+            log(f"trajectory file {path} does not match these parameters; collecting it again")
+            continue
+        done.add(i)
+    return done
+
+
+def run(project: Project, cfg: CollectConfig, progress: bool = True, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Collect ``cfg.n`` trajectories into ``project`` (resuming), record stage ``data``, return the record."""
+    if log is None:
+        from .cli.common import err_console
+
+        def log(msg: str) -> None:
+            err_console.print(msg, highlight=False, markup=False, soft_wrap=True)
+
+    cfg = resolve(cfg)
+    rec = project.start("data", params=dataclasses.asdict(cfg) | {"force": False})
+    project.data_dir.mkdir(parents=True, exist_ok=True)
+    _check_dataset(project, cfg, log)
+    done = _valid_existing(project, cfg, log)
+    todo = [i for i in range(cfg.n) if i not in done]
+    if done:
+        log(f"resuming: {len(done)} of {cfg.n} trajectories already collected")
+
+    labels: dict[int, int] = {}
+    frames_new = 0
+    t0 = time.perf_counter()
+    if todo:
+        workers = min(cfg.workers, len(todo))
+        with _progress_bar(progress, len(todo), cfg) as (bar, task):
+            if workers == 1:
+                _worker_init(dataclasses.asdict(cfg), str(project.root))
+                try:
+                    for i in todo:
+                        _, label, t = _collect_one(i)
+                        labels[i], frames_new = label, frames_new + t
+                        bar.advance(task)
+                finally:
+                    _WORKER["env"].close()
+                    _WORKER.clear()
+            else:
+                ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+                with ctx.Pool(workers, initializer=_worker_init, initargs=(dataclasses.asdict(cfg), str(project.root))) as pool:
+                    for i, label, t in pool.imap_unordered(_collect_one, todo, chunksize=1):
+                        labels[i], frames_new = label, frames_new + t
+                        bar.advance(task)
+    elapsed = time.perf_counter() - t0
+    rec.timings["rollout"] = elapsed
+
+    paths = [project.traj_path(i) for i in range(cfg.n)]
+    for i in done:
+        labels[i] = load_label(paths[i])
+    n_frames = cfg.n * (cfg.steps + 1)
+    figures = {
+        "trajectories": cfg.n,
+        "frames": n_frames,
+        "success_fraction": round(float(np.mean([labels[i] for i in range(cfg.n)])), 4),
+        "collected": len(todo),
+        "resumed": len(done),
+        "frames_per_s": round(frames_new / elapsed, 1) if todo and elapsed > 0 else None,
+    }
+    return rec.finish(outputs=paths, figures=figures, command="collect", extra={"state_names": _state_names(cfg)})
+
+
+def _state_names(cfg: CollectConfig) -> list[str]:
+    cls = registry.load(registry.ENV_GROUP, cfg.env)
+    return list(getattr(cls, "state_names", ()))
+
+
+class _NoBar:
+    def advance(self, task: Any, n: int = 1) -> None:
+        pass
+
+
+def _progress_bar(enabled: bool, total: int, cfg: CollectConfig):
+    import contextlib
+
+    @contextlib.contextmanager
+    def cm():
+        if not enabled:
+            yield _NoBar(), None
+            return
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+        from .cli.common import err_console
+
+        with Progress(
+            TextColumn(f"collect {cfg.env}/{cfg.controller}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            TimeRemainingColumn(),
+            console=err_console,
+            transient=False,
+        ) as bar:
+            yield bar, bar.add_task("collect", total=total)
+
+    return cm()

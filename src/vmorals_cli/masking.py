@@ -1,0 +1,252 @@
+"""The ``mask`` stage (psi in the paper): RGB frames -> binary masks of the system, resized to ``size``.
+
+Per frame: crop (optional) -> Gaussian noise (optional, sigma in 0-255 intensity units, seeded per trajectory) ->
+denoise (optional: median blur) -> foreground = pixels whose colour is farther than ``threshold`` (max channel
+difference, 0-255) from the background colour (given, or the median of the frame border), or inside an HSV range
+when ``hsv_range`` is set, or Otsu's threshold on that distance when ``threshold`` is None -> morphological open
+(2x2 kernel) then close -> (denoise: keep the connected components of at least 10% of the largest one's area) -> resize with
+INTER_AREA to ``size`` x ``size`` and binarise again at 0.5. Frames stored already binary ((T, H, W) of 0/1 or
+0/255) skip the segmentation: they are cropped, resized and binarised.
+
+Masks are ``uint8`` {0, 1}. Resuming: the parameters of the masks on disk are kept in ``masks/.mask.json`` with
+the run id of the data they came from; when both match, existing whole mask files are kept, otherwise every mask
+is made again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from .data import load_trajectory, save_masks, load_masks
+from .errors import DataError, UsageError
+from .fileio import atomic_write_bytes, atomic_write_json, read_json
+from .project import Project
+
+__all__ = ["MaskConfig", "run", "mask_frames", "preview_image"]
+
+
+@dataclass
+class MaskConfig:
+    #: output mask size in pixels (square)
+    size: int = 32
+    #: standard deviation of Gaussian noise added to the RGB frame before masking, in 0-255 units (0 = none)
+    noise: float = 0.0
+    #: denoise before segmenting (median blur) and keep only the large connected components after
+    denoise: bool = False
+    #: colour distance (max over channels, 0-255) from the background above which a pixel is the system; None = Otsu
+    threshold: float | None = 40.0
+    #: background colour (R, G, B) 0-255; None = the median colour of each trajectory's first-frame border
+    background: tuple[int, int, int] | None = None
+    #: foreground as an HSV range (h0, s0, v0, h1, s1, v1) in OpenCV units (H 0-179); overrides the threshold
+    hsv_range: tuple[int, int, int, int, int, int] | None = None
+    #: crop box (x0, y0, x1, y1) in frame pixels applied first; None = the whole frame
+    crop: tuple[int, int, int, int] | None = None
+    #: seed of the image noise (trajectory i uses a seed derived from (seed, i))
+    seed: int = 0
+
+
+def _check(cfg: MaskConfig) -> None:
+    if cfg.size <= 0:
+        raise UsageError(f"--size must be positive, got {cfg.size}")
+    if cfg.noise < 0:
+        raise UsageError(f"--noise must be >= 0, got {cfg.noise}")
+    if cfg.threshold is not None and not 0 <= cfg.threshold < 255:
+        raise UsageError(f"--threshold must be in [0, 255), got {cfg.threshold}")
+    if cfg.crop is not None:
+        x0, y0, x1, y1 = cfg.crop
+        if x0 < 0 or y0 < 0 or x1 <= x0 or y1 <= y0:
+            raise UsageError(f"--crop {cfg.crop} must be x0,y0,x1,y1 with 0 <= x0 < x1 and 0 <= y0 < y1")
+
+
+def _background(frame: np.ndarray) -> np.ndarray:
+    border = np.concatenate([frame[0], frame[-1], frame[:, 0], frame[:, -1]], axis=0)
+    return np.median(border, axis=0)
+
+
+def mask_frames(frames: np.ndarray, cfg: MaskConfig, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(masks uint8 (T, size, size) in {0,1}, the frames as segmented (after crop and noise), uint8)."""
+    import cv2
+
+    frames = np.asarray(frames)
+    if cfg.crop is not None:
+        x0, y0, x1, y1 = cfg.crop
+        if x1 > frames.shape[2] or y1 > frames.shape[1]:
+            raise UsageError(f"--crop {cfg.crop} lies outside the {frames.shape[2]}x{frames.shape[1]} frames")
+        frames = frames[:, y0:y1, x0:x1]
+    binary_input = frames.ndim == 3
+    if cfg.noise > 0:
+        rng = rng or np.random.default_rng(cfg.seed)
+        noisy = frames.astype(np.float32) + rng.normal(0.0, cfg.noise, frames.shape).astype(np.float32)
+        if binary_input:
+            noisy = frames.astype(np.float32) * (255.0 if frames.max() <= 1 else 1.0) + (noisy - frames)
+        frames = np.clip(noisy, 0, 255).astype(np.uint8)
+    if binary_input and cfg.noise == 0:
+        fg = (frames > 0).astype(np.uint8) * 255
+        seen = fg
+    else:
+        seen = frames
+        bg = None if binary_input or cfg.background is None else np.asarray(cfg.background, dtype=np.float32)
+        if bg is None and not binary_input and cfg.hsv_range is None:
+            bg = _background(frames[0]).astype(np.float32)
+        fg = np.empty(frames.shape[:3], dtype=np.uint8)
+        # 2x2: a 3x3 opening would erase the 2-3 px wide links of 64 px frames
+        kernel = np.ones((2, 2), np.uint8)
+        for t in range(frames.shape[0]):
+            img = frames[t]
+            if cfg.denoise:
+                img = cv2.medianBlur(img, 5)
+            if cfg.hsv_range is not None and not binary_input:
+                hsv = cv2.cvtColor(img, cv2.COLOR_RGB2HSV)
+                m = cv2.inRange(hsv, np.array(cfg.hsv_range[:3], np.uint8), np.array(cfg.hsv_range[3:], np.uint8))
+            else:
+                dist = img.astype(np.float32) if binary_input else np.abs(img.astype(np.float32) - bg).max(axis=2)
+                if cfg.threshold is None or binary_input:
+                    d8 = np.clip(dist, 0, 255).astype(np.uint8)
+                    _, m = cv2.threshold(d8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+                else:
+                    m = (dist > cfg.threshold).astype(np.uint8) * 255
+            m = cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel)
+            m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, kernel)
+            if cfg.denoise:
+                m = _keep_large_components(m)
+            fg[t] = m
+    out = np.empty((fg.shape[0], cfg.size, cfg.size), dtype=np.uint8)
+    for t in range(fg.shape[0]):
+        out[t] = cv2.resize(fg[t], (cfg.size, cfg.size), interpolation=cv2.INTER_AREA) >= 128
+    return out, seen
+
+
+def _keep_large_components(m: np.ndarray, fraction: float = 0.1) -> np.ndarray:
+    import cv2
+
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 2:
+        return m
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    keep = np.flatnonzero(areas >= fraction * areas.max()) + 1
+    return np.isin(labels, keep).astype(np.uint8) * 255
+
+
+def preview_image(rows: list[tuple[np.ndarray, np.ndarray]], cols: int = 5, cell: int = 96) -> np.ndarray:
+    """A BGR grid: per row one trajectory, per column a time point, each cell the frame beside its mask."""
+    import cv2
+
+    tiles = []
+    for seen, masks in rows:
+        t_idx = np.linspace(0, len(masks) - 1, cols).round().astype(int)
+        row = []
+        for t in t_idx:
+            f = seen[t]
+            f = cv2.cvtColor(f, cv2.COLOR_GRAY2BGR) if f.ndim == 2 else cv2.cvtColor(f, cv2.COLOR_RGB2BGR)
+            f = cv2.resize(f, (cell, cell), interpolation=cv2.INTER_NEAREST)
+            m = cv2.resize(masks[t] * 255, (cell, cell), interpolation=cv2.INTER_NEAREST)
+            m = cv2.cvtColor(m, cv2.COLOR_GRAY2BGR)
+            pair = np.concatenate([f, np.full((cell, 2, 3), 128, np.uint8), m], axis=1)
+            row.append(np.pad(pair, ((3, 3), (3, 3), (0, 0)), constant_values=80))
+        tiles.append(np.concatenate(row, axis=1))
+    return np.concatenate(tiles, axis=0)
+
+
+def run(project: Project, cfg: MaskConfig, progress: bool = True, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Mask every trajectory of ``data/`` into ``masks/``, write the preview, record stage ``mask``."""
+    import cv2
+
+    if log is None:
+        from .cli.common import err_console
+
+        def log(msg: str) -> None:
+            err_console.print(msg, highlight=False, markup=False, soft_wrap=True)
+
+    _check(cfg)
+    data_rec = project.require("data")
+    indices = project.trajectory_indices()
+    if not indices:
+        raise DataError(f"no trajectory files in {project.data_dir}: run `vmorals collect` or `vmorals import` again")
+    rec = project.start("mask", params=dataclasses.asdict(cfg))
+    marker = project.masks_dir / ".mask.json"
+    ident = {"params": dataclasses.asdict(cfg), "data_run_id": data_rec.get("run_id")}
+    keep_existing = False
+    if marker.exists():
+        try:
+            keep_existing = read_json(marker, "mask parameters") == ident
+        except DataError:
+            keep_existing = False
+    if not keep_existing:
+        for i in project.mask_indices():
+            project.mask_path(i).unlink(missing_ok=True)
+    atomic_write_json(marker, ident)
+    existing = set(project.mask_indices()) if keep_existing else set()
+
+    n_preview = min(6, len(indices))
+    preview_ids = set(indices[:: max(1, len(indices) // n_preview)][:n_preview])
+    preview_rows = []
+    fg_fraction, empty, frames_total, skipped = [], 0, 0, 0
+    bar_ctx = _bar(progress, len(indices))
+    with bar_ctx as (bar, task):
+        for i in indices:
+            mpath = project.mask_path(i)
+            if i in existing and i not in preview_ids:
+                try:
+                    masks, _ = load_masks(mpath)
+                    skipped += 1
+                    frames_total += len(masks)
+                    fg_fraction.append(float(masks.mean()))
+                    empty += int((masks.reshape(len(masks), -1).max(axis=1) == 0).sum())
+                    bar.advance(task)
+                    continue
+                except DataError as exc:
+                    log(f"{exc}; masking it again")
+            traj = load_trajectory(project.traj_path(i))
+            rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, i]))
+            masks, seen = mask_frames(traj.frames, cfg, rng)
+            save_masks(mpath, masks, traj.label)
+            frames_total += len(masks)
+            fg_fraction.append(float(masks.mean()))
+            empty += int((masks.reshape(len(masks), -1).max(axis=1) == 0).sum())
+            if i in preview_ids:
+                preview_rows.append((seen, masks))
+            bar.advance(task)
+    preview = project.masks_dir / "preview.png"
+    ok, png = cv2.imencode(".png", preview_image(preview_rows))
+    if not ok:
+        raise DataError("could not encode the preview PNG")
+    atomic_write_bytes(preview, png.tobytes())
+    if skipped:
+        log(f"resumed: kept {skipped} masks already made with these parameters")
+    figures = {
+        "trajectories": len(indices),
+        "frames": frames_total,
+        "mean_foreground_fraction": round(float(np.mean(fg_fraction)), 4),
+        "empty_masks": empty,
+        "kept": skipped,
+    }
+    outputs = [project.mask_path(i) for i in indices] + [preview]
+    return rec.finish(
+        inputs=[project.traj_path(i) for i in indices], outputs=outputs, figures=figures, upstream=["data"], command="mask"
+    )
+
+
+def _bar(enabled: bool, total: int):
+    import contextlib
+
+    class _No:
+        def advance(self, task: Any, n: int = 1) -> None:
+            pass
+
+    @contextlib.contextmanager
+    def cm():
+        if not enabled:
+            yield _No(), None
+            return
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+        from .cli.common import err_console
+
+        with Progress(TextColumn("mask"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=err_console) as p:
+            yield p, p.add_task("mask", total=total)
+
+    return cm()
