@@ -547,9 +547,27 @@ def run(project: Project, cfg: ImportConfig, progress: bool = True) -> dict[str,
             f"({'success' if only else 'failure'}): the contrastive loss and the score need both success (1) "
             "and failure (0) trajectories"
         )
-    renderer = StateRenderer(cfg) if fmt == "states" else None
-    if renderer is None and (cfg.env or cfg.columns):
+    if fmt != "states" and (cfg.env or cfg.columns):
         raise UsageError(f"--env/--columns apply to state files only, but {source} holds {fmt} trajectories")
+    renderer = StateRenderer(cfg) if fmt == "states" else None
+    try:
+        return _import(project, cfg, fmt, source, labels_path, items, renderer, progress)
+    finally:
+        if renderer is not None:
+            renderer.close()
+
+
+def _import(
+    project: Project,
+    cfg: ImportConfig,
+    fmt: str,
+    source: Path,
+    labels_path: Path,
+    items: list[Item],
+    renderer: StateRenderer | None,
+    progress: bool,
+) -> dict[str, Any]:
+    """Write the trajectories that are not there yet (or changed), then the manifest record."""
     settings = _settings(cfg, fmt, source)
     hashes = {i: _item_hash(it, fmt) for i, it in enumerate(items)}
     rec = project.start("data", params=asdict(cfg))
@@ -568,23 +586,19 @@ def run(project: Project, cfg: ImportConfig, progress: bool = True) -> dict[str,
 
     imported = skipped = frames_total = 0
     log_items = dict(done)
-    try:
-        for i, it in _iter_progress(list(enumerate(items)), progress, f"importing {fmt}"):
-            path = project.traj_path(i)
-            if done.get(str(i), {}).get("hash") == hashes[i] and path.exists():
-                skipped += 1
-                frames_total += int(done[str(i)].get("frames", 0))
-                continue
-            frames, states = reader(it)
-            traj = Trajectory(frames, states, np.zeros((len(frames), 0)), it.label, -1, it.name)
-            save_trajectory(path, traj)
-            log_items[str(i)] = {"hash": hashes[i], "frames": len(frames), "name": it.name}
-            frames_total += len(frames)
-            _write_log(project, settings, log_items)
-            imported += 1
-    finally:
-        if renderer is not None:
-            renderer.close()
+    for i, it in _iter_progress(list(enumerate(items)), progress, f"importing {fmt}"):
+        path = project.traj_path(i)
+        if done.get(str(i), {}).get("hash") == hashes[i] and path.exists():
+            skipped += 1
+            frames_total += int(done[str(i)].get("frames", 0))
+            continue
+        frames, states = reader(it)
+        traj = Trajectory(frames, states, np.zeros((len(frames), 0)), it.label, -1, it.name)
+        save_trajectory(path, traj)
+        log_items[str(i)] = {"hash": hashes[i], "frames": len(frames), "name": it.name}
+        frames_total += len(frames)
+        _write_log(project, settings, log_items)
+        imported += 1
     outputs = [project.traj_path(i) for i in range(len(items))]
     source_hash = "sha256:" + hashlib.sha256(
         json.dumps({"settings": settings, "items": [hashes[i] for i in range(len(items))]}).encode()
