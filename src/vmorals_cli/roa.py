@@ -109,20 +109,18 @@ def plot_roa(
     full = np.ones((grid.num_cells, 3))
     full[cells] = rgb
     img = full.reshape((n,) * d + (3,)) if d >= 2 else full.reshape(1, n, 3)
-    if d == 1:
-        img = img.transpose(0, 1, 2)
     slices = [None] if d <= 2 else sorted(set(np.linspace(0, n - 1, 4).round().astype(int)))
     fig, axes = plt.subplots(1, len(slices), figsize=(5 * len(slices), 5), squeeze=False)
     ext_y = (grid.lower[1], grid.upper[1]) if d >= 2 else (0, 1)
     for ax, s in zip(axes[0], slices):
         if d >= 3:
-            sl = img[:, :, s, :]
+            sl = img[:, :, s, :] if d == 3 else img[(slice(None), slice(None), s) + (0,) * (d - 3)]
             lo3 = grid.lower[2] + s * grid.h[2]
             ax.set_title(f"z3 in [{lo3:.2f}, {lo3 + grid.h[2]:.2f}]")
             sel0 = (z0[:, 2] >= lo3 - 2 * grid.h[2]) & (z0[:, 2] <= lo3 + 3 * grid.h[2])
             selT = (zT[:, 2] >= lo3 - 2 * grid.h[2]) & (zT[:, 2] <= lo3 + 3 * grid.h[2])
         else:
-            sl = img if d == 1 else img
+            sl = img
             sel0 = np.ones(len(z0), dtype=bool)
             selT = np.ones(len(zT), dtype=bool)
         # img axes are (axis0, axis1): show axis0 horizontally.
@@ -134,8 +132,8 @@ def plot_roa(
             m0 = sel0 & (labels == lab)
             ax.scatter(z0[m0, 0], y0[m0], marker=mk, s=14, c="k", linewidths=0.8, label=f"initial ({name})")
             mT = selT & (labels == lab)
-            ax.scatter(zT[mT, 0], yT[mT], marker=mk, s=14, c="w", edgecolors="k", linewidths=0.8,
-                       label=f"final ({name})")
+            edge = {"edgecolors": "k"} if mk == "o" else {}
+            ax.scatter(zT[mT, 0], yT[mT], marker=mk, s=14, c="w", linewidths=0.8, label=f"final ({name})", **edge)
         ax.set_xlabel("z1")
         ax.set_ylabel("z2" if d >= 2 else "")
     col = attractor_colours(attractors)

@@ -1,0 +1,152 @@
+"""The graph, roa, score and export-dot stages on a tiny fixture project (no images: latents written directly)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from vmorals_cli.fileio import atomic_save_npz, atomic_write_json
+from vmorals_cli.project import Project
+
+torch = pytest.importorskip("torch")
+
+
+class Bistable(torch.nn.Module):
+    """x -> x + 0.3 x (1 - x^2), y -> 0.5 y: attractors at (+-1, 0)."""
+
+    def forward(self, z):
+        x, y = z[:, :1], z[:, 1:]
+        return torch.cat([x + 0.3 * x * (1 - x**2), 0.5 * y], dim=1)
+
+
+def _step(z):
+    return Bistable()(torch.as_tensor(z, dtype=torch.float32)).numpy()
+
+
+def make_project(root, n=24, val_labels=None, seed=0):
+    """split.json, models/vmorals/latents.npz and a train:vmorals record, as the train stage writes them."""
+    proj = Project(root).ensure()
+    rng = np.random.default_rng(seed)
+    z_all, traj, ks, z0, zT, lab = [], [], [], [], [], []
+    for i in range(n):
+        z = np.array([[rng.uniform(-0.9, 0.9), rng.uniform(-0.5, 0.5)]], dtype=np.float32)
+        z = z if abs(z[0, 0]) > 0.05 else z + np.float32(0.1)
+        seq = [z]
+        for _ in range(12):
+            seq.append(_step(seq[-1]))
+        seq = np.concatenate(seq)
+        z_all.append(seq)
+        traj.append(np.full(len(seq), i))
+        ks.append(np.arange(len(seq)))
+        z0.append(seq[0])
+        zT.append(seq[-1])
+        lab.append(int(seq[-1, 0] > 0))
+    ids = list(range(n))
+    val = ids[::4]
+    train = [i for i in ids if i not in val]
+    labels = np.array(lab)
+    if val_labels is not None:
+        labels[val] = val_labels
+    split = {"seed": seed, "val_fraction": 0.25, "train": train, "val": val,
+             "labels": {str(i): int(labels[i]) for i in ids}}
+    atomic_write_json(proj.split_path, split)
+    lat = proj.model_dir("vmorals") / "latents.npz"
+    atomic_save_npz(lat, z=np.concatenate(z_all), traj=np.concatenate(traj).astype(np.int64),
+                    k=np.concatenate(ks).astype(np.int64), z0=np.stack(z0), zT=np.stack(zT),
+                    traj_index=np.arange(n, dtype=np.int64), traj_label=labels.astype(np.int64))
+    proj.start("train", "vmorals", params={"latent_dim": 2}).finish(outputs=[lat, proj.split_path])
+    return proj
+
+
+@pytest.fixture
+def patched(monkeypatch):
+    import vmorals_cli.graph as graph_mod
+
+    monkeypatch.setattr(graph_mod, "_load_dynamics", lambda project, model, device: Bistable())
+
+
+def test_stages_end_to_end_and_dot_is_valid(cli, patched):
+    make_project(cli.project)
+    r = cli("graph", "--subdiv", "4", "--steps", "3", "--delta", "0.01")
+    assert r.exit_code == 0, r.output
+    assert "Morse sets" in r.output and "attractors" in r.output
+    mg = json.loads((cli.project / "models/vmorals/graph/morse_graph.json").read_text())
+    assert len(mg["attractors"]) == 2 and mg["delta"] == 0.01
+    r = cli("roa")
+    assert r.exit_code == 0, r.output
+    roa_dir = cli.project / "models/vmorals/roa"
+    info = json.loads((roa_dir / "roa.json").read_text())
+    assert len(info["success_attractors"]) == 1
+    assert (roa_dir / "roa.png").stat().st_size > 1000
+    r = cli("score", "--split", "val")
+    assert r.exit_code == 0, r.output
+    for name in ("morse_graph", "majority", "logistic", "knn_5"):
+        assert name in r.output
+    score = json.loads((cli.project / "models/vmorals/score/score_val.json").read_text())
+    # The fixture's map is the true dynamics: only starts in ambiguous cells near x = 0 can be missed.
+    assert score["methods"]["morse_graph"]["f1"] >= 0.8 and score["rule"]["ambiguous"] == "strict"
+    assert score["coverage"] > 0.5
+    r = cli("export-dot")
+    assert r.exit_code == 0
+    assert r.stdout.startswith("digraph") and "success" in r.stdout and "failure" in r.stdout
+    if shutil.which("dot"):
+        proc = subprocess.run(["dot", "-Tsvg"], input=r.stdout.encode(), capture_output=True, timeout=60)
+        assert proc.returncode == 0 and b"<svg" in proc.stdout
+    rec = Project(cli.project).record("score:vmorals")
+    assert rec["upstream"]["roa:vmorals"] == Project(cli.project).record("roa:vmorals")["run_id"]
+
+
+def test_cmgdb_engine_matches(tmp_path, patched):
+    pytest.importorskip("CMGDB")
+    from vmorals_cli.graph import GraphConfig, run
+
+    a = make_project(tmp_path / "a")
+    b = make_project(tmp_path / "b")
+    ra = run(a, GraphConfig(subdiv=4, steps=3, delta=0.01))
+    rb = run(b, GraphConfig(subdiv=4, steps=3, delta=0.01, engine="cmgdb"))
+    assert ra["figures"]["morse_sets"] == rb["figures"]["morse_sets"]
+    ja = json.loads((a.stage_dir("graph") / "morse_graph.json").read_text())
+    jb = json.loads((b.stage_dir("graph") / "morse_graph.json").read_text())
+    assert ja["morse_sets"] == jb["morse_sets"] and ja["attractors"] == jb["attractors"]
+
+
+def test_stage_before_its_inputs(cli):
+    r = cli("graph")
+    assert r.exit_code != 0 and "vmorals train" in r.output
+    make_project(cli.project)
+    r = cli("roa")
+    assert r.exit_code != 0 and "vmorals graph" in r.output and "Traceback" not in r.output
+    r = cli("score")
+    assert r.exit_code != 0 and "vmorals roa" in r.output
+    r = cli("export-dot")
+    assert r.exit_code != 0 and "vmorals graph" in r.output
+
+
+def test_bad_options_and_too_big_grid(cli, patched):
+    make_project(cli.project)
+    r = cli("graph", "--steps", "0")
+    assert r.exit_code == 2 and "--steps" in r.output
+    r = cli("graph", "--subdiv", "8", "--max-memory-gb", "0.001")
+    assert r.exit_code != 0 and "GB" in r.output and "--subdiv" in r.output
+    assert Project(cli.project).record("graph:vmorals") is None
+
+
+def test_no_attractor_and_one_class_split(cli, monkeypatch):
+    import vmorals_cli.graph as graph_mod
+
+    monkeypatch.setattr(graph_mod, "_load_dynamics", lambda p, m, d: (lambda z: z + 5.0))
+    make_project(cli.project)
+    assert cli("graph", "--subdiv", "3", "--steps", "1", "--delta", "0.01").exit_code == 0
+    r = cli("roa")
+    assert r.exit_code != 0 and "no attractor" in r.output
+    monkeypatch.setattr(graph_mod, "_load_dynamics", lambda p, m, d: Bistable())
+    make_project(cli.project, val_labels=0)
+    assert cli("graph", "--subdiv", "4", "--steps", "3", "--delta", "0.01").exit_code == 0
+    assert cli("roa", "--no-plot").exit_code == 0
+    r = cli("score", "--split", "val")
+    assert r.exit_code != 0 and "undefined" in r.output and "0.0" not in r.output
+    assert not (cli.project / "models/vmorals/score/score_val.json").exists()

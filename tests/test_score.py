@@ -1,0 +1,51 @@
+"""Score rules (ambiguous / outside cells), metrics with undefined values, and the numpy baselines."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vmorals_cli.morse.grid import unit_grid
+from vmorals_cli.score import binary_metrics, knn_baseline, logistic_baseline, majority_baseline, morse_predict
+
+# 2x2 grid over [-1,1]^2: cells 0 (x<0,y<0), 1 (x<0,y>0), 2 (x>0,y<0), 3 (x>0,y>0).
+GRID = unit_grid(2, 1)
+CELLS = np.array([0, 1, 2, 3])
+# Attractor 7 (success) and 9 (failure). Cell 0 -> 7, cell 1 -> 9, cell 2 -> both, cell 3 -> none.
+REACH = np.array([[True, False], [False, True], [True, True], [False, False]])
+ATT = [7, 9]
+Z0 = np.array([[-0.5, -0.5], [-0.5, 0.5], [0.5, -0.5], [0.1, 0.9], [-1.5, -0.5]])
+
+
+def test_rules_for_unique_ambiguous_and_outside_cells():
+    pred, case = morse_predict(GRID, CELLS, REACH, ATT, {7}, Z0, "strict", "nearest")
+    assert case.tolist() == ["basin", "basin", "ambiguous", "outside", "outside"]
+    # cell 3's z0 (0.1, 0.9) is nearest to cell 1 (failure); (-1.5, -0.5) outside the grid nearest to cell 0.
+    assert pred.tolist() == [True, False, False, False, True]
+    pred, _ = morse_predict(GRID, CELLS, REACH, ATT, {7}, Z0, "lenient", "failure")
+    assert pred.tolist() == [True, False, True, False, False]
+    pred, _ = morse_predict(GRID, CELLS, REACH, ATT, {7, 9}, Z0, "strict", "nearest")
+    assert pred.tolist() == [True, True, True, True, True]
+
+
+def test_metrics_and_undefined_values():
+    m = binary_metrics(np.array([1, 1, 0, 0, 1]), np.array([1, 0, 1, 0, 1]))
+    assert m["confusion"] == {"tp": 2, "fp": 1, "fn": 1, "tn": 1}
+    assert m["precision"] == pytest.approx(2 / 3) and m["recall"] == pytest.approx(2 / 3)
+    assert m["f1"] == pytest.approx(2 / 3) and m["accuracy"] == pytest.approx(0.6)
+    none_pred = binary_metrics(np.array([1, 0]), np.array([0, 0]))
+    assert none_pred["precision"] is None and none_pred["f1"] == 0.0  # a real 0: there was a success to find
+    no_pos = binary_metrics(np.array([0, 0]), np.array([0, 1]))
+    assert no_pos["recall"] is None and no_pos["f1"] is None
+
+
+def test_baselines():
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-1, 1, size=(60, 2))
+    y = (x[:, 0] + 0.5 * x[:, 1] > 0.2).astype(int)
+    xt = rng.uniform(-1, 1, size=(40, 2))
+    yt = (xt[:, 0] + 0.5 * xt[:, 1] > 0.2).astype(int)
+    assert np.mean(logistic_baseline(x, y, xt) == yt) >= 0.9
+    assert np.mean(knn_baseline(x, y, xt, 5) == yt) >= 0.85
+    assert majority_baseline(y, 3).tolist() == [bool(np.mean(y) >= 0.5)] * 3
+    assert knn_baseline(x, y, x[:5], 1).tolist() == y[:5].astype(bool).tolist()
