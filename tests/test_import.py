@@ -133,22 +133,26 @@ def test_frames_are_ordered_by_number_not_string(cli, tmp_path):
     assert np.abs(jpg.frames[:, 0, 0, 2].astype(int) - [5, 15, 25, 105, 115]).max() <= 4
 
 
-def test_binary_grey_frames_and_subsample(cli, tmp_path):
-    src = tmp_path / "src"
-    for i in range(2):
+def make_binary_dataset(src: Path, n: int, frames: int) -> None:
+    """Grey 0/255 PNG masks: in trajectory i, frame k, a 6x5 block at rows 4+2k.., columns 4i.."""
+    for i in range(n):
         d = src / f"m{i}"
         d.mkdir(parents=True)
-        for k in range(6):
-            m = np.zeros((20, 20), np.uint8)
-            m[2 + k : 8 + k, 5:9] = 255
+        for k in range(frames):
+            m = np.zeros((24, 24), np.uint8)
+            m[4 + 2 * k : 10 + 2 * k, 4 * i : 4 * i + 5] = 255
             cv2.imwrite(str(d / f"frame_{k:04d}.png"), m)
-    write_labels(src / "labels.csv", {"m0": 0, "m1": 1})
-    res = cli("import", str(src), "--subsample", "2")
+    write_labels(src / "labels.csv", {f"m{i}": i % 2 for i in range(n)})
+
+
+def test_binary_grey_frames_and_subsample(cli, tmp_path):
+    make_binary_dataset(tmp_path / "src", n=2, frames=6)
+    res = cli("import", str(tmp_path / "src"), "--subsample", "2")
     assert res.exit_code == 0, res.output
     t = trajs(cli.project)[1]
-    assert t.frames.shape == (3, 20, 20)  # binary frames stay (T, H, W)
+    assert t.frames.shape == (3, 24, 24)  # binary frames stay (T, H, W)
     assert set(np.unique(t.frames).tolist()) == {0, 255}
-    assert t.frames[1, 4:10, 5:9].all() and not t.frames[1, 2:4].any()  # frame 2 of 0..5
+    assert t.frames[1, 8:14, 4:9].all() and not t.frames[1, 6:8].any()  # frame 2 of 0..5
 
 
 def test_max_trajectories_then_resume_to_all(cli, tmp_path):
@@ -365,19 +369,65 @@ def test_bad_input_after_a_good_import_loses_nothing(cli, tmp_path):
 
 
 # ------------------------------------------------------------------------ end to end: later stages on imports
-def downstream(cli, *train_args: str) -> None:
-    """The stages after import, as after collect, each asserted to succeed on the imported data."""
-    for args in (("train", "--epochs", "1", "--latent-dim", "2", "--threads", "1", "--batch-size", "16", *train_args),):
+TRAIN_FAST = ("--epochs", "1", "--latent-dim", "2", "--threads", "1", "--batch-size", "16")
+
+
+def downstream(cli, model: str, train_args: tuple[str, ...]) -> dict:
+    """The stages after import, exactly as after collect; each must succeed. -> the score record."""
+    steps = [
+        ("train", *TRAIN_FAST, *train_args),
+        ("graph", "--model", model, "--subdiv", "3"),
+        ("roa", "--model", model, "--no-plot"),
+        ("score", "--model", model),
+        ("export-dot", "--model", model),
+    ]
+    for args in steps:
         res = cli(*args)
         assert res.exit_code == 0, (args, res.output)
+    assert res.output.startswith("digraph")
+    proj = Project(cli.project)
+    for stage in ("data", f"train:{model}", f"graph:{model}", f"roa:{model}", f"score:{model}"):
+        assert proj.is_fresh(stage), stage
+    return proj.record(f"score:{model}")
 
 
-def test_states_import_then_morals_pipeline(cli, tmp_path):
+def mask_ok(cli, n: int) -> None:
+    res = cli("mask", "--size", "16", "--no-progress")
+    assert res.exit_code == 0, res.output
+    proj = Project(cli.project)
+    assert proj.mask_indices() == list(range(n)) and proj.is_fresh("mask")
+
+
+@pytest.mark.parametrize("layout", ["frames", "video"])
+def test_image_imports_through_score(cli, tmp_path, layout):
+    src = tmp_path / layout
+    (make_png_dataset if layout == "frames" else make_video_dataset)(src, n=8)
+    assert cli("import", str(src)).exit_code == 0
+    mask_ok(cli, 8)
+    score = downstream(cli, "vmorals", ("--history", "2"))
+    split = json.loads(Project(cli.project).split_path.read_text())
+    assert sorted(split["train"] + split["val"]) == list(range(8))
+    assert score["figures"]["split"] == "val"
+
+
+def test_states_import_through_score_both_models(cli, tmp_path):
+    """V-MORALS on the rendered frames and MORALS on the stored states, on the same imported trajectories."""
     src = tmp_path / "states"
     make_state_dataset(src, n=8)
     assert cli("import", str(src), "--env", "pendulum", "--size", "16").exit_code == 0
-    downstream(cli, "--observations", "state")
-    proj = Project(cli.project)
-    assert proj.is_fresh("train:morals")
-    split = json.loads(proj.split_path.read_text())
-    assert sorted(split["train"] + split["val"]) == list(range(8))
+    mask_ok(cli, 8)
+    downstream(cli, "vmorals", ("--history", "2"))
+    downstream(cli, "morals", ("--observations", "state"))
+
+
+def test_binary_frames_go_through_mask(cli, tmp_path):
+    make_binary_dataset(tmp_path / "src", n=4, frames=5)
+    assert cli("import", str(tmp_path / "src")).exit_code == 0
+    assert trajs(cli.project)[0].frames.ndim == 3
+    mask_ok(cli, 4)
+    from vmorals_cli.data import load_masks
+
+    masks, label = load_masks(Project(cli.project).mask_path(1))
+    assert label == 1 and masks.shape == (5, 16, 16)
+    fg = masks.reshape(5, -1).mean(axis=1)
+    assert (fg > 0.02).all() and (fg < 0.3).all()  # the bar, not the background
