@@ -1,7 +1,7 @@
 """The ``mask`` stage (psi in the paper): RGB frames -> binary masks of the system, resized to ``size``.
 
 Per frame: crop (optional) -> Gaussian noise (optional, sigma in 0-255 intensity units, seeded per trajectory) ->
-denoise (optional: median blur) -> foreground = pixels whose colour is farther than ``threshold`` (max channel
+denoise (optional: median blur, and the threshold raised to at least Otsu's) -> foreground = pixels whose colour is farther than ``threshold`` (max channel
 difference, 0-255) from the background colour (given, or the median of the frame border), or inside an HSV range
 when ``hsv_range`` is set, or Otsu's threshold on that distance when ``threshold`` is None -> morphological open
 (2x2 kernel) then close -> (denoise: keep the connected components of at least 10% of the largest one's area) -> resize with
@@ -104,13 +104,18 @@ def mask_frames(frames: np.ndarray, cfg: MaskConfig, rng: np.random.Generator | 
                 m = cv2.inRange(hsv, np.array(cfg.hsv_range[:3], np.uint8), np.array(cfg.hsv_range[3:], np.uint8))
             else:
                 dist = img.astype(np.float32) if binary_input else np.abs(img.astype(np.float32) - bg).max(axis=2)
+                d8 = np.clip(dist, 0, 255).astype(np.uint8)
                 if cfg.threshold is None or binary_input:
-                    d8 = np.clip(dist, 0, 255).astype(np.uint8)
                     _, m = cv2.threshold(d8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
                 else:
-                    m = (dist > cfg.threshold).astype(np.uint8) * 255
-            m = cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel)
-            m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, kernel)
+                    th = cfg.threshold
+                    if cfg.denoise:  # noisy background: never below Otsu's split of this frame
+                        th = max(th, cv2.threshold(d8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)[0])
+                    m = (dist > th).astype(np.uint8) * 255
+            # open then close; the opposite anchors make the even kernel's erosion and dilation undo each
+            # other's half-pixel shift (cv2.morphologyEx with a 2x2 kernel moves shapes by one pixel)
+            m = cv2.dilate(cv2.erode(m, kernel, anchor=(0, 0)), kernel, anchor=(1, 1))
+            m = cv2.erode(cv2.dilate(m, kernel, anchor=(0, 0)), kernel, anchor=(1, 1))
             if cfg.denoise:
                 m = _keep_large_components(m)
             fg[t] = m
@@ -189,21 +194,20 @@ def run(project: Project, cfg: MaskConfig, progress: bool = True, log: Callable[
     with bar_ctx as (bar, task):
         for i in indices:
             mpath = project.mask_path(i)
-            if i in existing and i not in preview_ids:
+            masks = None
+            if i in existing:
                 try:
                     masks, _ = load_masks(mpath)
                     skipped += 1
-                    frames_total += len(masks)
-                    fg_fraction.append(float(masks.mean()))
-                    empty += int((masks.reshape(len(masks), -1).max(axis=1) == 0).sum())
-                    bar.advance(task)
-                    continue
                 except DataError as exc:
                     log(f"{exc}; masking it again")
-            traj = load_trajectory(project.traj_path(i))
-            rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, i]))
-            masks, seen = mask_frames(traj.frames, cfg, rng)
-            save_masks(mpath, masks, traj.label)
+            if masks is None or i in preview_ids:
+                traj = load_trajectory(project.traj_path(i))
+                rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, i]))
+                fresh, seen = mask_frames(traj.frames, cfg, rng)
+                if masks is None:
+                    masks = fresh
+                    save_masks(mpath, masks, traj.label)
             frames_total += len(masks)
             fg_fraction.append(float(masks.mean()))
             empty += int((masks.reshape(len(masks), -1).max(axis=1) == 0).sum())

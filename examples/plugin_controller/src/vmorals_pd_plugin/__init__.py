@@ -1,0 +1,1 @@
+"""Example vmorals plugin (see README.md)."""

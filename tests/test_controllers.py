@@ -1,0 +1,62 @@
+"""Built-in controllers: valid actions for every registered controller, stabilisation, and mixed outcomes."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+import pytest
+
+from vmorals_cli import registry
+from vmorals_cli.controllers.lqr import PendulumLQR, linearise
+
+BUILTIN = sorted(
+    (n, e) for n, e in registry.entries(registry.CONTROLLER_GROUP).items() if e.dist == "vmorals-cli"
+)
+
+
+def run(env, ctrl, state, steps):
+    obs, _ = env.reset(options={"state": state})
+    ctrl.reset(obs)
+    for _ in range(steps):
+        a = ctrl.act(obs, None)
+        assert env.action_space.contains(np.asarray(a, dtype=np.float32)), a
+        obs, *_ = env.step(a)
+    return obs
+
+
+@pytest.mark.parametrize("qualified,entry", BUILTIN, ids=[n for n, _ in BUILTIN])
+def test_controller_actions_in_space_and_mixed_outcomes(qualified, entry):
+    env_name, _, short = qualified.rpartition(".")
+    env = registry.load(registry.ENV_GROUP, env_name)()
+    ctrl = registry.load(registry.CONTROLLER_GROUP, short, env=env_name)(env)
+    outcomes = []
+    for seed in range(30):
+        s0 = env.sample_initial_state(np.random.default_rng(seed))
+        outcomes.append(env.is_success(run(env, ctrl, s0, env.default_steps)))
+    frac = float(np.mean(outcomes))
+    assert 0.1 < frac < 0.9, f"{qualified}: success fraction {frac} is not mixed"
+
+
+@pytest.mark.parametrize("env_name", ["pendulum", "cartpole", "acrobot"])
+def test_stabilises_near_the_top(env_name):
+    env = registry.load(registry.ENV_GROUP, env_name)()
+    cls = registry.load(registry.CONTROLLER_GROUP, env.default_controller, env=env_name)
+    ctrl = cls(env)
+    s0 = np.zeros(len(env.state_names))
+    s0[0 if env_name != "cartpole" else 1] = 0.05
+    assert env.is_success(run(env, ctrl, s0, env.default_steps))
+
+
+def test_lqr_closed_loop_stable_and_torque_limit_matters():
+    from vmorals_cli.envs.pendulum import PendulumEnv
+
+    env = PendulumEnv()
+    ctrl = PendulumLQR(env)
+    A, B = linearise(env, np.zeros(2), np.zeros(1))
+    assert np.abs(np.linalg.eigvals(A)).max() > 1  # upright is unstable open loop
+    assert np.abs(np.linalg.eigvals(A - B @ ctrl.K)).max() < 1
+    # hanging still at the bottom: 1 N·m cannot lift 4.9 N·m of gravity torque directly
+    assert not env.is_success(run(env, ctrl, np.array([np.pi - 1e-3, 0.0]), env.default_steps))

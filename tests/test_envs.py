@@ -1,0 +1,77 @@
+"""Every registered environment: gymnasium's check_env, determinism per seed, the state/render contract."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from vmorals_cli import registry
+
+ENV_NAMES = sorted(n for n, e in registry.entries(registry.ENV_GROUP).items() if e.dist == "vmorals-cli")
+
+
+def make(name, size=16):
+    return registry.load(registry.ENV_GROUP, name)(render_mode="rgb_array", size=size)
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_check_env(name):
+    env = make(name)
+    check_env(env, skip_render_check=False)
+    env.close()
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_deterministic_per_seed(name):
+    def rollout(seed):
+        env = make(name)
+        obs, _ = env.reset(seed=seed)
+        env.action_space.seed(seed)
+        out = [obs]
+        for _ in range(10):
+            out.append(env.step(env.action_space.sample())[0])
+        frame = env.render()
+        env.close()
+        return np.array(out), frame
+
+    a, fa = rollout(3)
+    b, fb = rollout(3)
+    c, _ = rollout(4)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(fa, fb)
+    assert not np.allclose(a[0], c[0])
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_state_contract_and_render(name):
+    env = make(name, size=24)
+    cls = type(env)
+    assert cls.default_controller in registry.controller_names(name)
+    assert cls.default_steps > 0 and cls.control_dt > 0
+    n = len(cls.state_names)
+    rng = np.random.default_rng(0)
+    s = env.sample_initial_state(rng)
+    assert s.shape == (n,)
+    env.set_state(s)
+    np.testing.assert_allclose(env.get_state(), s, atol=1e-12)
+    f1 = env.render()
+    assert f1.shape == (24, 24, 3) and f1.dtype == np.uint8
+    upright = np.zeros(n)
+    down = np.zeros(n)
+    down[list(cls.state_names).index(cls.state_names[1] if name == "cartpole" else cls.state_names[0])] = np.pi
+    assert env.is_success(upright) and not env.is_success(down)
+    env.set_state(down)
+    f2 = env.render()
+    assert (f1 != f2).any(), "the frame must show the state"
+    # the system is visible and the background is the declared colour
+    assert (np.abs(f2.astype(int) - cls.background_rgb).max(axis=2) > 40).mean() > 0.005
+    assert tuple(f2[0, 0]) == tuple(cls.background_rgb)
+    # reset from a given state
+    obs, _ = env.reset(seed=1, options={"state": s})
+    np.testing.assert_allclose(obs, s, atol=1e-12)
+    env.close()
