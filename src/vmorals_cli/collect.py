@@ -25,7 +25,7 @@ from .errors import DataError, PluginError, UsageError, VmoralsError
 from .fileio import atomic_write_json, read_json
 from .project import Project
 
-__all__ = ["CollectConfig", "run", "trajectory_seed", "rollout", "make_env", "make_controller", "resolve"]
+__all__ = ["CollectConfig", "run", "trajectory_seed", "rollout", "make_env", "make_controller", "env_scope", "resolve"]
 
 IDENTITY_KEYS = ("env", "controller", "steps", "size", "seed")
 
@@ -69,8 +69,25 @@ def make_env(name: str, size: int) -> Any:
     return env
 
 
+def env_scope(env_name: str) -> str:
+    """The name controllers are registered under for this env: its own, or for a ``module:Class`` spec the
+    registered env it derives from (a subclass of PendulumEnv gets the pendulum controllers)."""
+    if ":" not in env_name:
+        return env_name
+    cls = registry.load(registry.ENV_GROUP, env_name)
+    best, best_depth = env_name, -1
+    for name, entry in registry.entries(registry.ENV_GROUP).items():
+        try:
+            base = registry.load_spec(entry.value, "environment")
+        except PluginError:
+            continue
+        if isinstance(base, type) and isinstance(cls, type) and issubclass(cls, base) and len(base.__mro__) > best_depth:
+            best, best_depth = name, len(base.__mro__)
+    return best
+
+
 def make_controller(name: str, env_name: str, env: Any) -> Any:
-    factory = registry.load(registry.CONTROLLER_GROUP, name, env=env_name)
+    factory = registry.load(registry.CONTROLLER_GROUP, name, env=env_scope(env_name))
     try:
         ctrl = factory(env)
     except VmoralsError:
@@ -234,6 +251,12 @@ def run(project: Project, cfg: CollectConfig, progress: bool = True, log: Callab
             err_console.print(msg, highlight=False, markup=False, soft_wrap=True)
 
     cfg = resolve(cfg)
+    # build env and controller here first: a broken plugin fails with one line, before any worker starts
+    probe = make_env(cfg.env, cfg.size)
+    try:
+        make_controller(cfg.controller, cfg.env, probe)
+    finally:
+        probe.close()
     rec = project.start("data", params=dataclasses.asdict(cfg) | {"force": False})
     project.data_dir.mkdir(parents=True, exist_ok=True)
     _check_dataset(project, cfg, log)
