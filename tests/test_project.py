@@ -103,3 +103,13 @@ def test_trajectory_indices_ignore_temporaries(tmp_path):
         atomic_save_npz(proj.traj_path(i), x=np.zeros(1))
     (proj.data_dir / ".traj_00002.npz.abc.tmp").write_bytes(b"partial")
     assert proj.trajectory_indices() == [1, 3]
+
+
+def test_atomic_files_get_usual_permissions(tmp_path):
+    import stat
+
+    path = atomic_write_json(tmp_path / "m.json", {})
+    mode = stat.S_IMODE(path.stat().st_mode)
+    umask = os.umask(0)
+    os.umask(umask)
+    assert mode == 0o666 & ~umask

@@ -32,6 +32,15 @@ __all__ = [
 ]
 
 
+def _current_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _current_umask()
+
+
 @contextlib.contextmanager
 def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside ``target``; on success rename it over ``target``, on failure remove it."""
@@ -45,6 +54,7 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
         raise ResourceError(f"cannot write in {target.parent}: {exc.strerror}") from exc
     os.close(fd)
     tmp_path = Path(tmp)
+    os.chmod(tmp_path, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; give them the usual permissions
     try:
         yield tmp_path
         os.replace(tmp_path, target)
