@@ -1,0 +1,1 @@
+"""Presets of `vmorals run`: one TOML file per system (data, not code)."""
