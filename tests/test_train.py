@@ -251,6 +251,8 @@ def test_nan_loss_keeps_last_good_checkpoint(cli):
     assert cli("train", *FAST).exit_code == 0
     ck = proj.model_dir("vmorals") / "checkpoint.pt"
     good = ck.read_bytes()
-    res = cli("train", *FAST[2:], "--epochs", "3", "--lr", "1e10")
-    assert res.exit_code == 1 and "loss became" in res.stderr and "epoch 1" in res.stderr
+    res = cli("train", *FAST[2:], "--epochs", "3", "--lr", "1e30")
+    assert res.exit_code == 1
+    assert "not finite" in res.stderr or "loss became" in res.stderr
+    assert "checkpoint (epoch 1) is kept" in res.stderr
     assert ck.read_bytes() == good

@@ -1,10 +1,10 @@
 """The networks and losses of V-MORALS (images) and MORALS (states).
 
-* :class:`ConvEncoder` -- 3D convolutions over a stack of ``h`` binary masks, input ``(B, 1, h, S, S)``; each conv
-  halves the spatial size (stride (1, 2, 2)) and keeps the time axis, until the map is at most 4 px wide; then a
-  linear layer and ``tanh``, so ``z`` lies in ``[-1, 1]^d``.
-* :class:`ConvDecoder` -- the mirror image: linear layer, 3D transposed convolutions that double the spatial size,
-  and a sigmoid (the network computes logits; :meth:`LatentModel.decode` applies the sigmoid, the BCE is taken on
+* :class:`ConvEncoder` -- 3D convolutions over a stack of ``h`` binary masks, input ``(B, 1, h, S, S)``: the first
+  spans the stack in time (kernel (h, 4, 4)); each halves the spatial size (stride (1, 2, 2)) until the map is at
+  most 4 px wide; then a linear layer and ``tanh``, so ``z`` lies in ``[-1, 1]^d``.
+* :class:`ConvDecoder` -- the mirror image: linear layer, 3D transposed convolutions that double the spatial size
+  (the last restores the h frames), and a sigmoid (the network computes logits; :meth:`LatentModel.decode` applies the sigmoid, the BCE is taken on
   the logits for numerical stability -- the same function).
 * :class:`MLPEncoder` / :class:`MLPDecoder` -- MORALS: MLPs over the normalised true state (tanh latent, linear
   output).
@@ -66,17 +66,21 @@ def _n_down(size: int) -> int:
 
 
 class ConvEncoder(nn.Module):
+    """First layer: a 3D conv whose kernel spans the whole stack in time, (h, 4, 4), so it reads motion directly
+    and leaves a time axis of 1; then 3D convs with kernel (1, 4, 4). Each halves the spatial size. (Keeping the
+    time axis through every layer cost 3x the time on a CPU at 32 px, h = 3, for no gain in what the latent sees.)"""
+
     def __init__(self, size: int, history: int, latent_dim: int, width: int = 8, hidden: int = 128):
         super().__init__()
         layers: list[nn.Module] = []
         ch_in, ch = 1, width
         s = size
-        for _ in range(_n_down(size)):
-            layers += [nn.Conv3d(ch_in, ch, kernel_size=(3, 4, 4), stride=(1, 2, 2), padding=(1, 1, 1)), nn.ReLU()]
+        for i in range(_n_down(size)):
+            kt = history if i == 0 else 1
+            layers += [nn.Conv3d(ch_in, ch, kernel_size=(kt, 4, 4), stride=(1, 2, 2), padding=(0, 1, 1)), nn.ReLU()]
             ch_in, ch, s = ch, min(ch * 2, width * 8), s // 2
         self.conv = nn.Sequential(*layers)
-        self.out_shape = (ch_in, history, s, s)
-        flat = ch_in * history * s * s
+        flat = ch_in * s * s
         self.head = nn.Sequential(nn.Flatten(), nn.Linear(flat, hidden), nn.ReLU(), nn.Linear(hidden, latent_dim))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -84,7 +88,8 @@ class ConvEncoder(nn.Module):
 
 
 class ConvDecoder(nn.Module):
-    """Mirror of :class:`ConvEncoder`; ``forward`` returns logits (apply a sigmoid for the image)."""
+    """Mirror of :class:`ConvEncoder` (the last transposed conv, kernel (h, 4, 4), restores the h frames);
+    ``forward`` returns logits (apply a sigmoid for the image)."""
 
     def __init__(self, size: int, history: int, latent_dim: int, width: int = 8, hidden: int = 128):
         super().__init__()
@@ -93,13 +98,16 @@ class ConvDecoder(nn.Module):
         for _ in range(n - 1):
             chans.append(min(chans[-1] * 2, width * 8))
         s = size >> n
-        self.in_shape = (chans[-1], history, s, s)
-        flat = chans[-1] * history * s * s
+        self.in_shape = (chans[-1], 1, s, s)
+        flat = chans[-1] * s * s
         self.head = nn.Sequential(nn.Linear(latent_dim, hidden), nn.ReLU(), nn.Linear(hidden, flat), nn.ReLU())
         layers: list[nn.Module] = []
         rev = chans[::-1] + [1]
         for i in range(n):
-            layers.append(nn.ConvTranspose3d(rev[i], rev[i + 1], kernel_size=(3, 4, 4), stride=(1, 2, 2), padding=(1, 1, 1)))
+            kt = history if i == n - 1 else 1
+            layers.append(
+                nn.ConvTranspose3d(rev[i], rev[i + 1], kernel_size=(kt, 4, 4), stride=(1, 2, 2), padding=(0, 1, 1))
+            )
             if i < n - 1:
                 layers.append(nn.ReLU())
         self.deconv = nn.Sequential(*layers)
@@ -171,7 +179,10 @@ class LatentModel(nn.Module):
 
     def recon_error(self, z: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
         """BCE (mean over pixels) for images, MSE (mean over components) for states."""
-        out = self.decoder(z)
+        return self.recon_from(self.decoder(z), target)
+
+    def recon_from(self, out: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """The same from the decoder's raw output (logits for images)."""
         if self.is_image:
             return F.binary_cross_entropy_with_logits(out, target)
         return F.mse_loss(out, target)
@@ -219,13 +230,15 @@ def pair_losses(
     margin: float,
 ) -> dict[str, torch.Tensor]:
     """The four losses of one batch of pairs (x_k, x_{k+τ}, y) and their weighted total."""
-    z = model.encode(x)
-    z_next = model.encode(x_next)
+    b = x.shape[0]
+    z_both = model.encode(torch.cat([x, x_next]))  # one pass for both stacks of the pair
+    z, z_next = z_both[:b], z_both[b:]
     z_pred = model.dynamics(z)
+    logits = model.decoder(torch.cat([z, z_pred]))  # one pass for the reconstruction and the prediction
     terms = {
-        "recon": model.recon_error(z, x),
+        "recon": model.recon_from(logits[:b], x),
         "dynamics": F.mse_loss(z_pred, z_next),
-        "recon_pred": model.recon_error(z_pred, x_next),
+        "recon_pred": model.recon_from(logits[b:], x_next),
         "contrast": contrastive_loss(torch.cat([z, z_next]), torch.cat([labels, labels]), margin),
     }
     l1, l2, l3, l4 = weights

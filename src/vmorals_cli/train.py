@@ -54,7 +54,7 @@ ARCH_FIELDS = ("observations", "latent_dim", "history", "tau", "width", "hidden"
 
 @dataclass
 class TrainConfig:
-    model: str = "vmorals"  # model name (folder models/<model>/); "morals" is the usual name for states
+    model: str = ""  # model name (folder models/<model>/); "" = "vmorals" for images, "morals" for states
     observations: str = "image"  # "image" (V-MORALS, masks) or "state" (MORALS, true states)
     latent_dim: int = 3  # d, dimension of the latent space [-1, 1]^d
     history: int = 3  # h, masks per stack (forced to 1 for states)
@@ -67,7 +67,7 @@ class TrainConfig:
     w_recon_pred: float = 1.0  # λ3, BCE of the decoded prediction against the stack at k+τ
     w_contrast: float = 0.1  # λ4, contrastive loss (means over pairs, paper eq. 4)
     margin: float = 1.0  # m, inter-class margin on the squared latent distance
-    width: int = 8  # channels of the first conv layer (x2 per layer, max x8); MLP hidden units for states
+    width: int = 16  # channels of the first conv layer (x2 per layer, max x8); MLP hidden units for states
     hidden: int = 128  # units of the encoder/decoder linear layer and of the latent dynamics MLP
     dyn_layers: int = 2  # hidden layers of the latent dynamics MLP
     seed: int = 0  # seed of the weights and the batches (and of a new split unless split_seed is given)
@@ -315,6 +315,8 @@ def _spec(cfg: TrainConfig, data: PairData):
 def _validate(cfg: TrainConfig) -> None:
     if cfg.observations not in ("image", "state"):
         raise UsageError(f"--observations must be image or state, got {cfg.observations!r}")
+    if not cfg.model:
+        cfg.model = "morals" if cfg.observations == "state" else "vmorals"
     if cfg.observations == "state":
         cfg.history = 1
     checks = [
@@ -526,6 +528,11 @@ def run(project: Project, cfg: TrainConfig, progress: bool = True, hooks: TrainH
             row["pairs_per_s"] = round(n_pairs / seconds, 1) if seconds > 0 else 0.0
             row["train"] = {k: v / max(n_pairs, 1) for k, v in sums.items()}
             row["val"] = _evaluate(model, data, val_g, cfg, device)
+            if not all(math.isfinite(v) for part in ("train", "val") for v in row[part].values()):
+                raise TrainingError(
+                    f"the losses of epoch {epoch} are not finite: the last good checkpoint (epoch {epoch - 1}) is "
+                    "kept; lower --lr or the loss weights and run again"
+                )
             if stop_reason:
                 row["partial"] = n_pairs / max(1, len(batches) * cfg.batch_size)
             history.append(row)

@@ -27,7 +27,7 @@ def train(
     w_recon_pred: float = typer.Option(1.0, "--w-recon-pred", help="λ3: reconstruction-of-prediction weight."),
     w_contrast: float = typer.Option(0.1, "--w-contrast", help="λ4: contrastive loss weight."),
     margin: float = typer.Option(1.0, "--margin", help="m: inter-class margin (squared latent distance)."),
-    width: int = typer.Option(8, "--width", help="First conv layer channels (MLP units for states)."),
+    width: int = typer.Option(16, "--width", help="First conv layer channels (MLP units for states)."),
     hidden: int = typer.Option(128, "--hidden", help="Units of the linear layers and the dynamics MLP."),
     dyn_layers: int = typer.Option(2, "--dyn-layers", help="Hidden layers of the latent dynamics MLP."),
     seed: int = typer.Option(0, "--seed", help="Seed of weights and batches (and of a new split)."),
@@ -49,7 +49,7 @@ def train(
 
     project = project_of(ctx)
     cfg = stage.TrainConfig(
-        model=model or ("morals" if observations == "state" else "vmorals"),
+        model=model or "",
         observations=observations,
         latent_dim=latent_dim,
         history=history,
