@@ -115,7 +115,7 @@ def _jsonish(obj: Any) -> Any:
 def run_pipeline(
     project: Project,
     steps: list[StagePlan],
-    on_stage: Callable[[StagePlan, str], None] | None = None,
+    on_stage: Callable[..., None] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Run the planned stages in order; returns {stage: record} of those that ran."""
     done: dict[str, dict[str, Any]] = {}
@@ -129,5 +129,5 @@ def run_pipeline(
         module = importlib.import_module(dict((s, m) for s, m, _ in STAGES)[step.stage])
         done[step.stage] = module.run(project, step.config)
         if on_stage:
-            on_stage(step, "end")
+            on_stage(step, "end", done[step.stage])
     return done

@@ -29,7 +29,13 @@ def collect(
     from ..collect import CollectConfig, run
 
     cfg = CollectConfig(env=env, controller=controller, n=n, steps=steps, size=size, workers=workers, seed=seed, force=force)
-    rec = run(project_of(ctx), cfg, progress=progress)
+    project = project_of(ctx)
+    report(project, run(project, cfg, progress=progress))
+    console.print("next: vmorals mask", highlight=False)
+
+
+def report(project, rec: dict) -> None:
+    """Print the summary table of a collect (or import) record."""
     f = rec["figures"]
     p = rec["params"]
     print_kv_table(
@@ -42,4 +48,3 @@ def collect(
             ("frames/s", f["frames_per_s"] if f["frames_per_s"] is not None else "-"),
         ],
     )
-    console.print(f"next: vmorals mask", highlight=False)

@@ -30,8 +30,13 @@ def graph(
                       domain=domain, batch_size=batch_size, device=device, engine=engine, max_memory_gb=max_memory_gb)
     cfg.check()
     err_console.print(f"graph: {2 ** subdiv} cells per axis, g = LD^{steps}, engine {engine}")
-    rec = run(project_of(ctx), cfg)
+    report(project_of(ctx), run(project_of(ctx), cfg))
+
+
+def report(project, rec: dict) -> None:
+    """Print the summary table of a graph record."""
     f = rec["figures"]
+    model = rec["params"]["model"]
     rows = [("cells", f["cells"]), ("valid cells", f["valid_cells"]), ("vertices", f["vertices"]),
             ("edges", f["edges"]), ("Morse sets", f["morse_sets"]), ("attractors", f["attractors"]),
             ("L (estimate)", f["lipschitz"]), ("δ", f["delta"]), ("cells leaving the grid", f["cells_leaving_grid"]),

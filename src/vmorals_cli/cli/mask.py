@@ -45,7 +45,11 @@ def mask(
         crop=_ints(crop, 4, "--crop"), seed=seed,
     )
     project = project_of(ctx)
-    rec = run(project, cfg, progress=progress)
+    report(project, run(project, cfg, progress=progress))
+
+
+def report(project, rec: dict) -> None:
+    """Print the summary table of a mask record."""
     f = rec["figures"]
     print_kv_table(
         "mask",

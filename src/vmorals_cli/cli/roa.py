@@ -18,8 +18,13 @@ def roa(
     from ..roa import RoaConfig, run
 
     project = project_of(ctx)
-    rec = run(project, RoaConfig(model=model, labels_from=labels_from, plot=plot))
+    report(project, run(project, RoaConfig(model=model, labels_from=labels_from, plot=plot)))
+
+
+def report(project, rec: dict) -> None:
+    """Print the summary table of a roa record."""
     f = rec["figures"]
+    model = rec["params"]["model"]
     rows = [("attractors", f["attractors"]), ("success attractors", f["success_attractors"]),
             ("ambiguous cells", f["ambiguous_cells"]), ("cells reaching no attractor", f["cells_without_attractor"]),
             ("final latents in no basin", f["unassigned_final_latents"])]

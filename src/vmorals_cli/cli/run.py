@@ -55,13 +55,33 @@ def run(
         return
     project.ensure()
 
-    def on_stage(step, event: str) -> None:
+    reporters = _reporters()
+
+    def on_stage(step, event: str, rec=None) -> None:
         if event == "skip":
             err_console.print(f"[dim]{step.stage}: {step.skip_reason}, skipped[/]")
         elif event == "start":
             err_console.rule(f"[bold]{step.stage}")
+        elif event == "end" and rec is not None:
+            reporters[step.stage](project, rec)
 
-    pipeline.run_pipeline(project, steps, on_stage)
+    records = pipeline.run_pipeline(project, steps, on_stage)
+    if "score" not in records:  # everything was done already: show the stored score
+        score_step = steps[-1]
+        from ..score import ScoreConfig  # noqa: F401  (the record holds the result file)
+        from ..fileio import read_json
+
+        rec = project.require("score", score_step.model)
+        path = project.stage_dir("score", score_step.model) / f"score_{score_step.config.split}.json"
+        if path.exists():
+            reporters["score"](project, {**rec, "result": read_json(path, "score")})
+
+
+def _reporters():
+    from . import collect, graph, mask, roa, score, train
+
+    return {"collect": collect.report, "mask": mask.report, "train": train.report, "graph": graph.report,
+            "roa": roa.report, "score": score.report}
 
 
 def _print_plan(preset: str, steps) -> None:

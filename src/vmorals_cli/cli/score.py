@@ -21,12 +21,19 @@ def score(
     knn_k: int = typer.Option(5, "--knn-k", help="k of the k-NN baseline."),
 ) -> None:
     """Score the outcome prediction from each trajectory's initial latent (positive = success)."""
-    from rich.table import Table
-
     from ..score import ScoreConfig, run
 
-    rec = run(project_of(ctx), ScoreConfig(model=model, split=split, ambiguous=ambiguous, outside=outside, knn_k=knn_k))
+    report(project_of(ctx), run(project_of(ctx), ScoreConfig(model=model, split=split, ambiguous=ambiguous,
+                                                             outside=outside, knn_k=knn_k)))
+
+
+def report(project, rec: dict) -> None:
+    """Print the score table (Morse graph beside the baselines) of a score record."""
+    from rich.table import Table
+
     res = rec["result"]
+    model, split = rec["params"]["model"], rec["params"]["split"]
+    ambiguous, outside = rec["params"]["ambiguous"], rec["params"]["outside"]
     table = Table(title=f"Score of model '{model}' on split '{split}' ({res['trajectories']} trajectories, "
                   f"{res['successes']} successes)", title_justify="left")
     for col in ("method", "precision", "recall", "F1", "accuracy", "TP", "FP", "FN", "TN"):

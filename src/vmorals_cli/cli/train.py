@@ -74,12 +74,17 @@ def train(
         threads=threads,
         max_minutes=max_minutes,
     )
-    rec = stage.run(project, cfg, progress=True)
+    report(project, stage.run(project, cfg, progress=True))
+
+
+def report(project, rec: dict) -> None:
+    """Print the summary table of a train record."""
     fig = rec["figures"]
+    model = rec["params"]["model"]
     if "stopped" in fig:
         err_console.print(f"note: {fig['stopped']}; run the same command to continue training")
-    rows = [("model", cfg.model), ("epochs", fig.get("epochs")), ("device", rec["device"])]
+    rows = [("model", model), ("epochs", fig.get("epochs")), ("device", rec["device"])]
     rows += [(k, v) for k, v in fig.items() if k.startswith(("train_", "val_"))]
     rows += [("pairs/s", fig.get("pairs_per_s")), ("split", f"{rec['split']['train']} train / {rec['split']['val']} val")]
-    rows += [("outputs", project.relpath(project.model_dir(cfg.model)))]
+    rows += [("outputs", project.relpath(project.model_dir(model)))]
     print_kv_table("train", rows)
