@@ -35,6 +35,7 @@ class GraphConfig:
     steps: int = 12  # R: the map is g = LD^R
     delta: float | None = None  # padding δ set by hand (then lipschitz_factor is unused)
     lipschitz_factor: float = 1.0  # δ = factor · L · (half the cell diagonal), L estimated on the vertices
+    lipschitz_quantile: float = 0.5  # L = this quantile of the adjacent-vertex ratios (1.0 = the max, conservative)
     domain: str = "unit"  # "unit" = [-1, 1]^d (the tanh range), "data" = training latents' box with a margin
     margin: float = 0.1  # margin of the "data" domain, as a fraction of its extent on each side
     batch_size: int = 65536  # vertices per call of LD
@@ -51,6 +52,8 @@ class GraphConfig:
             raise UsageError(f"--delta must be >= 0 (got {self.delta})")
         if self.lipschitz_factor < 0:
             raise UsageError(f"--lipschitz-factor must be >= 0 (got {self.lipschitz_factor})")
+        if not 0.0 < self.lipschitz_quantile <= 1.0:
+            raise UsageError(f"--lipschitz-quantile must be in (0, 1] (got {self.lipschitz_quantile})")
         if self.domain not in ("unit", "data"):
             raise UsageError(f"--domain must be 'unit' or 'data' (got {self.domain!r})")
         if self.engine not in ("vmorals", "cmgdb"):
@@ -172,6 +175,7 @@ def build(
     *,
     delta: float | None = None,
     lipschitz_factor: float = 1.0,
+    lipschitz_quantile: float = 0.5,
     batch_size: int = 65536,
     engine: str = "vmorals",
 ) -> GraphResult:
@@ -188,7 +192,7 @@ def build(
         raise DataError(f"the latent dynamics cannot be evaluated on the grid: {exc}") from exc
     t["evaluate"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    lip = cg.lipschitz_estimate(grid, verts, images)
+    lip = cg.lipschitz_estimate(grid, verts, images, lipschitz_quantile)
     dlt = float(delta) if delta is not None else cg.delta_from_lipschitz(grid, lip, lipschitz_factor)
     t["lipschitz"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -272,6 +276,7 @@ def run(project: Project, cfg: GraphConfig, progress: bool = True, dynamics: Any
         latent_map(dynamics, cfg.steps, cfg.device),
         delta=cfg.delta,
         lipschitz_factor=cfg.lipschitz_factor,
+        lipschitz_quantile=cfg.lipschitz_quantile,
         batch_size=cfg.batch_size,
         engine=cfg.engine,
     )
@@ -300,7 +305,10 @@ def run(project: Project, cfg: GraphConfig, progress: bool = True, dynamics: Any
         "upper": grid.upper.tolist(),
         "delta": res.delta,
         "lipschitz": res.lipschitz,
-        "delta_rule": "set by hand" if cfg.delta is not None else f"{cfg.lipschitz_factor} * L * half cell diagonal",
+        "delta_rule": "set by hand" if cfg.delta is not None else (
+            f"{cfg.lipschitz_factor} * L * half cell diagonal, L = "
+            + ("max" if cfg.lipschitz_quantile >= 1 else f"{cfg.lipschitz_quantile} quantile")
+            + " of |g(v) - g(w)| / |v - w| over adjacent vertices"),
         "morse_sets": [
             {"id": i, "size": int(s.size), "attractor": i in res.morse.attractors}
             for i, s in enumerate(res.morse.morse_sets)

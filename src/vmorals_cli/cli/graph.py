@@ -17,6 +17,8 @@ def graph(
     steps: int = typer.Option(12, "--steps", "-r", help="R: the map is g = LD^R."),
     delta: Optional[float] = typer.Option(None, "--delta", help="Padding δ by hand (else from the Lipschitz estimate)."),
     lipschitz_factor: float = typer.Option(1.0, "--lipschitz-factor", help="δ = factor · L · half cell diagonal."),
+    lipschitz_quantile: float = typer.Option(
+        0.5, "--lipschitz-quantile", help="L = this quantile of the adjacent-vertex ratios (1 = max, conservative)."),
     domain: str = typer.Option("unit", "--domain", help="'unit' = [-1,1]^d, 'data' = the latents' box + margin."),
     batch_size: int = typer.Option(65536, "--batch-size", help="Vertices per call of LD."),
     device: str = typer.Option("cpu", "--device", help="Torch device for LD."),
@@ -27,6 +29,7 @@ def graph(
     from ..graph import GraphConfig, run
 
     cfg = GraphConfig(model=model, subdiv=subdiv, steps=steps, delta=delta, lipschitz_factor=lipschitz_factor,
+                      lipschitz_quantile=lipschitz_quantile,
                       domain=domain, batch_size=batch_size, device=device, engine=engine, max_memory_gb=max_memory_gb)
     cfg.check()
     err_console.print(f"graph: {2 ** subdiv} cells per axis, g = LD^{steps}, engine {engine}")

@@ -70,11 +70,11 @@ def evaluate_vertices(g: Callable[[np.ndarray], np.ndarray], points: np.ndarray,
     return out
 
 
-def lipschitz_estimate(grid: Grid, vertices: np.ndarray, images: np.ndarray) -> float:
-    """max |g(v) - g(w)| / |v - w| over lattice-adjacent vertex pairs of the vertex set (see module doc)."""
+def lipschitz_ratios(grid: Grid, vertices: np.ndarray, images: np.ndarray) -> np.ndarray:
+    """|g(v) - g(w)| / |v - w| for every lattice-adjacent pair (v, w) of the vertex set (see module doc)."""
     d, n1 = grid.dim, grid.n + 1
     vertices = np.asarray(vertices, dtype=np.int64)
-    best = 0.0
+    out: list[np.ndarray] = []
     for k in range(d):
         stride = n1 ** (d - 1 - k)
         coord = (vertices // stride) % n1
@@ -86,8 +86,17 @@ def lipschitz_estimate(grid: Grid, vertices: np.ndarray, images: np.ndarray) -> 
         if not np.any(ok):
             continue
         diff = images[pos[ok]] - images[cand[ok]]
-        best = max(best, float(np.sqrt(np.einsum("ij,ij->i", diff, diff)).max()) / float(grid.h[k]))
-    return best
+        out.append(np.sqrt(np.einsum("ij,ij->i", diff, diff)) / float(grid.h[k]))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def lipschitz_estimate(grid: Grid, vertices: np.ndarray, images: np.ndarray, quantile: float = 1.0) -> float:
+    """The ``quantile`` of the adjacent-pair ratios of :func:`lipschitz_ratios`: 1.0 gives the max, the classic
+    global (conservative) estimate; a lower quantile ignores the few steep pairs across a separatrix."""
+    ratios = lipschitz_ratios(grid, vertices, images)
+    if ratios.size == 0:
+        return 0.0
+    return float(ratios.max()) if quantile >= 1.0 else float(np.quantile(ratios, quantile))
 
 
 def delta_from_lipschitz(grid: Grid, lipschitz: float, factor: float = 1.0) -> float:
