@@ -1,0 +1,100 @@
+"""End to end through the CLI: `vmorals run` (every stage, a preset at tiny sizes), resumability, status,
+export-dot piped into Graphviz, and the MORALS state reference on the same trajectories."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import pytest
+
+TINY = [
+    "--set", "collect.n=10", "--set", "collect.steps=12", "--set", "collect.size=32", "--set", "collect.workers=1",
+    "--set", "mask.size=16", "--set", "train.epochs=1", "--set", "train.history=2", "--set", "train.max_minutes=0",
+    "--set", "graph.subdiv=3", "--set", "graph.steps=2",
+]
+
+
+def test_run_every_stage_then_resume_and_export(cli, tmp_path):
+    res = cli("run", "--preset", "pendulum", "--latent-dim", "2", *TINY)
+    assert res.exit_code == 0, res.output
+    for section in ("collect", "mask", "train", "Morse graph", "Regions of attraction", "Score of model"):
+        assert section in res.output
+    for baseline in ("morse_graph", "majority", "logistic", "knn_5"):
+        assert baseline in res.output
+    proj = cli.project
+    manifest = json.loads((proj / "manifest.json").read_text())["stages"]
+    assert set(manifest) >= {"data", "mask", "train:vmorals", "graph:vmorals", "roa:vmorals", "score:vmorals"}
+    assert manifest["train:vmorals"]["params"]["latent_dim"] == 2
+    assert manifest["data"]["params"]["n"] == 10
+    for rel in ("masks/preview.png", "models/vmorals/roa/roa.png", "models/vmorals/roa/morse_graph.png",
+                "models/vmorals/recon_preview.png", "models/vmorals/score/score_val.json"):
+        assert (proj / rel).is_file(), rel
+    # the split is by trajectory and stored: no trajectory is in both parts
+    split = json.loads((proj / "split.json").read_text())
+    assert not set(split["train"]) & set(split["val"]) and len(split["train"]) + len(split["val"]) == 10
+
+    # a second run does nothing again, and still shows the score
+    again = cli("run", "--preset", "pendulum", "--latent-dim", "2", *TINY)
+    assert again.exit_code == 0, again.output
+    assert again.output.count("skipped") >= 5 and "Score of model" in again.output
+    assert json.loads((proj / "manifest.json").read_text())["stages"]["train:vmorals"] == manifest["train:vmorals"]
+
+    status = cli("status")
+    assert status.exit_code == 0 and "stale" not in status.output and "missing" not in status.output
+
+    dot = cli("export-dot")
+    assert dot.exit_code == 0, dot.output
+    assert dot.stdout.lstrip().startswith("digraph")
+    if shutil.which("dot"):
+        svg = subprocess.run(["dot", "-Tsvg"], input=dot.stdout, capture_output=True, text=True, check=True)
+        assert "<svg" in svg.stdout
+
+    # MORALS on the true states of the very same trajectories, beside it in the same project
+    morals = cli("run", "--preset", "pendulum", "--observations", "state", *TINY)
+    assert morals.exit_code == 0, morals.output
+    stages = json.loads((proj / "manifest.json").read_text())["stages"]
+    assert stages["train:morals"]["params"]["observations"] == "state"
+    assert stages["data"] == manifest["data"]  # not collected again
+    assert cli("status").output.count("stale") == 0
+
+
+def test_dry_run_prints_the_resolved_preset_and_writes_nothing(cli):
+    res = cli("run", "--preset", "cartpole", "--latent-dim", "2", "--seed", "7", "--dry-run")
+    assert res.exit_code == 0, res.output
+    assert "cartpole" in res.output and "latent_dim" in res.output
+    assert not cli.project.exists()
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--preset", "pendulm"], "Did you mean 'pendulum'"),
+        (["--set", "train.no_such_field=1"], "unknown key(s) no_such_field"),
+        (["--set", "trainepochs"], "must look like stage.field=value"),
+        (["--observations", "pixels"], "--observations must be image or state"),
+    ],
+)
+def test_run_bad_input_is_one_line(cli, args, message):
+    res = cli("run", *args, "--dry-run")
+    assert res.exit_code != 0
+    assert message in res.output
+    assert "Traceback" not in res.output
+
+
+def test_stage_before_its_input_names_the_stage(cli):
+    res = cli("graph")
+    assert res.exit_code != 0
+    assert "vmorals train" in res.output and "Traceback" not in res.output
+
+
+def test_every_preset_builds_valid_configs(cli):
+    from vmorals_cli import pipeline
+    from vmorals_cli.project import Project
+
+    for name in pipeline.available_presets():
+        table = pipeline.load_preset(name)
+        steps = pipeline.plan(Project(cli.project), table, [s for s, _, _ in pipeline.STAGES], "vmorals")
+        assert [s.stage for s in steps] == ["collect", "mask", "train", "graph", "roa", "score"]
+        assert steps[0].config.env == name
