@@ -26,6 +26,7 @@ test-all: $(STAMP)
 bench: $(STAMP)
 	$(PY) benchmarks/bench_collect.py
 	$(PY) benchmarks/bench_graph.py
+	$(PY) benchmarks/bench_train.py
 
 results: $(STAMP)
 	$(PY) benchmarks/results_table.py
