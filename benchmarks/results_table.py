@@ -189,34 +189,36 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--systems", default="pendulum,cartpole,acrobot")
     ap.add_argument("--dims", default="2,3")
-    ap.add_argument("--seeds", default="0,1")
+    ap.add_argument("--seeds", default="1,2", help="seed 0 is the development/tuning seed, not reported")
     ap.add_argument("--root", default=str(ROOT / "runs"))
     ap.add_argument("--no-morals", action="store_true", help="leave out the MORALS state reference")
     ap.add_argument("--noise", action="store_true", help="also the Pendulum noise-robustness rows")
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--threads", type=int, default=0, help="torch threads per training (0 = auto)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results.md"))
     a = ap.parse_args()
     systems = a.systems.split(",")
     dims = [int(x) for x in a.dims.split(",")]
     seeds = [int(x) for x in a.seeds.split(",")]
     root = Path(a.root).resolve()
+    extra = ["--set", f"train.threads={a.threads}"] if a.threads else []
     if not a.report_only:
         for system in systems:
             for seed in seeds:
                 proj = root / f"{system}-s{seed}"
                 for d in dims:
                     run_one(proj, ["--preset", system, "--latent-dim", str(d), "--seed", str(seed),
-                                   "--model", f"vmorals-d{d}"], root / "logs" / f"{proj.name}.log")
+                                   "--model", f"vmorals-d{d}", *extra], root / "logs" / f"{proj.name}.log")
                 if not a.no_morals:
                     run_one(proj, ["--preset", system, "--observations", "state", "--latent-dim", "2",
-                                   "--seed", str(seed), "--model", "morals-d2"], root / "logs" / f"{proj.name}.log")
+                                   "--seed", str(seed), "--model", "morals-d2", *extra], root / "logs" / f"{proj.name}.log")
         if a.noise:
             for sigma in NOISE_LEVELS:
                 for denoise in (False, True):
                     proj = root / f"pendulum-noise{int(sigma)}{'-denoise' if denoise else ''}-s0"
                     sets = ["--set", f"mask.noise={sigma}", "--set", f"mask.denoise={'true' if denoise else 'false'}"]
                     run_one(proj, ["--preset", "pendulum", "--latent-dim", "3", "--seed", "0", "--model",
-                                   "vmorals-d3", *sets], root / "logs" / f"{proj.name}.log")
+                                   "vmorals-d3", *sets, *extra], root / "logs" / f"{proj.name}.log")
     copy_figures(root, systems)
     print(write_report(root, systems, dims, seeds, Path(a.out)))
 

@@ -105,3 +105,20 @@ def test_pair_losses_weighted_total_and_terms():
     assert float(t["total"]) == pytest.approx(float(expected), rel=1e-5)
     t["total"].backward()
     assert all(p.grad is not None for p in model.encoder.parameters())
+
+
+def test_rollout_dynamics_term_is_the_mean_over_the_rollout():
+    torch.manual_seed(2)
+    model = build_model(_spec())
+    stacks = [(torch.rand(4, 1, 4, 16, 16) > 0.8).float() for _ in range(4)]  # x_k, x_k+τ, x_k+2τ, x_k+3τ
+    y = torch.tensor([1, 0, 1, 0])
+    t = pair_losses(model, stacks[0], stacks[1], y, (1.0, 1.0, 1.0, 1.0), 1.0, stacks[2:])
+    z = [model.encode(s) for s in stacks]
+    roll, errs = z[0], []
+    for j in range(1, 4):
+        roll = model.dynamics(roll)
+        errs.append(float(F.mse_loss(roll, z[j])))
+    assert float(t["dynamics"]) == pytest.approx(sum(errs) / 3, rel=1e-4)
+    # without the extra stacks it is the paper's one-step term
+    one = pair_losses(model, stacks[0], stacks[1], y, (1.0, 1.0, 1.0, 1.0), 1.0)
+    assert float(one["dynamics"]) == pytest.approx(errs[0], rel=1e-4)

@@ -228,16 +228,28 @@ def pair_losses(
     labels: torch.Tensor,
     weights: tuple[float, float, float, float],
     margin: float,
+    x_more: list[torch.Tensor] | None = None,
 ) -> dict[str, torch.Tensor]:
-    """The four losses of one batch of pairs (x_k, x_{k+τ}, y) and their weighted total."""
+    """The four losses of one batch of pairs (x_k, x_{k+τ}, y) and their weighted total.
+
+    ``x_more`` (the stacks at k+2τ, ..., k+mτ) extends the dynamics term to a rollout: the mean over j = 1..m of
+    MSE(LD^j(z_k), E(x_{k+jτ})), which trains LD against its own compounding error (the graph stage iterates it).
+    """
     b = x.shape[0]
-    z_both = model.encode(torch.cat([x, x_next]))  # one pass for both stacks of the pair
-    z, z_next = z_both[:b], z_both[b:]
+    x_more = list(x_more or [])
+    z_all = model.encode(torch.cat([x, x_next, *x_more]))  # one encoder pass for every stack
+    z, z_next = z_all[:b], z_all[b : 2 * b]
     z_pred = model.dynamics(z)
+    dyn = F.mse_loss(z_pred, z_next)
+    z_roll = z_pred
+    for j in range(len(x_more)):
+        z_roll = model.dynamics(z_roll)
+        dyn = dyn + F.mse_loss(z_roll, z_all[(j + 2) * b : (j + 3) * b])
+    dyn = dyn / (1 + len(x_more))
     logits = model.decoder(torch.cat([z, z_pred]))  # one pass for the reconstruction and the prediction
     terms = {
         "recon": model.recon_from(logits[:b], x),
-        "dynamics": F.mse_loss(z_pred, z_next),
+        "dynamics": dyn,
         "recon_pred": model.recon_from(logits[b:], x_next),
         "contrast": contrastive_loss(torch.cat([z, z_next]), torch.cat([labels, labels]), margin),
     }

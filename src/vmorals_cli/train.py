@@ -59,6 +59,7 @@ class TrainConfig:
     latent_dim: int = 3  # d, dimension of the latent space [-1, 1]^d
     history: int = 3  # h, masks per stack (forced to 1 for states)
     tau: int = 1  # τ, frames between the two stacks of a pair
+    rollout: int = 1  # m: the dynamics loss also compares LD^j(z_k) with E(x_{k+jτ}) for j = 2..m (1 = the paper)
     epochs: int = 15  # epochs in total (a larger value extends a finished run)
     batch_size: int = 64  # pairs per batch (half success, half failure)
     lr: float = 1e-3  # Adam learning rate
@@ -323,6 +324,7 @@ def _validate(cfg: TrainConfig) -> None:
         (cfg.latent_dim >= 1, f"--latent-dim must be at least 1, got {cfg.latent_dim}"),
         (cfg.history >= 1, f"--history must be at least 1, got {cfg.history}"),
         (cfg.tau >= 1, f"--tau must be at least 1, got {cfg.tau}"),
+        (cfg.rollout >= 1, f"--rollout must be at least 1, got {cfg.rollout}"),
         (cfg.epochs >= 1, f"--epochs must be at least 1, got {cfg.epochs}"),
         (cfg.batch_size >= 2, f"--batch-size must be at least 2 (half success, half failure), got {cfg.batch_size}"),
         (cfg.lr > 0 and math.isfinite(cfg.lr), f"--lr must be a positive number, got {cfg.lr}"),
@@ -401,10 +403,11 @@ def run(project: Project, cfg: TrainConfig, progress: bool = True, hooks: TrainH
     project.model_dir(cfg.model)  # validates the name
     data, upstream = _load_data(project, cfg)
     min_len = int(data.lengths.min())
-    if cfg.history + cfg.tau > min_len:
+    reach = cfg.tau * cfg.rollout
+    if cfg.history + reach > min_len:
         raise UsageError(
-            f"--history {cfg.history} + --tau {cfg.tau} needs trajectories of at least {cfg.history + cfg.tau} "
-            f"frames, the shortest has {min_len}: lower --history or --tau"
+            f"--history {cfg.history} + --tau {cfg.tau} x --rollout {cfg.rollout} needs trajectories of at least "
+            f"{cfg.history + reach} frames, the shortest has {min_len}: lower --history, --tau or --rollout"
         )
     labels = {int(i): int(y) for i, y in zip(data.ids, data.labels)}
     if len(set(labels.values())) < 2:
@@ -460,7 +463,7 @@ def run(project: Project, cfg: TrainConfig, progress: bool = True, hooks: TrainH
         epoch_done = int(ck["epoch"])
         torch.set_rng_state(ck["rng"]["torch"])
 
-    train_g = data.pair_index(train_ids, cfg.tau)
+    train_g = data.pair_index(train_ids, reach)
     train_lab = data.frame_label[train_g]
     val_g = _spaced(data.pair_index(val_ids, cfg.tau), cfg.val_pairs)
 
@@ -504,8 +507,10 @@ def run(project: Project, cfg: TrainConfig, progress: bool = True, hooks: TrainH
                     hooks.on_batch(epoch, data.frame_traj[g])
                 x = torch.from_numpy(data.batch(g)).to(device, non_blocking=True)
                 xn = torch.from_numpy(data.batch(g + cfg.tau)).to(device, non_blocking=True)
+                more = [torch.from_numpy(data.batch(g + j * cfg.tau)).to(device, non_blocking=True)
+                        for j in range(2, cfg.rollout + 1)]
                 y = torch.from_numpy(data.frame_label[g]).to(device)
-                terms = pair_losses(model, x, xn, y, cfg.weights, cfg.margin)
+                terms = pair_losses(model, x, xn, y, cfg.weights, cfg.margin, more)
                 loss = terms["total"]
                 if not torch.isfinite(loss):
                     kept = f"the last good checkpoint (epoch {epoch - 1}) is kept" if epoch > 1 else "no checkpoint yet"

@@ -19,6 +19,8 @@ def train(
     latent_dim: int = typer.Option(3, "--latent-dim", "-d", help="Latent dimension d."),
     history: int = typer.Option(3, "--history", help="Masks per stack h (1 for states)."),
     tau: int = typer.Option(1, "--tau", help="Frames between the two stacks of a pair."),
+    rollout: int = typer.Option(
+        1, "--rollout", help="Dynamics loss over LD^1..LD^m against the stacks at k+τ..k+mτ (1 = the paper)."),
     epochs: int = typer.Option(15, "--epochs", help="Epochs in total (more than done extends a run)."),
     batch_size: int = typer.Option(64, "--batch-size", help="Pairs per batch (half success, half failure)."),
     lr: float = typer.Option(1e-3, "--lr", help="Adam learning rate."),
@@ -54,6 +56,7 @@ def train(
         latent_dim=latent_dim,
         history=history,
         tau=tau,
+        rollout=rollout,
         epochs=epochs,
         batch_size=batch_size,
         lr=lr,
