@@ -262,7 +262,39 @@ def _load_data(project: Project, cfg: TrainConfig) -> tuple[PairData, str]:
         labels.append(traj.label)
     if len({a.shape[1] for a in arrays}) != 1:
         raise DataError("trajectories have different state dimensions: re-collect them")
+    angles = angle_columns(project, arrays[0].shape[1])
+    if angles.any():
+        arrays = [np.concatenate([np.cos(a[:, angles]), np.sin(a[:, angles]), a[:, ~angles]], axis=1) for a in arrays]
     return PairData(ids, arrays, labels, "state", 1), "data"
+
+
+def angle_columns(project: Project, n: int) -> np.ndarray:
+    """Which of the n state columns are hinge angles of the dataset's environment (as recorded by collect/import).
+
+    MORALS feeds them to the encoder as (cos, sin): a wrapped angle jumps by 2π when the pole swings through ±π,
+    a discontinuity the latent dynamics cannot learn (with raw angles MORALS found no success attractor at all on
+    the pendulum, seed 1). Unknown env or layout: no column is treated as an angle.
+    """
+    from . import registry
+    from .errors import PluginError
+
+    mask = np.zeros(n, dtype=bool)
+    env_name = ((project.record("data") or {}).get("params") or {}).get("env")
+    if not env_name:
+        return mask
+    try:
+        env = registry.load(registry.ENV_GROUP, env_name)(render_mode=None, size=16)
+    except (PluginError, TypeError):
+        return mask
+    try:
+        hinges = np.asarray(getattr(env, "_hinges", []), dtype=bool)
+        model = getattr(env, "model", None)
+        nq, nv = int(getattr(model, "nq", -1)), int(getattr(model, "nv", -1))
+        if hinges.size == nq and nq + nv == n:  # the built-in layout: qpos then qvel
+            mask[:nq] = hinges
+    finally:
+        env.close()
+    return mask
 
 
 def balanced_batches(
