@@ -55,6 +55,50 @@ def manifest(project: Path) -> dict:
     return json.loads(p.read_text())["stages"] if p.exists() else {}
 
 
+_STATE_KNN: dict[Path, float | None] = {}
+
+
+def state_knn_f1(project: Path, k: int = 5) -> float | None:
+    """F1 of a k-NN on the TRUE initial state (hinge angles as cos/sin, standardised), train -> val split: how
+    predictable the outcome is from the initial condition at all (a reference ceiling, not a V-MORALS input)."""
+    if project in _STATE_KNN:
+        return _STATE_KNN[project]
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from vmorals_cli import registry
+    from vmorals_cli.data import load_trajectory
+
+    split_file = project / "split.json"
+    stages = manifest(project)
+    if not split_file.exists() or "data" not in stages:
+        return None
+    split = json.loads(split_file.read_text())
+    env = registry.load(registry.ENV_GROUP, stages["data"]["params"]["env"])(render_mode=None, size=16)
+    nq = env.model.nq
+    hinge = np.zeros(len(env.state_names), dtype=bool)
+    hinge[:nq] = env._hinges[:nq]
+    env.close()
+
+    def feats(ids):
+        rows = []
+        for i in ids:
+            s0 = load_trajectory(project / "data" / f"traj_{int(i):05d}.npz").states[0]
+            rows.append(np.concatenate([np.cos(s0[hinge]), np.sin(s0[hinge]), s0[~hinge]]))
+        return np.array(rows)
+
+    labels = {int(i): int(v) for i, v in split["labels"].items()}
+    xtr, xva = feats(split["train"]), feats(split["val"])
+    ytr = np.array([labels[int(i)] for i in split["train"]])
+    yva = np.array([labels[int(i)] for i in split["val"]])
+    mu, sd = xtr.mean(0), xtr.std(0) + 1e-12
+    _, j = cKDTree((xtr - mu) / sd).query((xva - mu) / sd, k=k)
+    pred = ytr[np.asarray(j).reshape(len(xva), k)].mean(1) >= 0.5
+    tp, fp, fn = int(np.sum(pred & (yva == 1))), int(np.sum(pred & (yva == 0))), int(np.sum(~pred & (yva == 1)))
+    _STATE_KNN[project] = 2 * tp / (2 * tp + fp + fn) if tp + fn else None
+    return _STATE_KNN[project]
+
+
 def model_row(project: Path, model: str) -> dict | None:
     stages = manifest(project)
     score_file = project / "models" / model / "score" / "score_val.json"
@@ -73,6 +117,7 @@ def model_row(project: Path, model: str) -> dict | None:
         "knn": res["methods"][knn],
         "coverage": res["coverage"],
         "success_fraction": stages["data"]["figures"].get("success_fraction"),
+        "state_knn": state_knn_f1(project),
         "morse_sets": g["morse_sets"],
         "attractors": g["attractors"],
         "times": times,
@@ -86,6 +131,8 @@ def _med(values: list[float | None]) -> str:
     if not vals:
         return "–"
     med = statistics.median(vals)
+    if all(isinstance(v, int) for v in vals):
+        return f"{med:g}" if len(vals) == 1 else f"{med:g} [{min(vals)}–{max(vals)}]"
     if len(vals) == 1:
         return f"{med:.3f}"
     return f"{med:.3f} [{min(vals):.2f}–{max(vals):.2f}]"
@@ -101,11 +148,14 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
         "stratified, stored in each project), median over seeds with the [min–max] range. Positive = success. "
         "Beside the Morse-graph prediction: the majority-class predictor, a logistic regression and a k-NN (k=5) on "
         "the same initial latent z0, trained on the training split. MORALS = the same pipeline on the true states "
-        "(`--observations state`, d=2) on the same trajectories.",
+        "(`--observations state`, d=2) on the same trajectories. *k-NN on true state* = a k-NN (k=5) on the true "
+        "initial state (angles as cos/sin, standardised): how predictable the outcome is from the initial condition "
+        "at all, a reference that no image method is expected to beat by much.",
         "",
         "| system | d | seeds | success frac. | MG precision | MG recall | **MG F1** | majority F1 | logistic F1 "
-        "| k-NN F1 | MORALS (state) F1 | paper V-MORALS F1 | paper MORALS F1 | Morse sets | attractors | coverage |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| k-NN F1 | MORALS (state) F1 | k-NN on true state F1 | paper V-MORALS F1 | paper MORALS F1 | Morse sets "
+        "| attractors | coverage |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     timing_rows = []
     hosts = set()
@@ -117,7 +167,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
             done = [r for r in rows if r]
             paper = PAPER[system]
             if not done:
-                lines.append(f"| {system} | {d} | 0 | – | – | – | not run | – | – | – | – | {paper[d - 2]} | "
+                lines.append(f"| {system} | {d} | 0 | – | – | – | not run | – | – | – | – | – | {paper[d - 2]} | "
                              f"{paper[2] or '–'} | – | – | – |")
                 continue
             hosts |= {r["host"] for r in done}
@@ -126,7 +176,8 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
                 f"| {system} | {d} | {len(done)} | {_med([r['success_fraction'] for r in done])} "
                 f"| {_med(g('mg', 'precision'))} | {_med(g('mg', 'recall'))} | **{_med(g('mg', 'f1'))}** "
                 f"| {_med(g('majority', 'f1'))} | {_med(g('logistic', 'f1'))} | {_med(g('knn', 'f1'))} "
-                f"| {_med([r['mg']['f1'] for r in morals]) if d == 2 else '–'} | {paper[d - 2]} | {paper[2] or '–'} "
+                f"| {_med([r['mg']['f1'] for r in morals]) if d == 2 else '–'} | {_med([r['state_knn'] for r in done])} "
+                f"| {paper[d - 2]} | {paper[2] or '–'} "
                 f"| {_med([r['morse_sets'] for r in done])} | {_med([r['attractors'] for r in done])} "
                 f"| {_med([r['coverage'] for r in done])} |"
             )
@@ -135,7 +186,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
     noise_lines = []
     for sigma in NOISE_LEVELS:
         for denoise in (False, True):
-            proj = root / f"pendulum-noise{int(sigma)}{'-denoise' if denoise else ''}-s0"
+            proj = root / f"pendulum-noise{int(sigma)}{'-denoise' if denoise else ''}-s{seeds[0]}"
             r = model_row(proj, "vmorals-d3")
             if r:
                 noise_lines.append(
@@ -145,7 +196,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
     if noise_lines:
         lines += [
             "",
-            "## Robustness: Gaussian image noise before masking (`mask --noise SIGMA`, 0–255 units), seed 0",
+            f"## Robustness: Gaussian image noise before masking (`mask --noise SIGMA`, 0–255 units), seed {seeds[0]}",
             "",
             "| system | d | noise | denoise | MG F1 | logistic F1 | k-NN F1 | Morse sets | attractors |",
             "|---|---|---|---|---|---|---|---|---|",
@@ -172,12 +223,12 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
     return text
 
 
-def copy_figures(root: Path, systems: list[str]) -> None:
+def copy_figures(root: Path, systems: list[str], seed: int) -> None:
     figs = ROOT / "docs" / "figures"
     figs.mkdir(parents=True, exist_ok=True)
     for system in systems:
         for d in (3, 2):
-            roa_dir = root / f"{system}-s0" / "models" / f"vmorals-d{d}" / "roa"
+            roa_dir = root / f"{system}-s{seed}" / "models" / f"vmorals-d{d}" / "roa"
             if (roa_dir / "roa.png").exists():
                 shutil.copy(roa_dir / "roa.png", figs / f"{system}_roa_d{d}.png")
                 if (roa_dir / "morse_graph.png").exists():
@@ -215,11 +266,11 @@ def main() -> None:
         if a.noise:
             for sigma in NOISE_LEVELS:
                 for denoise in (False, True):
-                    proj = root / f"pendulum-noise{int(sigma)}{'-denoise' if denoise else ''}-s0"
+                    proj = root / f"pendulum-noise{int(sigma)}{'-denoise' if denoise else ''}-s{seeds[0]}"
                     sets = ["--set", f"mask.noise={sigma}", "--set", f"mask.denoise={'true' if denoise else 'false'}"]
-                    run_one(proj, ["--preset", "pendulum", "--latent-dim", "3", "--seed", "0", "--model",
+                    run_one(proj, ["--preset", "pendulum", "--latent-dim", "3", "--seed", str(seeds[0]), "--model",
                                    "vmorals-d3", *sets, *extra], root / "logs" / f"{proj.name}.log")
-    copy_figures(root, systems)
+    copy_figures(root, systems, seeds[0])
     print(write_report(root, systems, dims, seeds, Path(a.out)))
 
 
