@@ -141,11 +141,11 @@ def plot_roa(
                for a, c in col.items()]
     handles += [Patch(color=AMBIGUOUS_COLOUR, label="ambiguous"), Patch(color=NONE_COLOUR, label="no attractor")]
     h2, l2 = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles + h2, [h.get_label() for h in handles] + l2, loc="lower center", ncol=4, fontsize=8)
+    fig.legend(handles + h2, [h.get_label() for h in handles] + l2, loc="lower center", ncol=3, fontsize=8)
     fig.suptitle("Regions of attraction (Morse sets darker)")
     fig.tight_layout(rect=(0, 0.12, 1, 0.95))
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
+        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
     plt.close(fig)
 
 
