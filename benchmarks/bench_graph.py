@@ -65,7 +65,10 @@ def part(name: str, dim: int, k: int, steps: int, project: str | None, model: st
 
         verts, corners = cell_vertices(grid, cells)
         imgs = cg.evaluate_vertices(g, grid.vertex_coords(verts))
-        delta = cg.delta_from_lipschitz(grid, cg.lipschitz_estimate(grid, verts, imgs))
+        from vmorals_cli.graph import GraphConfig
+
+        q = GraphConfig().lipschitz_quantile  # the same δ rule as the graph stage's default
+        delta = cg.delta_from_lipschitz(grid, cg.lipschitz_estimate(grid, verts, imgs, q))
         del verts, corners, imgs
         t0 = time.perf_counter()
         r = cmgdb_morse_graph(grid, g, delta)
