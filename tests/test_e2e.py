@@ -98,3 +98,22 @@ def test_every_preset_builds_valid_configs(cli):
         steps = pipeline.plan(Project(cli.project), table, [s for s, _, _ in pipeline.STAGES], "vmorals")
         assert [s.stage for s in steps] == ["collect", "mask", "train", "graph", "roa", "score"]
         assert steps[0].config.env == name
+
+
+def test_a_config_field_added_later_does_not_redo_a_finished_stage(cli):
+    """A record made before a config field existed counts that field as its default."""
+    from vmorals_cli import pipeline
+    from vmorals_cli.project import Project
+
+    project = Project(cli.project)
+    table = pipeline.load_preset("pendulum")
+    (step,) = pipeline.plan(project, table, ["graph"], "vmorals")
+    params = dict(step.params)
+    project.start("train", "vmorals", params={}).finish(outputs=[])
+    older = {k: v for k, v in params.items() if k != "lipschitz_quantile"}  # as an older version recorded it
+    project.start("graph", "vmorals", params=older).finish(outputs=[], upstream=["train:vmorals"])
+    (again,) = pipeline.plan(project, table, ["graph"], "vmorals")
+    assert again.skip_reason == "done with these parameters"
+    table["graph"]["subdiv"] = 3
+    (changed,) = pipeline.plan(project, table, ["graph"], "vmorals")
+    assert changed.skip_reason == ""

@@ -100,10 +100,18 @@ def plan(project: Project, preset: dict[str, Any], stages: list[str], model: str
         key = MANIFEST_KEY.get(stage, stage_key(stage, getattr(cfg, "model", None)))
         rec = manifest.get(key)
         skip = ""
-        if rec is not None and rec.get("params") == _jsonish(params) and project.state_of(key, manifest) == "done":
+        if rec is not None and _same_params(rec.get("params") or {}, params, cls) and project.state_of(key, manifest) == "done":
             skip = "done with these parameters"
         out.append(StagePlan(stage, cfg, getattr(cfg, "model", None), skip, params))
     return out
+
+
+def _same_params(recorded: dict[str, Any], params: dict[str, Any], cls: type) -> bool:
+    """Recorded parameters equal the planned ones; a field the record lacks (added to the config after that run)
+    counts as its default, so a new option does not redo finished stages."""
+    defaults = _jsonish(dataclasses.asdict(cls()))
+    filled = {**{k: v for k, v in defaults.items() if k not in recorded}, **recorded}
+    return filled == _jsonish(params)
 
 
 def _jsonish(obj: Any) -> Any:
