@@ -118,6 +118,7 @@ def model_row(project: Path, model: str) -> dict | None:
         "coverage": res["coverage"],
         "success_fraction": stages["data"]["figures"].get("success_fraction"),
         "state_knn": state_knn_f1(project),
+        "epochs": stages[f"train:{model}"]["figures"].get("epochs"),
         "morse_sets": g["morse_sets"],
         "attractors": g["attractors"],
         "times": times,
@@ -154,8 +155,8 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
         "",
         "| system | d | seeds | success frac. | MG precision | MG recall | **MG F1** | majority F1 | logistic F1 "
         "| k-NN F1 | MORALS (state) F1 | k-NN on true state F1 | paper V-MORALS F1 | paper MORALS F1 | Morse sets "
-        "| attractors | coverage |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| attractors | coverage | epochs |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     timing_rows = []
     hosts = set()
@@ -168,7 +169,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
             paper = PAPER[system]
             if not done:
                 lines.append(f"| {system} | {d} | 0 | – | – | – | not run | – | – | – | – | – | {paper[d - 2]} | "
-                             f"{paper[2] or '–'} | – | – | – |")
+                             f"{paper[2] or '–'} | – | – | – | – |")
                 continue
             hosts |= {r["host"] for r in done}
             g = lambda key, sub: [r[key][sub] for r in done]  # noqa: E731
@@ -179,7 +180,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
                 f"| {_med([r['mg']['f1'] for r in morals]) if d == 2 else '–'} | {_med([r['state_knn'] for r in done])} "
                 f"| {paper[d - 2]} | {paper[2] or '–'} "
                 f"| {_med([r['morse_sets'] for r in done])} | {_med([r['attractors'] for r in done])} "
-                f"| {_med([r['coverage'] for r in done])} |"
+                f"| {_med([r['coverage'] for r in done])} | {', '.join(str(r['epochs']) for r in done)} |"
             )
             for r in done:
                 timing_rows.append((system, d, r["times"]))
