@@ -96,7 +96,7 @@ def plot_roa(
     zT: np.ndarray,
     labels: np.ndarray,
 ) -> None:
-    """ROA partition (2D map; 3D: 4 slices along the last axis) with Morse sets and the encoded data overlaid."""
+    """ROA partition (2D map; 3D: 4 slices along z3 through the valid cells) with Morse sets and the data overlaid."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -109,7 +109,11 @@ def plot_roa(
     full = np.ones((grid.num_cells, 3))
     full[cells] = rgb
     img = full.reshape((n,) * d + (3,)) if d >= 2 else full.reshape(1, n, 3)
-    slices = [None] if d <= 2 else sorted(set(np.linspace(0, n - 1, 4).round().astype(int)))
+    if d <= 2:
+        slices: list = [None]
+    else:  # 4 slices where the valid cells are (quantiles of their z3 index), not evenly over the whole grid
+        z3_index = (np.asarray(cells) // n ** (d - 3)) % n
+        slices = sorted(set(np.quantile(z3_index, [0.125, 0.375, 0.625, 0.875]).round().astype(int)))
     fig, axes = plt.subplots(1, len(slices), figsize=(5 * len(slices), 5), squeeze=False)
     ext_y = (grid.lower[1], grid.upper[1]) if d >= 2 else (0, 1)
     for ax, s in zip(axes[0], slices):
