@@ -271,7 +271,8 @@ def main() -> None:
                     sets = ["--set", f"mask.noise={sigma}", "--set", f"mask.denoise={'true' if denoise else 'false'}"]
                     run_one(proj, ["--preset", "pendulum", "--latent-dim", "3", "--seed", str(seeds[0]), "--model",
                                    "vmorals-d3", *sets, *extra], root / "logs" / f"{proj.name}.log")
-    copy_figures(root, systems, seeds[0])
+    if not a.report_only:
+        copy_figures(root, systems, seeds[0])
     print(write_report(root, systems, dims, seeds, Path(a.out)))
 
 
