@@ -7,7 +7,7 @@ from typing import Optional
 import typer
 
 from ..errors import UsageError
-from .common import command_errors, console, print_kv_table, project_of
+from .common import command_errors, print_kv_table, project_of
 
 
 def _ints(text: Optional[str], n: int, option: str) -> Optional[tuple[int, ...]]:

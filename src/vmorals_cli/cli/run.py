@@ -68,7 +68,6 @@ def run(
     records = pipeline.run_pipeline(project, steps, on_stage)
     if "score" not in records:  # everything was done already: show the stored score
         score_step = steps[-1]
-        from ..score import ScoreConfig  # noqa: F401  (the record holds the result file)
         from ..fileio import read_json
 
         rec = project.require("score", score_step.model)
