@@ -19,14 +19,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
-
 import numpy as np
 
 from .errors import DataError
 from .fileio import atomic_save_npz, load_npz
 
-__all__ = ["Trajectory", "save_trajectory", "load_trajectory", "save_masks", "load_masks", "load_label", "iter_masks"]
+__all__ = ["Trajectory", "save_trajectory", "load_trajectory", "save_masks", "load_masks", "load_label"]
 
 TRAJ_KEYS = ("frames", "states", "actions", "label", "seed", "name")
 MASK_KEYS = ("masks", "label")
@@ -99,8 +97,3 @@ def load_label(path: Path) -> int:
     except Exception as exc:
         raise DataError(f"file {path} is corrupt or truncated ({type(exc).__name__}): delete it and re-run") from exc
 
-
-def iter_masks(paths: list[Path]) -> Iterator[tuple[Path, np.ndarray, int]]:
-    for p in paths:
-        masks, label = load_masks(p)
-        yield p, masks, label
