@@ -18,10 +18,18 @@ def attractor_colours(attractors: list[int]) -> dict[int, str]:
     return {int(a): PALETTE[i % len(PALETTE)] for i, a in enumerate(attractors)}
 
 
-def morse_graph_dot(morse_graph: dict[str, Any], success: dict[int, bool] | None = None, name: str = "MorseGraph") -> str:
-    """DOT text: one node per Morse set (id, size in cells, attractor / success / failure), the reduced edges."""
+def morse_graph_dot(
+    morse_graph: dict[str, Any],
+    success: dict[int, bool] | None = None,
+    name: str = "MorseGraph",
+    terminals: list[int] | None = None,
+) -> str:
+    """DOT text: one node per Morse set (id, size in cells, attractor / success / failure), the reduced edges.
+
+    ``terminals`` (default: the attractors) are the Morse sets coloured as in the ROA plot; a terminal set that is
+    not an attractor (`roa --terminals data`) is marked "terminal"."""
     atts = [int(a) for a in morse_graph.get("attractors", [])]
-    colours = attractor_colours(atts)
+    colours = attractor_colours(atts if terminals is None else [int(t) for t in terminals])
     lines = [f"digraph {name} {{", '  node [shape=ellipse, style=filled, fontname="Helvetica"];']
     for ms in morse_graph.get("morse_sets", []):
         i, size = int(ms["id"]), int(ms["size"])
@@ -30,10 +38,11 @@ def morse_graph_dot(morse_graph: dict[str, Any], success: dict[int, bool] | None
         if i in colours:
             attrs["fillcolor"] = colours[i]
             attrs["shape"] = "doublecircle" if success is None else "box"
+            kind = "attractor" if i in atts else "terminal"
             if success is None:
-                label += "\\nattractor"
+                label += f"\\n{kind}"
             else:
-                label += "\\nattractor: " + ("success" if success.get(i, False) else "failure")
+                label += f"\\n{kind}: " + ("success" if success.get(i, False) else "failure")
                 attrs["peripheries"] = "2" if success.get(i, False) else "1"
         attrs["label"] = label
         body = ", ".join(f'{k}="{v}"' for k, v in attrs.items())

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
@@ -42,6 +43,9 @@ class GraphConfig:
     device: str = "cpu"  # torch device for LD ("cpu", "cuda")
     engine: str = "vmorals"  # "vmorals" (numpy + scipy) or "cmgdb" (Morse sets and graph through CMGDB)
     max_memory_gb: float | None = None  # refuse a grid whose estimate exceeds this (default: 80% of free RAM)
+    select: bool = False  # choose subdiv, steps, δ and the labelling rules on the training trajectories
+    select_subdiv: str = ""  # candidates for --select, e.g. "4,5,6" ("" = subdiv, subdiv-1, subdiv-2)
+    select_steps: str = ""  # candidates for --select, e.g. "3,6,12,24" ("" = steps, steps/2, steps/4, 2*steps)
 
     def check(self) -> None:
         if self.steps < 1:
@@ -60,6 +64,10 @@ class GraphConfig:
             raise UsageError(f"--engine must be 'vmorals' or 'cmgdb' (got {self.engine!r})")
         if self.batch_size < 1:
             raise UsageError("--batch-size must be >= 1")
+        if self.select:
+            from .selection import candidate_settings
+
+            candidate_settings(self)  # a bad candidate list fails here, before the stage starts
 
 
 @dataclass
@@ -270,16 +278,37 @@ def run(project: Project, cfg: GraphConfig, progress: bool = True, dynamics: Any
     if dynamics is None:
         dynamics = _load_dynamics(project, cfg.model, cfg.device)
     rec = project.start("graph", cfg.model, params=dataclasses.asdict(cfg))
-    res = build(
-        grid,
-        cells,
-        latent_map(dynamics, cfg.steps, cfg.device),
-        delta=cfg.delta,
-        lipschitz_factor=cfg.lipschitz_factor,
-        lipschitz_quantile=cfg.lipschitz_quantile,
-        batch_size=cfg.batch_size,
-        engine=cfg.engine,
-    )
+
+    def build_one(c: GraphConfig) -> tuple[Grid, np.ndarray, GraphResult]:
+        gr, cl = (grid, cells) if c.subdiv == cfg.subdiv else check_memory(c, z_train)
+        return gr, cl, build(
+            gr,
+            cl,
+            latent_map(dynamics, c.steps, c.device),
+            delta=c.delta,
+            lipschitz_factor=c.lipschitz_factor,
+            lipschitz_quantile=c.lipschitz_quantile,
+            batch_size=c.batch_size,
+            engine=c.engine,
+        )
+
+    selection = None
+    if cfg.select:
+        from .selection import select
+
+        train_ids = np.asarray(split["train"], dtype=np.int64)
+        y_tr = lat["traj_label"][np.isin(lat["traj_index"], train_ids)]
+        if np.all(y_tr == 1) or np.all(y_tr != 1):
+            raise DataError("--select needs both outcomes among the training trajectories: collect more, or drop it")
+        say = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else None
+        res, selection = select(cfg, lat, train_ids, z_train, build_one, say)
+        chosen = selection["chosen"] or {}
+        steps = int(chosen.get("steps", cfg.steps))
+        delta_set = chosen.get("delta_rule", "set" if cfg.delta is not None else "lipschitz") == "set"
+    else:
+        res = build_one(cfg)[2]
+        steps, delta_set = cfg.steps, cfg.delta is not None
+    grid = res.grid
     rec.timings.update(res.timings)
     out_dir = project.stage_dir("graph", cfg.model)
     adj = res.graph.adjacency
@@ -299,13 +328,13 @@ def run(project: Project, cfg: GraphConfig, progress: bool = True, dynamics: Any
     figures = res.figures()
     mg = {
         "engine": cfg.engine,
-        "steps": cfg.steps,
+        "steps": steps,
         "subdiv": grid.subdiv,
         "lower": grid.lower.tolist(),
         "upper": grid.upper.tolist(),
         "delta": res.delta,
         "lipschitz": res.lipschitz,
-        "delta_rule": "set by hand" if cfg.delta is not None else (
+        "delta_rule": "set by hand" if delta_set else (
             f"{cfg.lipschitz_factor} * L * half cell diagonal, L = "
             + ("max" if cfg.lipschitz_quantile >= 1 else f"{cfg.lipschitz_quantile} quantile")
             + " of |g(v) - g(w)| / |v - w| over adjacent vertices"),
@@ -318,6 +347,10 @@ def run(project: Project, cfg: GraphConfig, progress: bool = True, dynamics: Any
         "figures": figures,
         "timings_s": {k: round(v, 4) for k, v in res.timings.items()},
     }
+    if selection is not None:
+        mg["selection"] = selection
+        figures.update(selected_subdiv=grid.subdiv, selected_steps=steps, selected_delta=round(res.delta, 6),
+                       selected_train_f1=(selection["chosen"] or {}).get("train_f1"))
     js = atomic_write_json(out_dir / "morse_graph.json", mg)
     device = cfg.device if not callable(dynamics) or hasattr(dynamics, "parameters") else "cpu"
     return rec.finish(

@@ -1,10 +1,12 @@
 """`vmorals roa`: basins of the attractors, which attractors mean success, and the plots.
 
-Success attractors (the paper's rule, "L_s vs L_f"): every encoded FINAL stack of a training trajectory is
-assigned to an attractor — the attractor whose Morse set holds its cell, else the unique basin its cell lies in,
-else none (counted as unassigned). An attractor is a success attractor when it holds strictly more final latents
-of successful trajectories than of failed ones (a tie, 0 = 0 included, means failure). ``labels_from="val"`` is the
-paper's variant: the same rule over the validation trajectories' final stacks.
+Terminal sets and success (vmorals_cli.labelling): paths end at the attractors (``terminals="attractors"``, the
+paper) or also at the Morse sets that hold more than 5 % of the final latents (``"data"``); ``"auto"`` (default)
+takes the rule that `graph --select` chose, else "attractors". Every encoded FINAL stack of a training trajectory
+is assigned to a terminal set — the one whose cells hold it, else the unique basin its cell lies in, else none
+(counted as unassigned). A terminal set means success when it holds strictly more final latents of successful
+trajectories than of failed ones (a tie, 0 = 0 included, means failure). ``labels_from="val"`` is the paper's
+variant: the same rule over the validation trajectories' final stacks.
 
 Writes models/<model>/roa/: roa.npz (basin, reach), roa.json (attractors, counts, success), roa.png,
 morse_graph.dot and morse_graph.png (through Graphviz's `dot` when installed).
@@ -25,11 +27,12 @@ from .dot import AMBIGUOUS_COLOUR, NONE_COLOUR, attractor_colours, morse_graph_d
 from .errors import DataError, UsageError
 from .fileio import atomic_path, atomic_save_npz, atomic_write_json, atomic_write_text
 from .graph import load_graph, load_latents
+from .labelling import TERMINAL_RULES, label_terminals, terminal_sets
 from .morse import morse as ms
 from .morse.grid import Grid
 from .project import Project, stage_key
 
-__all__ = ["RoaConfig", "run", "cell_positions", "label_attractors", "plot_roa", "render_dot"]
+__all__ = ["RoaConfig", "run", "cell_positions", "chosen_rule", "plot_roa", "render_dot"]
 
 
 @dataclass
@@ -37,10 +40,20 @@ class RoaConfig:
     model: str = "vmorals"  # which trained model (models/<model>/)
     labels_from: str = "train"  # final stacks that label the attractors: "train" (default) or "val" (paper)
     plot: bool = True  # write roa.png and morse_graph.png
+    terminals: str = "auto"  # where paths end: "attractors", "data" or "auto" (graph --select's choice)
 
     def check(self) -> None:
         if self.labels_from not in ("train", "val"):
             raise UsageError(f"--labels-from must be 'train' or 'val' (got {self.labels_from!r})")
+        if self.terminals not in TERMINAL_RULES + ("auto",):
+            raise UsageError(f"--terminals must be attractors, data or auto (got {self.terminals!r})")
+
+
+def chosen_rule(mg: dict[str, Any], name: str, value: str, default: str) -> str:
+    """``value``, or for "auto" the rule `graph --select` chose (morse_graph.json), else ``default``."""
+    if value != "auto":
+        return value
+    return str((mg.get("selection") or {}).get("chosen", {}).get(name, default))
 
 
 def cell_positions(grid: Grid, cells: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -50,26 +63,6 @@ def cell_positions(grid: Grid, cells: np.ndarray, points: np.ndarray) -> np.ndar
     pos[pos >= cells.size] = 0
     ok = (flat >= 0) & (cells[pos] == flat) if cells.size else np.zeros(flat.shape, dtype=bool)
     return np.where(ok, pos, -1)
-
-
-def label_attractors(
-    attractors: list[int], morse_of_cell: np.ndarray, basin: np.ndarray, final_pos: np.ndarray, labels: np.ndarray
-) -> dict[str, Any]:
-    """Majority rule (module doc): {"success": {att: bool}, "counts": {att: [n_success, n_failure]}, "unassigned"}."""
-    att_set = set(int(a) for a in attractors)
-    counts = {int(a): [0, 0] for a in attractors}
-    unassigned = 0
-    for p, y in zip(final_pos, labels):
-        a = -1
-        if p >= 0:
-            m = int(morse_of_cell[p])
-            a = m if m in att_set else int(basin[p])
-        if a < 0:
-            unassigned += 1
-            continue
-        counts[a][0 if int(y) == 1 else 1] += 1
-    success = {a: c[0] > c[1] for a, c in counts.items()}
-    return {"success": success, "counts": counts, "unassigned": unassigned}
 
 
 def _cell_rgb(basin: np.ndarray, attractors: list[int]) -> np.ndarray:
@@ -179,35 +172,45 @@ def run(project: Project, cfg: RoaConfig, progress: bool = True) -> dict[str, An
         )
     rec = project.start("roa", cfg.model, params=dataclasses.asdict(cfg))
     cells, morse_of_cell, adj = arrs["cells"], arrs["morse_of_cell"], arrs["adjacency"]
-    sets_pos = [np.flatnonzero(morse_of_cell == i) for i in range(len(mg["morse_sets"]))]
-    b = ms.basins(adj, sets_pos, attractors)
     ids = np.asarray(split[cfg.labels_from], dtype=np.int64)
     sel = np.isin(lat["traj_index"], ids)
     if not np.any(sel):
         raise DataError(f"split '{cfg.labels_from}' has no trajectory in latents.npz: re-run `vmorals train`")
     zT, yT = lat["zT"][sel].astype(np.float64), lat["traj_label"][sel]
-    lab = label_attractors(attractors, morse_of_cell, b.basin, cell_positions(grid, cells, zT), yT)
+    final_pos = cell_positions(grid, cells, zT)
+    rule = chosen_rule(mg, "terminals", cfg.terminals, "attractors")
+    terminals = terminal_sets(attractors, morse_of_cell, final_pos, rule)
+    sets_pos = [np.flatnonzero(morse_of_cell == i) for i in range(len(mg["morse_sets"]))]
+    b = ms.basins(adj, sets_pos, terminals)
+    lab = label_terminals(terminals, morse_of_cell, b.basin, final_pos, yT)
     success = lab["success"]
     out = project.stage_dir("roa", cfg.model)
-    npz = atomic_save_npz(out / "roa.npz", basin=b.basin, reach=b.reach, attractors=np.asarray(attractors))
+    counts_arr = np.array([lab["counts"][t] for t in terminals], dtype=np.int64).reshape(len(terminals), 2)
+    npz = atomic_save_npz(out / "roa.npz", basin=b.basin, reach=b.reach, attractors=np.asarray(attractors),
+                          terminals=np.asarray(terminals), counts=counts_arr)
     counts = b.counts()
     info = {
         "attractors": attractors,
+        "terminals": terminals,
+        "terminal_rule": rule,
+        "success_terminals": [t for t in terminals if success[t]],
         "success_attractors": [a for a in attractors if success[a]],
         "final_latent_counts": {str(a): {"success": c[0], "failure": c[1]} for a, c in lab["counts"].items()},
         "unassigned_final_latents": lab["unassigned"],
         "labels_from": cfg.labels_from,
-        "rule": "an attractor is a success attractor when more final latents of successful than of failed "
-        f"{cfg.labels_from} trajectories fall in it (its Morse set, else its unique basin); ties mean failure",
+        "rule": f"paths end at the terminal sets ({rule}: "
+        + ("the attractors" if rule == "attractors" else "the attractors and the Morse sets holding > 5 % of the "
+           "final latents") + "); a terminal set means success when more final latents of successful than of "
+        f"failed {cfg.labels_from} trajectories fall in it (its cells, else its unique basin); ties mean failure",
         "cells": counts,
     }
     js = atomic_write_json(out / "roa.json", info)
-    dot_text = morse_graph_dot(mg, success)
+    dot_text = morse_graph_dot(mg, success, terminals=terminals)
     dotf = atomic_write_text(out / "morse_graph.dot", dot_text)
     outputs = [npz, js, dotf]
     if cfg.plot:
         sel_all = np.isin(lat["traj_index"], np.asarray(split["train"], dtype=np.int64))
-        plot_roa(out / "roa.png", grid, cells, b.basin, morse_of_cell, attractors, success,
+        plot_roa(out / "roa.png", grid, cells, b.basin, morse_of_cell, terminals, success,
                  lat["z0"][sel_all].astype(np.float64), lat["zT"][sel_all].astype(np.float64),
                  lat["traj_label"][sel_all])
         outputs.append(out / "roa.png")
@@ -215,7 +218,9 @@ def run(project: Project, cfg: RoaConfig, progress: bool = True) -> dict[str, An
             outputs.append(out / "morse_graph.png")
     figures = {
         "attractors": len(attractors),
+        "terminals": len(terminals),
         "success_attractors": len(info["success_attractors"]),
+        "success_terminals": len(info["success_terminals"]),
         "ambiguous_cells": counts["ambiguous"],
         "cells_without_attractor": counts["none"],
         "unassigned_final_latents": lab["unassigned"],

@@ -1,12 +1,15 @@
 """`vmorals score`: how well the Morse graph predicts each trajectory's outcome from its initial latent z0.
 
 Decision rule (written into every score file):
-- z0's cell is a valid cell in the basin of one attractor A: predict success iff A is a success attractor.
-- ambiguous cell (reaches several attractors): ``ambiguous="strict"`` (default) predicts success iff EVERY
-  attractor it reaches is a success attractor; ``"lenient"`` iff ANY is.
-- z0 outside the grid, in a cell that is not valid, or in a valid cell that reaches no attractor:
-  ``outside="nearest"`` (default) uses the valid cell with an attractor whose centre is nearest to z0 (then the
-  two rules above); ``outside="failure"`` predicts failure.
+- z0's cell is a valid cell in the basin of one terminal set A (an attractor, or with `roa --terminals data` a
+  Morse set where the data end): predict success iff A is a success set.
+- ambiguous cell (reaches several terminal sets): ``ambiguous="strict"`` predicts success iff EVERY set it
+  reaches is a success set; ``"lenient"`` iff ANY is; ``"weighted"`` iff the final latents held by the sets it
+  reaches are more often successes than failures; ``"auto"`` (default) = the rule `graph --select` chose, else
+  strict.
+- z0 outside the grid, in a cell that is not valid, or in a valid cell that reaches no terminal set:
+  ``outside="nearest"`` (default) uses the valid cell reaching a terminal set whose centre is nearest to z0 (then
+  the rules above); ``outside="failure"`` predicts failure.
 Coverage = fraction of the split's z0 in a valid cell with a unique basin.
 
 Baselines on the same z0, trained on the TRAIN split: majority class, logistic regression (Newton's method,
@@ -26,8 +29,9 @@ from .errors import DataError, UsageError
 from .fileio import atomic_write_json, load_npz, read_json
 from .graph import load_graph, load_latents
 from .morse.grid import Grid
+from .labelling import AMBIGUOUS_RULES, cell_success
 from .project import Project, stage_key
-from .roa import cell_positions
+from .roa import cell_positions, chosen_rule
 
 __all__ = [
     "ScoreConfig",
@@ -47,15 +51,15 @@ RULE = __doc__.split("Decision rule (written into every score file):\n", 1)[1].s
 class ScoreConfig:
     model: str = "vmorals"  # which trained model (models/<model>/)
     split: str = "val"  # trajectories scored: "val", "train" or "all"
-    ambiguous: str = "strict"  # ambiguous cells: "strict" (all reachable attractors succeed) or "lenient" (any)
+    ambiguous: str = "auto"  # ambiguous cells: "strict" (all reached sets succeed), "lenient" (any), "weighted", "auto"
     outside: str = "nearest"  # z0 outside the valid cells / no attractor: "nearest" valid cell's basin or "failure"
     knn_k: int = 5  # k of the k-NN baseline
 
     def check(self) -> None:
         if self.split not in ("val", "train", "all"):
             raise UsageError(f"--split must be val, train or all (got {self.split!r})")
-        if self.ambiguous not in ("strict", "lenient"):
-            raise UsageError(f"--ambiguous must be strict or lenient (got {self.ambiguous!r})")
+        if self.ambiguous not in AMBIGUOUS_RULES + ("auto",):
+            raise UsageError(f"--ambiguous must be strict, lenient, weighted or auto (got {self.ambiguous!r})")
         if self.outside not in ("nearest", "failure"):
             raise UsageError(f"--outside must be nearest or failure (got {self.outside!r})")
         if self.knn_k < 1:
@@ -71,14 +75,14 @@ def morse_predict(
     z0: np.ndarray,
     ambiguous: str = "strict",
     outside: str = "nearest",
+    counts: dict[int, list[int]] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(prediction (n,) bool, case (n,) str: 'basin' | 'ambiguous' | 'outside') by the module's rule."""
-    succ_col = np.array([a in success for a in attractors], dtype=bool)
+    """(prediction (n,) bool, case (n,) str: 'basin' | 'ambiguous' | 'outside') by the module's rule.
+
+    ``attractors`` are the terminal sets (the columns of ``reach``); ``counts`` their [success, failure] final
+    latents (the weighted rule needs them)."""
     nreach = reach.sum(axis=1)
-    if ambiguous == "strict":
-        cell_pred = (nreach > 0) & np.all(reach <= succ_col[None, :], axis=1)
-    else:
-        cell_pred = np.any(reach & succ_col[None, :], axis=1)
+    cell_pred = cell_success(reach, attractors, success, counts, ambiguous)
     pos = cell_positions(grid, cells, z0)
     has = np.zeros(len(z0), dtype=bool)
     has[pos >= 0] = nreach[pos[pos >= 0]] > 0
@@ -179,8 +183,11 @@ def run(project: Project, cfg: ScoreConfig, progress: bool = True) -> dict[str, 
     roa_dir = project.stage_dir("roa", cfg.model)
     roa = load_npz(roa_dir / "roa.npz", ("basin", "reach", "attractors"), what="regions of attraction")
     info = read_json(roa_dir / "roa.json", "regions of attraction")
-    attractors = [int(a) for a in roa["attractors"]]
-    success = {int(a) for a in info["success_attractors"]}
+    terminals = [int(a) for a in roa["terminals"]] if "terminals" in roa else [int(a) for a in roa["attractors"]]
+    success = {int(a) for a in info.get("success_terminals", info["success_attractors"])}
+    fc = info.get("final_latent_counts", {})
+    counts = {t: [int(fc[str(t)]["success"]), int(fc[str(t)]["failure"])] for t in terminals if str(t) in fc}
+    ambiguous = chosen_rule(mg, "ambiguous", cfg.ambiguous, "strict")
     ids = _split_ids(split, cfg.split)
     sel = np.isin(lat["traj_index"], ids)
     z0, y = lat["z0"][sel].astype(np.float64), lat["traj_label"][sel].astype(np.int64)
@@ -189,7 +196,8 @@ def run(project: Project, cfg: ScoreConfig, progress: bool = True) -> dict[str, 
     z_tr, y_tr = lat["z0"][tr].astype(np.float64), lat["traj_label"][tr].astype(np.int64)
     _check_classes(y_tr, "train", "the baselines need both classes in the training split")
     rec = project.start("score", cfg.model, params=dataclasses.asdict(cfg))
-    pred, case = morse_predict(grid, arrs["cells"], roa["reach"], attractors, success, z0, cfg.ambiguous, cfg.outside)
+    pred, case = morse_predict(grid, arrs["cells"], roa["reach"], terminals, success, z0, ambiguous, cfg.outside,
+                               counts)
     methods = {
         "morse_graph": binary_metrics(y, pred),
         "majority": binary_metrics(y, majority_baseline(y_tr, len(y))),
@@ -203,7 +211,8 @@ def run(project: Project, cfg: ScoreConfig, progress: bool = True) -> dict[str, 
         "successes": int(np.sum(y == 1)),
         "coverage": cases["basin"] / len(y),
         "cases": cases,
-        "rule": {"ambiguous": cfg.ambiguous, "outside": cfg.outside, "text": RULE},
+        "rule": {"ambiguous": ambiguous, "terminals": info.get("terminal_rule", "attractors"),
+                 "outside": cfg.outside, "text": RULE},
         "success_attractors": sorted(success),
         "methods": methods,
     }

@@ -21,12 +21,14 @@ def export_dot(
     project = project_of(ctx)
     project.require("graph", model)
     mg = read_json(project.stage_dir("graph", model) / "morse_graph.json", "Morse graph")
-    success = None
+    success, terminals = None, None
     roa_json = project.stage_dir("roa", model) / "roa.json"
     if project.record(f"roa:{model}") is not None and roa_json.exists():
         info = read_json(roa_json, "regions of attraction")
-        success = {int(a): int(a) in set(info["success_attractors"]) for a in info["attractors"]}
+        terminals = [int(t) for t in info.get("terminals", info["attractors"])]
+        good = set(info.get("success_terminals", info["success_attractors"]))
+        success = {t: t in good for t in terminals}
     else:
         err_console.print("note: no `vmorals roa` yet, attractors are not marked success/failure")
-    sys.stdout.write(morse_graph_dot(mg, success))
+    sys.stdout.write(morse_graph_dot(mg, success, terminals=terminals))
     sys.stdout.flush()

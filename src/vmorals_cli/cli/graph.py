@@ -24,15 +24,24 @@ def graph(
     device: str = typer.Option("cpu", "--device", help="Torch device for LD."),
     engine: str = typer.Option("vmorals", "--engine", help="'vmorals' (numpy + scipy) or 'cmgdb'."),
     max_memory_gb: Optional[float] = typer.Option(None, "--max-memory-gb", help="Refuse grids needing more."),
+    select: bool = typer.Option(
+        False, "--select/--no-select", help="Choose subdiv, steps, δ and the labelling rules by F1 on the TRAINING "
+        "trajectories (every candidate is built; see docs/graph.md)."),
+    select_subdiv: str = typer.Option("", "--select-subdiv", help="Candidates, e.g. 4,5,6 (default K, K-1, K-2)."),
+    select_steps: str = typer.Option("", "--select-steps", help="Candidates, e.g. 3,6,12,24 (default R, R/2, R/4, 2R)."),
 ) -> None:
     """Build the cell graph over the valid cells and its Morse graph."""
     from ..graph import GraphConfig, run
 
     cfg = GraphConfig(model=model, subdiv=subdiv, steps=steps, delta=delta, lipschitz_factor=lipschitz_factor,
                       lipschitz_quantile=lipschitz_quantile,
-                      domain=domain, batch_size=batch_size, device=device, engine=engine, max_memory_gb=max_memory_gb)
+                      domain=domain, batch_size=batch_size, device=device, engine=engine, max_memory_gb=max_memory_gb,
+                      select=select, select_subdiv=select_subdiv, select_steps=select_steps)
     cfg.check()
-    err_console.print(f"graph: {2 ** subdiv} cells per axis, g = LD^{steps}, engine {engine}")
+    if select:
+        err_console.print("graph: choosing subdiv, steps, δ and the labelling rules on the training trajectories")
+    else:
+        err_console.print(f"graph: {2 ** subdiv} cells per axis, g = LD^{steps}, engine {engine}")
     report(project_of(ctx), run(project_of(ctx), cfg))
 
 
@@ -44,6 +53,9 @@ def report(project, rec: dict) -> None:
             ("edges", f["edges"]), ("Morse sets", f["morse_sets"]), ("attractors", f["attractors"]),
             ("L (estimate)", f["lipschitz"]), ("δ", f["delta"]), ("cells leaving the grid", f["cells_leaving_grid"]),
             ("cells leaving the valid cells", f["cells_leaving_valid"])]
+    if "selected_subdiv" in f:
+        rows += [("selected subdiv / steps / δ", f"{f['selected_subdiv']} / {f['selected_steps']} / {f['selected_delta']}"),
+                 ("selected on train: F1", f["selected_train_f1"])]
     rows += [(f"time {k} (s)", v) for k, v in rec["timings_s"].items()]
     print_kv_table(f"Morse graph of model '{model}'", rows)
     if f["attractors"] == 0:

@@ -16,7 +16,9 @@ def score(
     ctx: typer.Context,
     model: str = typer.Option("vmorals", "--model", "-m", help="Trained model (models/<model>/)."),
     split: str = typer.Option("val", "--split", help="Trajectories to score: val, train or all."),
-    ambiguous: str = typer.Option("strict", "--ambiguous", help="Ambiguous cells: strict (all succeed) or lenient."),
+    ambiguous: str = typer.Option(
+        "auto", "--ambiguous", help="Ambiguous cells: strict (all succeed), lenient (any), weighted, or auto "
+        "(graph --select's choice, else strict)."),
     outside: str = typer.Option("nearest", "--outside", help="z0 outside the valid cells: nearest or failure."),
     knn_k: int = typer.Option(5, "--knn-k", help="k of the k-NN baseline."),
 ) -> None:
@@ -33,7 +35,8 @@ def report(project, rec: dict) -> None:
 
     res = rec["result"]
     model, split = rec["params"]["model"], rec["params"]["split"]
-    ambiguous, outside = rec["params"]["ambiguous"], rec["params"]["outside"]
+    rule = rec.get("result", {}).get("rule", {})
+    ambiguous, outside = rule.get("ambiguous", rec["params"]["ambiguous"]), rec["params"]["outside"]
     table = Table(title=f"Score of model '{model}' on split '{split}' ({res['trajectories']} trajectories, "
                   f"{res['successes']} successes)", title_justify="left")
     for col in ("method", "precision", "recall", "F1", "accuracy", "TP", "FP", "FN", "TN"):
@@ -46,6 +49,7 @@ def report(project, rec: dict) -> None:
     cs = res["cases"]
     console.print(f"coverage {res['coverage']:.3f} (z0 in a unique basin: {cs['basin']}, ambiguous: "
                   f"{cs['ambiguous']}, outside the valid cells or reaching no attractor: {cs['outside']})")
-    console.print(f"rule: ambiguous cells {ambiguous}, outside cells {outside} (see docs/graph.md)")
+    console.print(f"rule: terminal sets {rule.get('terminals', 'attractors')}, ambiguous cells {ambiguous}, "
+                  f"outside cells {outside} (see docs/graph.md)")
     if res["methods"]["morse_graph"]["precision"] is None:
         err_console.print("note: the Morse graph predicted no success, so its precision is undefined")

@@ -6,7 +6,8 @@
   small DAG). Attractors: Morse sets from which no other Morse set is reachable (the leaves).
 - Basins: for each attractor, the cells with a path in F to it (one reverse breadth-first search per attractor on
   F transposed). A cell is in the basin of A when A is the only attractor it reaches, ambiguous when it reaches
-  several, and has none when it reaches no attractor (all its paths leave the model).
+  several, and has none when it reaches no attractor (all its paths leave the model). The same search runs for
+  any chosen set of "terminal" Morse sets (see vmorals_cli.labelling): paths then end at the first one they enter.
 """
 
 from __future__ import annotations
@@ -122,14 +123,21 @@ def morse_decomposition(adj: sp.spmatrix) -> MorseDecomposition:
 
 
 def basins(adj: sp.spmatrix, morse_sets: list[np.ndarray], attractors: list[int]) -> Basins:
-    """Each cell's attractors by reverse breadth-first search from every attractor (see module doc).
+    """Each cell's terminal sets by reverse breadth-first search from each (see module doc).
 
-    ``morse_sets`` are cell positions; ``attractors`` Morse set ids (from any engine).
+    ``morse_sets`` are cell positions; ``attractors`` the Morse set ids that end paths (the attractors, from any
+    engine, or any chosen "terminal" Morse sets). Edges leaving a terminal set are cut first: a path ends at the
+    first terminal set it enters. For the attractors this changes nothing (no attractor reaches another Morse set).
     """
     adj = _as_graph(adj)
-    rev = _as_graph(adj.T)
     n = adj.shape[0]
     atts = [int(a) for a in attractors]
+    term_of_cell = np.full(n, -1, dtype=np.int64)
+    for a in atts:
+        term_of_cell[np.asarray(morse_sets[a], dtype=np.int64)] = a
+    coo = adj.tocoo()
+    keep = (term_of_cell[coo.row] < 0) | (term_of_cell[coo.col] == term_of_cell[coo.row])
+    rev = sp.csr_matrix((coo.data[keep], (coo.col[keep], coo.row[keep])), shape=(n, n))
     reach = np.zeros((n, len(atts)), dtype=bool)
     for col, a in enumerate(atts):
         start = int(morse_sets[a][0])

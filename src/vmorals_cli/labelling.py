@@ -1,0 +1,89 @@
+"""Which Morse sets end a trajectory ("terminal sets"), which of them mean success, and the per-cell prediction.
+
+Shared by `roa`, `score` and the graph stage's selection (`graph --select`). All functions are pure.
+
+Terminal sets (``terminals=``):
+- ``"attractors"``: the attractors of the Morse graph (the paper's rule).
+- ``"data"``: the attractors plus every Morse set whose cells hold more than ``min_share`` (5 %) of the labelling
+  final latents. Why: an outer approximation can leak, so the Morse set where the failed trajectories end has an
+  edge on into the success attractor and is not a leaf; the attractor rule then sees one attractor and labels all
+  of it failure. The data say the trajectories end in that set, so paths are cut there (morse.basins).
+
+Success (the paper's "L_s vs L_f" majority rule): every labelling final latent is assigned to the terminal set whose
+cells hold it, else to the unique terminal basin of its cell, else to none (counted as unassigned). A terminal set
+is a success set when it holds strictly more final latents of successful than of failed trajectories (ties, 0 = 0
+included, mean failure).
+
+A cell reaching several terminal sets (``ambiguous=``): ``"strict"`` predicts success iff every one is a success
+set, ``"lenient"`` iff any is, ``"weighted"`` iff the final latents held by the sets it reaches are more often
+successes than failures.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "terminal_sets", "label_terminals", "cell_success"]
+
+TERMINAL_RULES = ("attractors", "data")
+AMBIGUOUS_RULES = ("strict", "lenient", "weighted")
+MIN_SHARE = 0.05
+
+
+def terminal_sets(
+    attractors: list[int], morse_of_cell: np.ndarray, final_pos: np.ndarray, rule: str, min_share: float = MIN_SHARE
+) -> list[int]:
+    """Sorted Morse set ids that end paths under ``rule`` (module doc); ``final_pos`` = cell positions, -1 outside."""
+    if rule not in TERMINAL_RULES:
+        raise ValueError(f"unknown terminal rule {rule!r}")
+    out = {int(a) for a in attractors}
+    if rule == "data" and final_pos.size:
+        inside = final_pos[final_pos >= 0]
+        held = morse_of_cell[inside]
+        held = held[held >= 0]
+        if held.size:
+            ids, n = np.unique(held, return_counts=True)
+            out |= {int(i) for i, c in zip(ids, n) if c > min_share * final_pos.size}
+    return sorted(out)
+
+
+def label_terminals(
+    terminals: list[int], morse_of_cell: np.ndarray, basin: np.ndarray, final_pos: np.ndarray, labels: np.ndarray
+) -> dict[str, Any]:
+    """Majority rule (module doc): {"success": {t: bool}, "counts": {t: [n_success, n_failure]}, "unassigned"}."""
+    term = set(int(a) for a in terminals)
+    counts = {int(a): [0, 0] for a in terminals}
+    unassigned = 0
+    for p, y in zip(final_pos, labels):
+        a = -1
+        if p >= 0:
+            m = int(morse_of_cell[p])
+            a = m if m in term else int(basin[p])
+        if a < 0:
+            unassigned += 1
+            continue
+        counts[a][0 if int(y) == 1 else 1] += 1
+    success = {a: c[0] > c[1] for a, c in counts.items()}
+    return {"success": success, "counts": counts, "unassigned": unassigned}
+
+
+def cell_success(
+    reach: np.ndarray, terminals: list[int], success: set[int], counts: dict[int, list[int]] | None, ambiguous: str
+) -> np.ndarray:
+    """(C,) bool: the prediction for a start in each cell (module doc); False where a cell reaches nothing."""
+    if ambiguous not in AMBIGUOUS_RULES:
+        raise ValueError(f"unknown ambiguous rule {ambiguous!r}")
+    succ_col = np.array([int(a) in success for a in terminals], dtype=bool)
+    nreach = reach.sum(axis=1)
+    if ambiguous == "strict":
+        return (nreach > 0) & np.all(reach <= succ_col[None, :], axis=1)
+    if ambiguous == "lenient":
+        return np.any(reach & succ_col[None, :], axis=1)
+    if counts is None:
+        raise ValueError("the weighted rule needs the final-latent counts of the terminal sets")
+    c = np.array([counts.get(int(a), [0, 0]) for a in terminals], dtype=np.float64).reshape(len(terminals), 2)
+    r = reach.astype(np.float64)
+    # a cell in one basin keeps the majority label of that set (ties -> failure, as in label_terminals)
+    return (nreach > 0) & np.where(nreach == 1, np.any(reach & succ_col[None, :], axis=1), r @ c[:, 0] > r @ c[:, 1])

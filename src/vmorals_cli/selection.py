@@ -1,0 +1,119 @@
+"""`graph --select`: choose the grid, R, δ and the labelling rules on the TRAINING trajectories of one model.
+
+Why: a Morse graph built from a learned LD is fragile. With one fixed setting, some models end with a single leaf
+(a leak through small Morse sets) or with almost every start in an ambiguous cell; a neighbouring setting is often
+fine (docs/results.md). The graph costs about a second, so every candidate is built and scored, and the best one is
+kept. Only training trajectories are used: their final latents label the terminal sets (as in `roa`), their
+initial latents are predicted by the score rule (`outside="nearest"`), and F1 against their labels ranks the
+candidates. The validation trajectories are never looked at.
+
+Candidates: every ``subdiv`` x ``steps`` x δ (the configured δ and δ = 0; the Lipschitz rule instead of 0 when
+δ = 0 is configured) x terminal rule ("attractors",
+"data") x ambiguous rule ("strict", "weighted"). Ties keep the earliest candidate, and the configured setting with
+the paper's rules (attractors, strict) comes first. The table of all candidates goes into morse_graph.json.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+from typing import Any, Callable
+
+import numpy as np
+
+from .errors import UsageError
+from .labelling import label_terminals, terminal_sets
+from .morse import morse as ms
+
+__all__ = ["parse_ints", "candidate_settings", "score_labelling", "select"]
+
+LABELLINGS = (("attractors", "strict"), ("attractors", "weighted"), ("data", "strict"), ("data", "weighted"))
+
+
+def parse_ints(text: str, name: str) -> list[int]:
+    """'4,5,6' -> [4, 5, 6]; a one-line UsageError otherwise."""
+    try:
+        out = [int(x) for x in str(text).replace(" ", "").split(",") if x]
+    except ValueError:
+        raise UsageError(f"{name} must be a comma-separated list of integers (got {text!r})") from None
+    if not out:
+        raise UsageError(f"{name} is empty: give a comma-separated list of integers, e.g. 4,5,6")
+    return out
+
+
+def candidate_settings(cfg: Any) -> list[tuple[int, int, float | None]]:
+    """(subdiv, steps, delta) candidates; delta None = the Lipschitz rule. The configured setting comes first."""
+    subdivs = parse_ints(cfg.select_subdiv, "--select-subdiv") if cfg.select_subdiv else [
+        k for k in (cfg.subdiv, cfg.subdiv - 1, cfg.subdiv - 2) if k >= 1]
+    steps = parse_ints(cfg.select_steps, "--select-steps") if cfg.select_steps else sorted(
+        {cfg.steps, max(1, cfg.steps // 2), max(1, cfg.steps // 4), 2 * cfg.steps}, key=lambda r: (r != cfg.steps, r))
+    if any(k < 0 or k > 20 for k in subdivs) or any(r < 1 for r in steps):
+        raise UsageError("--select-subdiv needs values in 0..20 and --select-steps values >= 1")
+    deltas: list[float | None] = [cfg.delta, 0.0 if cfg.delta != 0.0 else None]
+    first = (cfg.subdiv, cfg.steps, cfg.delta)
+    rest = [c for c in itertools.product(subdivs, steps, deltas) if c != first]
+    return [first] + rest
+
+
+def score_labelling(
+    grid: Any, cells: np.ndarray, adjacency: Any, decomp: ms.MorseDecomposition, lat: dict[str, np.ndarray],
+    train_ids: np.ndarray,
+) -> list[dict[str, Any]]:
+    """Training-split F1 of every labelling (LABELLINGS) of one cell graph."""
+    from .roa import cell_positions
+    from .score import binary_metrics, morse_predict
+
+    tr = np.isin(lat["traj_index"], train_ids)
+    final_pos = cell_positions(grid, cells, lat["zT"][tr].astype(np.float64))
+    y = lat["traj_label"][tr]
+    z0 = lat["z0"][tr].astype(np.float64)
+    out = []
+    if not decomp.attractors:
+        return out
+    sets_pos = decomp.morse_sets
+    done: dict[str, tuple] = {}
+    for terminal_rule, ambiguous in LABELLINGS:
+        if terminal_rule not in done:
+            terms = terminal_sets(decomp.attractors, decomp.morse_of_cell, final_pos, terminal_rule)
+            b = ms.basins(adjacency, sets_pos, terms)
+            lab = label_terminals(terms, decomp.morse_of_cell, b.basin, final_pos, y)
+            done[terminal_rule] = (terms, b, lab)
+        terms, b, lab = done[terminal_rule]
+        success = {t for t, s in lab["success"].items() if s}
+        pred, case = morse_predict(grid, cells, b.reach, terms, success, z0, ambiguous, "nearest", lab["counts"])
+        m = binary_metrics(y, pred)
+        out.append({"terminals": terminal_rule, "ambiguous": ambiguous, "train_f1": m["f1"] or 0.0,
+                    "train_coverage": float(np.mean(case == "basin")), "terminal_sets": len(terms)})
+    return out
+
+
+def select(
+    cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray, z_train: np.ndarray,
+    build_one: Callable[[Any], tuple[Any, np.ndarray, Any]], progress: Callable[[str], None] | None = None,
+) -> tuple[Any, dict[str, Any]]:
+    """Build every candidate (``build_one(cfg_variant) -> (grid, cells, GraphResult)``) and keep the best.
+
+    Returns (the chosen GraphResult, the selection record for morse_graph.json)."""
+    best, best_key, table = None, None, []
+    for i, (k, r, dlt) in enumerate(candidate_settings(cfg)):
+        variant = dataclasses.replace(cfg, subdiv=k, steps=r, delta=dlt, select=False)
+        grid, cells, res = build_one(variant)
+        rows = score_labelling(grid, cells, res.graph.adjacency, res.morse, lat, train_ids)
+        for j, row in enumerate(rows):
+            row.update(subdiv=k, steps=r, delta=round(res.delta, 6),
+                       delta_rule="lipschitz" if dlt is None else "set", morse_sets=res.morse.num_morse_sets,
+                       attractors=len(res.morse.attractors))
+            table.append(row)
+            key = row["train_f1"]
+            if best_key is None or key > best_key:
+                best, best_key = (res, row), key
+        if progress is not None:
+            top = max((row["train_f1"] for row in rows), default=0.0)
+            progress(f"select {i + 1}: subdiv {k}, steps {r}, delta {res.delta:.4g}: best train F1 {top:.3f}")
+        if best is None or best[0] is not res:
+            del res
+    if best is None:  # no candidate has an attractor: keep the configured one
+        grid, cells, res = build_one(dataclasses.replace(cfg, select=False))
+        return res, {"on": "train", "chosen": None, "candidates": table}
+    res, row = best
+    return res, {"on": "train", "chosen": dict(row), "candidates": table}

@@ -1,0 +1,82 @@
+"""Terminal sets, cut basins, the weighted rule, and `graph --select` (training trajectories only)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import scipy.sparse as sp
+
+from vmorals_cli.labelling import cell_success, label_terminals, terminal_sets
+from vmorals_cli.morse import morse as ms
+
+from test_graph_stage import make_project, patched  # noqa: F401  (fixture)
+
+
+def _chain():
+    """0 -> 1 <-> 2 (Morse set A) -> 3 (self-loop, attractor B); 4 -> 3; 5 -> 1."""
+    edges = [(0, 1), (1, 2), (2, 1), (2, 3), (3, 3), (4, 3), (5, 1)]
+    r, c = zip(*edges)
+    return sp.csr_matrix((np.ones(len(edges)), (r, c)), shape=(6, 6))
+
+
+def test_leaking_set_is_a_terminal_when_the_data_end_there():
+    adj = _chain()
+    d = ms.morse_decomposition(adj)
+    assert d.attractors == [1]  # only B is a leaf: A leaks into it
+    a_id = int(d.morse_of_cell[1])
+    # 3 of 4 final latents sit in A (cells 1, 2), one in B (cell 3)
+    final_pos = np.array([1, 2, 2, 3])
+    assert terminal_sets(d.attractors, d.morse_of_cell, final_pos, "attractors") == [1]
+    terms = terminal_sets(d.attractors, d.morse_of_cell, final_pos, "data")
+    assert terms == sorted([a_id, 1])
+    b_plain = ms.basins(adj, d.morse_sets, d.attractors)
+    assert np.all(b_plain.basin == 1)  # every cell drains into B through the leak
+    b = ms.basins(adj, d.morse_sets, terms)
+    # with the cut, cells 0, 1, 2, 5 end in A; 3, 4 in B; nothing is ambiguous
+    assert list(b.basin) == [a_id, a_id, a_id, 1, 1, a_id]
+    lab = label_terminals(terms, d.morse_of_cell, b.basin, final_pos, np.array([0, 0, 0, 1]))
+    assert lab["success"] == {a_id: False, 1: True} and lab["unassigned"] == 0
+
+
+def test_weighted_rule_follows_the_final_latent_counts():
+    reach = np.array([[1, 1], [1, 0], [0, 1], [0, 0]], dtype=bool)
+    counts = {7: [30, 2], 9: [1, 10]}
+    assert list(cell_success(reach, [7, 9], {7}, counts, "strict")) == [False, True, False, False]
+    assert list(cell_success(reach, [7, 9], {7}, counts, "lenient")) == [True, True, False, False]
+    assert list(cell_success(reach, [7, 9], {7}, counts, "weighted")) == [True, True, False, False]
+    counts = {7: [3, 2], 9: [1, 10]}  # now the failures outnumber the successes over both sets
+    assert list(cell_success(reach, [7, 9], {7}, counts, "weighted")) == [False, True, False, False]
+
+
+def test_select_ignores_validation_labels_and_picks_the_best_training_f1(cli, patched):  # noqa: F811
+    chosen = []
+    for val_labels in (None, 0):  # the second project has every validation label flipped to failure
+        make_project(cli.project, n=40, val_labels=val_labels)
+        r = cli("graph", "--subdiv", "3", "--steps", "1", "--delta", "0.6", "--select", "--select-subdiv", "3,4",
+                "--select-steps", "1,3")
+        assert r.exit_code == 0, r.output
+        mg = json.loads((cli.project / "models/vmorals/graph/morse_graph.json").read_text())
+        sel = mg["selection"]
+        assert len(sel["candidates"]) == 2 * 2 * 2 * 4  # subdiv x steps x delta x labelling
+        best = max(c["train_f1"] for c in sel["candidates"])
+        assert sel["chosen"]["train_f1"] == best
+        assert mg["subdiv"] == sel["chosen"]["subdiv"] and mg["steps"] == sel["chosen"]["steps"]
+        chosen.append(sel["chosen"])
+    assert chosen[0] == chosen[1]
+    # the configured setting (a huge δ: one Morse set) is worse than the chosen one on the training split
+    first = sel["candidates"][0]
+    assert (first["subdiv"], first["steps"], first["delta_rule"]) == (3, 1, "set")
+    assert sel["chosen"]["train_f1"] > first["train_f1"]
+    assert cli("roa").exit_code == 0
+    r = cli("score", "--split", "train")
+    assert r.exit_code == 0, r.output
+    score = json.loads((cli.project / "models/vmorals/score/score_train.json").read_text())
+    assert abs(score["methods"]["morse_graph"]["f1"] - sel["chosen"]["train_f1"]) < 1e-9
+    assert score["rule"]["ambiguous"] == sel["chosen"]["ambiguous"]
+
+
+def test_select_rejects_bad_candidate_lists(cli, patched):  # noqa: F811
+    make_project(cli.project)
+    r = cli("graph", "--select", "--select-steps", "3,x")
+    assert r.exit_code != 0 and "comma-separated" in r.output and "Traceback" not in r.output
