@@ -41,6 +41,15 @@ def test_run_every_stage_then_resume_and_export(cli, tmp_path):
     assert again.output.count("skipped") >= 5 and "Score of model" in again.output
     assert json.loads((proj / "manifest.json").read_text())["stages"]["train:vmorals"] == manifest["train:vmorals"]
 
+    # a changed graph setting redoes graph and everything after it (roa, score), not the training
+    changed = cli("run", "--preset", "pendulum", "--latent-dim", "2", *TINY, "--set", "graph.steps=3")
+    assert changed.exit_code == 0, changed.output
+    after = json.loads((proj / "manifest.json").read_text())["stages"]
+    assert after["train:vmorals"] == manifest["train:vmorals"] and after["graph:vmorals"]["params"]["steps"] == 3
+    skipped = [line.split(":")[0] for line in changed.output.splitlines() if line.endswith("skipped")]
+    assert skipped == ["collect", "mask", "train"], changed.output
+    assert after["roa:vmorals"]["upstream"]["graph:vmorals"] == after["graph:vmorals"]["run_id"]
+
     status = cli("status")
     assert status.exit_code == 0 and "stale" not in status.output and "missing" not in status.output
 

@@ -100,7 +100,9 @@ def plan(project: Project, preset: dict[str, Any], stages: list[str], model: str
         key = MANIFEST_KEY.get(stage, stage_key(stage, getattr(cfg, "model", None)))
         rec = manifest.get(key)
         skip = ""
-        if rec is not None and _same_params(rec.get("params") or {}, params, cls) and project.state_of(key, manifest) == "done":
+        upstream_reruns = any(not p.skip_reason for p in out)  # every later stage reads what an earlier one writes
+        if (not upstream_reruns and rec is not None and _same_params(rec.get("params") or {}, params, cls)
+                and project.state_of(key, manifest) == "done"):
             skip = "done with these parameters"
         out.append(StagePlan(stage, cfg, getattr(cfg, "model", None), skip, params))
     return out
