@@ -60,3 +60,19 @@ def test_lqr_closed_loop_stable_and_torque_limit_matters():
     assert np.abs(np.linalg.eigvals(A - B @ ctrl.K)).max() < 1
     # hanging still at the bottom: 1 N·m cannot lift 4.9 N·m of gravity torque directly
     assert not env.is_success(run(env, ctrl, np.array([np.pi - 1e-3, 0.0]), env.default_steps))
+
+
+def test_cartpole_lqr_gives_up_past_its_cutoff_and_reset_rearms_it():
+    from vmorals_cli.controllers.lqr import CartPoleLQR
+
+    env = registry.load(registry.ENV_GROUP, "cartpole")(render_mode=None, size=16)
+    ctrl = CartPoleLQR(env)
+    obs, _ = env.reset(options={"state": np.array([0.0, 1.0, 0.0, 0.0])})  # pole 1 rad off: past 0.8
+    ctrl.reset(obs)
+    assert np.all(ctrl.act(obs, None) == 0.0)
+    near = np.array([0.0, 0.1, 0.0, 0.0], dtype=np.float32)
+    assert np.all(ctrl.act(near, None) == 0.0)  # latched: once given up, it stays off
+    ctrl.reset(near)
+    assert np.any(ctrl.act(near, None) != 0.0)  # a new trajectory re-arms it
+    final = run(env, ctrl, np.array([0.0, 0.9, 0.0, 0.0]), 100)
+    assert not env.is_success(final)  # a fallen pole stays fallen

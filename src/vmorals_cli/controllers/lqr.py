@@ -55,13 +55,20 @@ def dlqr(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tuple[np
 
 
 class LQRController:
-    """u = clip(-K (x - x*)), x* the upright equilibrium (all zeros), angles wrapped to [-pi, pi)."""
+    """u = clip(-K (x - x*)), x* the upright equilibrium (all zeros), angles wrapped to [-pi, pi).
+
+    ``cutoff = (i, a)``: once |state[i]| (wrapped) exceeds ``a``, the controller gives up for the rest of the
+    trajectory (action 0), as a safety cut-off does on a real rig. Without it a saturated LQR keeps trying to catch a
+    fallen pole on every turn, and which turn succeeds is sensitive to the smallest change of the start.
+    """
 
     #: Diagonal of the state cost Q (in the env's state order).
     q_diag: ClassVar[tuple[float, ...]] = ()
     #: Diagonal of the action cost R (in ctrl units of the action space).
     r_diag: ClassVar[tuple[float, ...]] = (1.0,)
     uses_frames: ClassVar[bool] = False
+    #: (state index, angle): give up (action 0) once the wrapped |state[index]| exceeds the angle; None = never.
+    cutoff: ClassVar[tuple[int, float] | None] = None
 
     def __init__(self, env: Any):
         n = env.observation_space.shape[0]
@@ -79,10 +86,16 @@ class LQRController:
         return e
 
     def reset(self, state: np.ndarray) -> None:
-        pass
+        self.given_up = False
 
     def act(self, obs: np.ndarray, frame: np.ndarray | None = None) -> np.ndarray:
-        return np.clip(-self.K @ self.error(obs), self.low, self.high).astype(np.float32)
+        e = self.error(obs)
+        if self.cutoff is not None:
+            i, angle = self.cutoff
+            self.given_up = getattr(self, "given_up", False) or abs(e[i]) > angle
+            if self.given_up:
+                return np.zeros(self.low.shape, dtype=np.float32)
+        return np.clip(-self.K @ e, self.low, self.high).astype(np.float32)
 
 
 class PendulumLQR(LQRController):
@@ -93,7 +106,12 @@ class PendulumLQR(LQRController):
 
 
 class CartPoleLQR(LQRController):
-    """LQR balance of the pole that also brings the cart to the centre; the force limit makes large starts fail."""
+    """LQR balance of the pole that also brings the cart to the centre; the force limit makes large starts fail.
+
+    It gives up once the pole is more than 0.8 rad from upright (the cut-off of LQRController): the outcome is then
+    "caught" or "fallen", a genuine bistable split of the starts (without it, 2.5 % of the outcomes flip when the
+    start moves by 1e-4; with it, 0.3 % flip at 1e-3; measured on 300 starts, docs/environments.md)."""
 
     q_diag = (1.0, 10.0, 0.1, 0.5)
     r_diag = (1.0,)
+    cutoff = (1, 0.8)

@@ -1,0 +1,84 @@
+"""How predictable is a task's outcome from its TRUE initial state at all? (physics only, no rendering)
+
+For an env + controller: roll out N starts from the env's initial distribution, then report
+- the success fraction,
+- the F1 of a k-NN (k=5) on the standardised true initial state (angles as cos/sin), trained on the first
+  trajectories and tested on the last ``--test`` ones, for several training sizes,
+- the fraction of outcomes that flip when every start coordinate is moved by +eps (sensitivity to the start).
+No image method can be expected to beat the k-NN on the true state by much: it bounds what the results table can
+reach on that task.
+
+    python benchmarks/predictability.py --env cartpole                 # the built-in controller
+    python benchmarks/predictability.py --env cartpole --no-cutoff     # the same LQR without its cut-off
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import time
+
+import numpy as np
+
+
+def main() -> None:
+    from scipy.spatial import cKDTree
+
+    from vmorals_cli import registry
+    from vmorals_cli.collect import make_controller
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--env", default="cartpole")
+    ap.add_argument("--controller", default=None, help="default: the env's default controller")
+    ap.add_argument("--steps", type=int, default=None, help="default: the env's default horizon")
+    ap.add_argument("-n", type=int, default=1200, help="starts in all")
+    ap.add_argument("--test", type=int, default=240, help="the last starts, held out for the k-NN")
+    ap.add_argument("--eps", type=float, nargs="+", default=[1e-4, 1e-3])
+    ap.add_argument("--flip-n", type=int, default=300, help="starts re-run per eps")
+    ap.add_argument("--no-cutoff", action="store_true", help="disable the controller's give-up cut-off")
+    ap.add_argument("--seed", type=int, default=1)
+    a = ap.parse_args()
+
+    cls = registry.load(registry.ENV_GROUP, a.env)
+    env = cls(render_mode=None, size=16)
+    name = a.controller or cls.default_controller
+    steps = a.steps or cls.default_steps
+    ctrl = make_controller(name, a.env, env)
+    if a.no_cutoff:
+        ctrl.cutoff = None
+
+    def outcome(s0: np.ndarray) -> bool:
+        obs, _ = env.reset(seed=0, options={"state": s0})
+        ctrl.reset(np.array(obs))
+        for _ in range(steps):
+            obs, *_ = env.step(ctrl.act(np.array(obs), None))
+        return bool(env.is_success(env.get_state()))
+
+    t0 = time.perf_counter()
+    rng = np.random.default_rng(a.seed)
+    S = np.array([env.sample_initial_state(rng) for _ in range(a.n)])
+    y = np.array([outcome(s) for s in S])
+    hinge = np.asarray(env._hinges, dtype=bool)
+    nq = hinge.size
+    ang = S[:, :nq][:, hinge]
+    X = np.hstack([np.cos(ang), np.sin(ang), S[:, :nq][:, ~hinge], S[:, nq:]])
+    X = (X - X.mean(0)) / (X.std(0) + 1e-12)
+    test = np.arange(a.n - a.test, a.n)
+    cut = "no cut-off" if a.no_cutoff else f"cut-off {getattr(ctrl, 'cutoff', None)}"
+    print(f"{a.env} / {name} ({cut}), {steps} steps, {a.n} starts (seed {a.seed}): success {y.mean():.3f}")
+    for ntr in sorted({min(n, a.n - a.test) for n in (a.n // 3, (a.n - a.test) // 2, a.n - a.test)}):
+        _, j = cKDTree(X[:ntr]).query(X[test], k=5)
+        p, yv = y[:ntr][j].mean(1) >= 0.5, y[test]
+        tp, fp, fn = int(np.sum(p & yv)), int(np.sum(p & ~yv)), int(np.sum(~p & yv))
+        f1 = 2 * tp / (2 * tp + fp + fn) if tp + fn else float("nan")
+        print(f"  k-NN (k=5) on the true initial state, {ntr} training starts: F1 {f1:.3f}, accuracy "
+              f"{np.mean(p == yv):.3f}")
+    for eps in a.eps:
+        m = min(a.flip_n, a.n)
+        flips = np.mean([outcome(S[i] + eps) != y[i] for i in range(m)])
+        print(f"  outcomes that flip when the start moves by {eps:g}: {flips:.3f} ({m} starts)")
+    print(f"  ({time.perf_counter() - t0:.0f} s on {platform.node()})")
+
+
+if __name__ == "__main__":
+    main()
