@@ -110,7 +110,13 @@ def model_row(project: Path, model: str) -> dict | None:
              [("collect", "data"), ("mask", "mask"), ("train", f"train:{model}"), ("graph", f"graph:{model}"),
               ("roa", f"roa:{model}"), ("score", f"score:{model}")] if k in stages}
     knn = next(k for k in res["methods"] if k.startswith("knn"))
+    mg_json = project / "models" / model / "graph" / "morse_graph.json"
+    chosen = (json.loads(mg_json.read_text()).get("selection") or {}).get("chosen") if mg_json.exists() else None
+    n, succ = res["trajectories"], res["successes"]
     return {
+        "all_success_f1": 2 * succ / (n + succ) if n else None,
+        "chosen": chosen,
+        "rule": res.get("rule", {}),
         "mg": res["methods"]["morse_graph"],
         "majority": res["methods"]["majority"],
         "logistic": res["methods"]["logistic"],
@@ -153,11 +159,17 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
         "initial state (angles as cos/sin, standardised): how predictable the outcome is from the initial condition "
         "at all, a reference that no image method is expected to beat by much.",
         "",
-        "| system | d | seeds | success frac. | MG precision | MG recall | **MG F1** | majority F1 | logistic F1 "
+        "*always success* = predicting success for every trajectory (its F1 is 2s/(1+s) for a success fraction s; "
+        "when successes are the majority it is the majority predictor). Accuracy columns: the Morse graph's and the "
+        "majority predictor's.",
+        "",
+        "| system | d | seeds | success frac. | MG precision | MG recall | **MG F1** | MG acc. | majority acc. "
+        "| majority F1 | always success F1 | logistic F1 "
         "| k-NN F1 | MORALS (state) F1 | k-NN on true state F1 | paper V-MORALS F1 | paper MORALS F1 | Morse sets "
         "| attractors | coverage | epochs |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    chosen_lines, target_rows = [], []
     timing_rows = []
     hosts = set()
     for system in systems:
@@ -168,28 +180,63 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
             done = [r for r in rows if r]
             paper = PAPER[system]
             if not done:
-                lines.append(f"| {system} | {d} | 0 | – | – | – | not run | – | – | – | – | – | {paper[d - 2]} | "
-                             f"{paper[2] or '–'} | – | – | – | – |")
+                lines.append(f"| {system} | {d} | 0 | – | – | – | not run | – | – | – | – | – | – | – | – | "
+                             f"{paper[d - 2]} | {paper[2] or '–'} | – | – | – | – |")
                 continue
             hosts |= {r["host"] for r in done}
             g = lambda key, sub: [r[key][sub] for r in done]  # noqa: E731
             lines.append(
                 f"| {system} | {d} | {len(done)} | {_med([r['success_fraction'] for r in done])} "
                 f"| {_med(g('mg', 'precision'))} | {_med(g('mg', 'recall'))} | **{_med(g('mg', 'f1'))}** "
-                f"| {_med(g('majority', 'f1'))} | {_med(g('logistic', 'f1'))} | {_med(g('knn', 'f1'))} "
+                f"| {_med(g('mg', 'accuracy'))} | {_med(g('majority', 'accuracy'))} "
+                f"| {_med(g('majority', 'f1'))} | {_med([r['all_success_f1'] for r in done])} "
+                f"| {_med(g('logistic', 'f1'))} | {_med(g('knn', 'f1'))} "
                 f"| {_med([r['mg']['f1'] for r in morals]) if d == 2 else '–'} | {_med([r['state_knn'] for r in done])} "
                 f"| {paper[d - 2]} | {paper[2] or '–'} "
                 f"| {_med([r['morse_sets'] for r in done])} | {_med([r['attractors'] for r in done])} "
                 f"| {_med([r['coverage'] for r in done])} | {', '.join(str(r['epochs']) for r in done)} |"
             )
-            for r in done:
+            for s_, r in zip(seeds, rows):
+                if not r:
+                    continue
                 timing_rows.append((system, d, r["times"]))
+                c = r["chosen"] or {}
+                chosen_lines.append(
+                    f"| {system} | {d} | {s_} | {c.get('subdiv', '–')} | {c.get('steps', '–')} | {c.get('delta', '–')} "
+                    f"| {r['rule'].get('terminals', 'attractors')} | {r['rule'].get('ambiguous', '–')} "
+                    f"| {c['train_f1']:.3f} | {r['mg']['f1'] or 0:.3f} |" if c else
+                    f"| {system} | {d} | {s_} | – | – | – | – | – | – | {r['mg']['f1'] or 0:.3f} |")
+            med = statistics.median([r["mg"]["f1"] or 0.0 for r in done])
+            goal = 0.95 if d == 3 else 0.90
+            target_rows.append(f"| {system.capitalize()} d={d} ≥ {goal:.2f} | {_med(g('mg', 'f1'))} "
+                               f"| {'yes' if med >= goal else '**no**'} |")
+            per_seed = [f"{(r['mg']['f1'] or 0):.3f} vs {r['logistic']['f1'] or 0:.3f} / {r['knn']['f1'] or 0:.3f}"
+                        for r in done]
+            ok = all((r["mg"]["f1"] or 0) >= (r["logistic"]["f1"] or 0) - 1e-12
+                     and (r["mg"]["f1"] or 0) >= (r["knn"]["f1"] or 0) - 0.02 for r in done)
+            target_rows.append(f"| {system.capitalize()} d={d}: MG F1 ≥ logistic and within 0.02 of k-NN (per seed) "
+                               f"| {'; '.join(per_seed)} | {'yes' if ok else '**no**'} |")
+    if chosen_lines:
+        lines += [
+            "",
+            "## Graph settings chosen on the training split (`graph --select`)",
+            "",
+            "Per run: the candidate (subdiv, steps, δ, terminal rule, ambiguous rule) with the best F1 on the "
+            "TRAINING trajectories (docs/graph.md); the validation F1 is shown for reference and was not used.",
+            "",
+            "| system | d | seed | subdiv | steps | δ | terminal sets | ambiguous | train F1 (selection) | val F1 |",
+            "|---|---|---|---|---|---|---|---|---|---|",
+            *chosen_lines,
+        ]
     noise_lines = []
     for sigma in NOISE_LEVELS:
         for denoise in (False, True):
             proj = root / f"pendulum-noise{int(sigma)}{'-denoise' if denoise else ''}-s{seeds[0]}"
             r = model_row(proj, "vmorals-d3")
             if r:
+                if denoise:
+                    target_rows.append(f"| noise σ={sigma:g} + denoise ≥ 0.85 (Pendulum d=3) | {r['mg']['f1']:.3f} "
+                                       f"| {'yes' if (r['mg']['f1'] or 0) >= 0.85 else '**no**'} |")
                 noise_lines.append(
                     f"| pendulum | 3 | σ = {sigma:g} | {'yes' if denoise else 'no'} | {r['mg']['f1']:.3f} "
                     f"| {r['logistic']['f1']:.3f} | {r['knn']['f1']:.3f} | {r['morse_sets']} | {r['attractors']} |"
@@ -216,6 +263,10 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
                      "are paid once per system and seed.")
     lines += ["", f"Machine: {', '.join(sorted(hosts)) or platform.node()} — {os.cpu_count()} CPU cores, no GPU "
               f"(Python {platform.python_version()})."]
+    if target_rows:
+        lines += ["", "## Targets (issue 5) against what was measured", "",
+                  "| target (median over seeds, validation) | measured Morse-graph F1 | met? |", "|---|---|---|",
+                  *target_rows]
     text = "\n".join(lines) + "\n"
     extra = out.with_name("results_settings.md")
     if extra.exists():
