@@ -113,6 +113,10 @@ def model_row(project: Path, model: str) -> dict | None:
     mg_json = project / "models" / model / "graph" / "morse_graph.json"
     chosen = (json.loads(mg_json.read_text()).get("selection") or {}).get("chosen") if mg_json.exists() else None
     n, succ = res["trajectories"], res["successes"]
+    losses = project / "models" / model / "losses.csv"
+    if losses.exists():  # the training time of every epoch, a resumed or extended run included
+        rows_ = [line.split(",") for line in losses.read_text().splitlines()[1:]]
+        times["train"] = sum(float(r[7]) for r in rows_ if len(r) > 7 and r[1] == "train")
     return {
         "all_success_f1": 2 * succ / (n + succ) if n else None,
         "chosen": chosen,
@@ -208,7 +212,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
                     f"| {system} | {d} | {s_} | – | – | – | – | – | – | {r['mg']['f1'] or 0:.3f} |")
             med = statistics.median([r["mg"]["f1"] or 0.0 for r in done])
             goal = 0.95 if d == 3 else 0.90
-            target_rows.append(f"| {system.capitalize()} d={d} ≥ {goal:.2f} | {_med(g('mg', 'f1'))} "
+            target_rows.append(f"| {system.capitalize()} d={d} ≥ {goal:.2f} | {med:.4f} ({_med(g('mg', 'f1'))}) "
                                f"| {'yes' if med >= goal else '**no**'} |")
             per_seed = [f"{(r['mg']['f1'] or 0):.3f} vs {r['logistic']['f1'] or 0:.3f} / {r['knn']['f1'] or 0:.3f}"
                         for r in done]
@@ -260,7 +264,9 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
                                                               ("collect", "mask", "train", "graph", "roa", "score")) + " |")
         lines.append("")
         lines.append("collect and mask are shared by the models of one project (the same trajectories), so they "
-                     "are paid once per system and seed.")
+                     "are paid once per system and seed. train = the summed epoch times in losses.csv (a resumed or "
+                     "extended training included; the epochs ran with 1 or 2 threads, see below); graph includes "
+                     "the 24 candidates of `--select`.")
     lines += ["", f"Machine: {', '.join(sorted(hosts)) or platform.node()} — {os.cpu_count()} CPU cores, no GPU "
               f"(Python {platform.python_version()})."]
     if target_rows:
