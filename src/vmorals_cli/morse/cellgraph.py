@@ -74,15 +74,23 @@ def lipschitz_ratios(grid: Grid, vertices: np.ndarray, images: np.ndarray) -> np
     """|g(v) - g(w)| / |v - w| for every lattice-adjacent pair (v, w) of the vertex set (see module doc)."""
     d, n1 = grid.dim, grid.n + 1
     vertices = np.asarray(vertices, dtype=np.int64)
+    table = None
+    if grid.num_lattice_vertices <= DENSE_LIMIT:  # position of each lattice vertex, -1 when not in the set
+        table = np.full(grid.num_lattice_vertices, -1, dtype=np.int64)
+        table[vertices] = np.arange(vertices.size, dtype=np.int64)
     out: list[np.ndarray] = []
     for k in range(d):
         stride = n1 ** (d - 1 - k)
         coord = (vertices // stride) % n1
         cand = np.flatnonzero(coord < grid.n)
         w = vertices[cand] + stride
-        pos = np.searchsorted(vertices, w)
-        pos[pos >= vertices.size] = 0
-        ok = vertices[pos] == w
+        if table is not None:
+            pos = table[w]
+            ok = pos >= 0
+        else:
+            pos = np.searchsorted(vertices, w)
+            pos[pos >= vertices.size] = 0
+            ok = vertices[pos] == w
         if not np.any(ok):
             continue
         diff = images[pos[ok]] - images[cand[ok]]
@@ -106,13 +114,15 @@ def delta_from_lipschitz(grid: Grid, lipschitz: float, factor: float = 1.0) -> f
 
 def image_boxes(images: np.ndarray, corners: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) (C, d) of the δ-padded bounding box of each cell's corner images."""
-    lo = np.empty((corners.shape[0], images.shape[1]))
-    hi = np.empty_like(lo)
-    step = max(1, PAIRS_PER_CHUNK // corners.shape[1])
-    for s in range(0, corners.shape[0], step):
-        imgs = images[corners[s : s + step]]  # (c, 2^d, d)
-        lo[s : s + step] = imgs.min(axis=1) - delta
-        hi[s : s + step] = imgs.max(axis=1) + delta
+    # one (C, d) gather per corner and running min/max: faster than reducing a (C, 2^d, d) gather over its short axis
+    lo = images[corners[:, 0]]
+    hi = lo.copy()
+    for j in range(1, corners.shape[1]):
+        img = images[corners[:, j]]
+        np.minimum(lo, img, out=lo)
+        np.maximum(hi, img, out=hi)
+    lo -= delta
+    hi += delta
     return lo, hi
 
 
@@ -166,7 +176,18 @@ def build_cell_graph(
         e = max(e, s + 1)
         cnt = counts[s:e]
         total = int(cnt.sum())
-        if total:
+        if total == e - s and np.all(cnt == 1):  # every box meets exactly one cell (a contracting map)
+            src = np.arange(s, e, dtype=np.int64)
+            flat = jlo[s:e] @ strides
+            tgt = lookup(flat)
+            ok = tgt >= 0
+            if not np.all(ok):
+                bad = src[~ok]
+                dropped += int(bad.size)
+                outside[bad] = True
+            row_counts[s:e] = ok
+            index_parts.append(tgt[ok])
+        elif total:
             src = np.repeat(np.arange(s, e, dtype=np.int64), cnt)
             first = np.repeat(np.cumsum(cnt) - cnt, cnt)
             local = np.arange(total, dtype=np.int64) - first
