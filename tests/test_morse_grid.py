@@ -74,3 +74,20 @@ def test_images_leaving_the_grid_and_the_valid_cells():
     res = _cell_graph(g, cells, lambda x: np.full_like(x, 0.75), 0.01)  # lands in cell 15, not valid
     assert res.num_edges == 0 and res.dropped_targets == 4 and res.outside_valid.all()
     assert not res.leaves_grid.any()
+
+
+@pytest.mark.parametrize("scale", [0.02, 0.3])
+def test_edges_match_a_brute_force_box_check(scale):
+    """Small boxes (mostly one target: the fast path) and large ones (enumeration), against a direct check."""
+    rng = np.random.default_rng(3)
+    grid = unit_grid(2, 3)
+    cells = np.sort(rng.choice(grid.num_cells, 40, replace=False))
+    verts, corners = cell_vertices(grid, cells)
+    images = np.clip(grid.vertex_coords(verts) * 0.5 + rng.normal(0, scale, (verts.size, 2)), -1, 1)
+    g = cg.build_cell_graph(grid, cells, corners, images, 0.0)
+    lo, hi = cg.image_boxes(images, corners, 0.0)
+    centers = grid.cell_centers(cells)
+    for i in range(cells.size):
+        meets = np.all((centers - grid.h / 2 <= hi[i]) & (centers + grid.h / 2 >= lo[i]), axis=1)
+        row = g.adjacency.indices[g.adjacency.indptr[i]:g.adjacency.indptr[i + 1]]
+        assert sorted(row) == list(np.flatnonzero(meets)), i

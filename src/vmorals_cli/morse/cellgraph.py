@@ -176,18 +176,13 @@ def build_cell_graph(
         e = max(e, s + 1)
         cnt = counts[s:e]
         total = int(cnt.sum())
+        if total == 0:
+            s = e
+            continue
         if total == e - s and np.all(cnt == 1):  # every box meets exactly one cell (a contracting map)
             src = np.arange(s, e, dtype=np.int64)
             flat = jlo[s:e] @ strides
-            tgt = lookup(flat)
-            ok = tgt >= 0
-            if not np.all(ok):
-                bad = src[~ok]
-                dropped += int(bad.size)
-                outside[bad] = True
-            row_counts[s:e] = ok
-            index_parts.append(tgt[ok])
-        elif total:
+        else:
             src = np.repeat(np.arange(s, e, dtype=np.int64), cnt)
             first = np.repeat(np.cumsum(cnt) - cnt, cnt)
             local = np.arange(total, dtype=np.int64) - first
@@ -196,14 +191,14 @@ def build_cell_graph(
                 wk = width[src, k]
                 flat += (jlo[src, k] + local % wk) * strides[k]
                 local //= wk
-            tgt = lookup(flat)
-            ok = tgt >= 0
-            if not np.all(ok):
-                bad = src[~ok]
-                dropped += int(bad.size)
-                outside[bad] = True
-            row_counts[s:e] = np.bincount(src[ok] - s, minlength=e - s)
-            index_parts.append(tgt[ok])
+        tgt = lookup(flat)
+        ok = tgt >= 0
+        if not np.all(ok):
+            bad = src[~ok]
+            dropped += int(bad.size)
+            outside[bad] = True
+        row_counts[s:e] = np.bincount(src[ok] - s, minlength=e - s)
+        index_parts.append(tgt[ok])
         s = e
     indptr = np.zeros(C + 1, dtype=np.int64)
     np.cumsum(row_counts, out=indptr[1:])
