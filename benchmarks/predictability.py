@@ -22,10 +22,10 @@ import numpy as np
 
 
 def main() -> None:
-    from scipy.spatial import cKDTree
-
     from vmorals_cli import registry
     from vmorals_cli.collect import make_controller
+    from vmorals_cli.score import binary_metrics, knn_baseline
+    from vmorals_cli.train import angle_features
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="cartpole")
@@ -59,20 +59,16 @@ def main() -> None:
     S = np.array([env.sample_initial_state(rng) for _ in range(a.n)])
     y = np.array([outcome(s) for s in S])
     hinge = np.asarray(env._hinges, dtype=bool)
-    nq = hinge.size
-    ang = S[:, :nq][:, hinge]
-    X = np.hstack([np.cos(ang), np.sin(ang), S[:, :nq][:, ~hinge], S[:, nq:]])
+    X = angle_features(S, np.concatenate([hinge, np.zeros(S.shape[1] - hinge.size, dtype=bool)]))
     X = (X - X.mean(0)) / (X.std(0) + 1e-12)
     test = np.arange(a.n - a.test, a.n)
     cut = "no cut-off" if a.no_cutoff else f"cut-off {getattr(ctrl, 'cutoff', None)}"
     print(f"{a.env} / {name} ({cut}), {steps} steps, {a.n} starts (seed {a.seed}): success {y.mean():.3f}")
     for ntr in sorted({min(n, a.n - a.test) for n in (a.n // 3, (a.n - a.test) // 2, a.n - a.test)}):
-        _, j = cKDTree(X[:ntr]).query(X[test], k=5)
-        p, yv = y[:ntr][j].mean(1) >= 0.5, y[test]
-        tp, fp, fn = int(np.sum(p & yv)), int(np.sum(p & ~yv)), int(np.sum(~p & yv))
-        f1 = 2 * tp / (2 * tp + fp + fn) if tp + fn else float("nan")
+        m = binary_metrics(y[test], knn_baseline(X[:ntr], y[:ntr], X[test], k=5))
+        f1 = float("nan") if m["f1"] is None else m["f1"]
         print(f"  k-NN (k=5) on the true initial state, {ntr} training starts: F1 {f1:.3f}, accuracy "
-              f"{np.mean(p == yv):.3f}")
+              f"{m['accuracy']:.3f}")
     for eps in a.eps:
         m = min(a.flip_n, a.n)
         flips = np.mean([outcome(S[i] + eps) != y[i] for i in range(m)])

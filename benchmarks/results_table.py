@@ -13,6 +13,7 @@ this script only does what is missing. One project per (system, seed) holds the 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import platform
@@ -64,10 +65,11 @@ def state_knn_f1(project: Path, k: int = 5) -> float | None:
     if project in _STATE_KNN:
         return _STATE_KNN[project]
     import numpy as np
-    from scipy.spatial import cKDTree
 
     from vmorals_cli import registry
     from vmorals_cli.data import load_trajectory
+    from vmorals_cli.score import binary_metrics, knn_baseline
+    from vmorals_cli.train import angle_features
 
     split_file = project / "split.json"
     stages = manifest(project)
@@ -81,21 +83,15 @@ def state_knn_f1(project: Path, k: int = 5) -> float | None:
     env.close()
 
     def feats(ids):
-        rows = []
-        for i in ids:
-            s0 = load_trajectory(project / "data" / f"traj_{int(i):05d}.npz").states[0]
-            rows.append(np.concatenate([np.cos(s0[hinge]), np.sin(s0[hinge]), s0[~hinge]]))
-        return np.array(rows)
+        return np.array([angle_features(load_trajectory(project / "data" / f"traj_{int(i):05d}.npz").states[0], hinge)
+                         for i in ids])
 
     labels = {int(i): int(v) for i, v in split["labels"].items()}
     xtr, xva = feats(split["train"]), feats(split["val"])
     ytr = np.array([labels[int(i)] for i in split["train"]])
     yva = np.array([labels[int(i)] for i in split["val"]])
     mu, sd = xtr.mean(0), xtr.std(0) + 1e-12
-    _, j = cKDTree((xtr - mu) / sd).query((xva - mu) / sd, k=k)
-    pred = ytr[np.asarray(j).reshape(len(xva), k)].mean(1) >= 0.5
-    tp, fp, fn = int(np.sum(pred & (yva == 1))), int(np.sum(pred & (yva == 0))), int(np.sum(~pred & (yva == 1)))
-    _STATE_KNN[project] = 2 * tp / (2 * tp + fp + fn) if tp + fn else None
+    _STATE_KNN[project] = binary_metrics(yva, knn_baseline((xtr - mu) / sd, ytr, (xva - mu) / sd, k))["f1"]
     return _STATE_KNN[project]
 
 
@@ -115,8 +111,8 @@ def model_row(project: Path, model: str) -> dict | None:
     n, succ = res["trajectories"], res["successes"]
     losses = project / "models" / model / "losses.csv"
     if losses.exists():  # the training time of every epoch, a resumed or extended run included
-        rows_ = [line.split(",") for line in losses.read_text().splitlines()[1:]]
-        times["train"] = sum(float(r[7]) for r in rows_ if len(r) > 7 and r[1] == "train")
+        with open(losses, newline="") as fh:
+            times["train"] = sum(float(r["seconds"]) for r in csv.DictReader(fh) if r["split"] == "train")
     return {
         "all_success_f1": 2 * succ / (n + succ) if n else None,
         "chosen": chosen,

@@ -279,8 +279,12 @@ def run(project: Project, cfg: GraphConfig, progress: bool = True, dynamics: Any
         dynamics = _load_dynamics(project, cfg.model, cfg.device)
     rec = project.start("graph", cfg.model, params=dataclasses.asdict(cfg))
 
+    grids = {cfg.subdiv: (grid, cells)}  # the grid and valid cells of each subdiv, made once
+
     def build_one(c: GraphConfig) -> tuple[Grid, np.ndarray, GraphResult]:
-        gr, cl = (grid, cells) if c.subdiv == cfg.subdiv else check_memory(c, z_train)
+        if c.subdiv not in grids:
+            grids[c.subdiv] = check_memory(c, z_train)
+        gr, cl = grids[c.subdiv]
         return gr, cl, build(
             gr,
             cl,
@@ -301,14 +305,10 @@ def run(project: Project, cfg: GraphConfig, progress: bool = True, dynamics: Any
         if np.all(y_tr == 1) or np.all(y_tr != 1):
             raise DataError("--select needs both outcomes among the training trajectories: collect more, or drop it")
         say = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else None
-        res, selection = select(cfg, lat, train_ids, z_train, build_one, say)
-        chosen = selection["chosen"] or {}
-        steps = int(chosen.get("steps", cfg.steps))
-        delta_set = chosen.get("delta_rule", "set" if cfg.delta is not None else "lipschitz") == "set"
+        res, used, selection = select(cfg, lat, train_ids, build_one, say)
     else:
-        res = build_one(cfg)[2]
-        steps, delta_set = cfg.steps, cfg.delta is not None
-    grid = res.grid
+        res, used = build_one(cfg)[2], cfg
+    grid, steps, delta_set = res.grid, used.steps, used.delta is not None
     rec.timings.update(res.timings)
     out_dir = project.stage_dir("graph", cfg.model)
     adj = res.graph.adjacency

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "terminal_sets", "label_terminals", "cell_success"]
+__all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "terminal_sets", "label_terminals", "label_graph", "cell_success"]
 
 TERMINAL_RULES = ("attractors", "data")
 AMBIGUOUS_RULES = ("strict", "lenient", "weighted")
@@ -69,6 +69,18 @@ def label_terminals(
     return {"success": success, "counts": counts, "unassigned": unassigned}
 
 
+def label_graph(
+    adjacency: Any, morse_sets: list[np.ndarray], attractors: list[int], morse_of_cell: np.ndarray,
+    final_pos: np.ndarray, labels: np.ndarray, rule: str,
+) -> tuple[list[int], Any, dict[str, Any]]:
+    """(terminal sets, their basins (morse.Basins), label_terminals' result) of one cell graph under ``rule``."""
+    from .morse import morse as ms
+
+    terminals = terminal_sets(attractors, morse_of_cell, final_pos, rule)
+    b = ms.basins(adjacency, morse_sets, terminals)
+    return terminals, b, label_terminals(terminals, morse_of_cell, b.basin, final_pos, labels)
+
+
 def cell_success(
     reach: np.ndarray, terminals: list[int], success: set[int], counts: dict[int, list[int]] | None, ambiguous: str
 ) -> np.ndarray:
@@ -85,5 +97,5 @@ def cell_success(
         raise ValueError("the weighted rule needs the final-latent counts of the terminal sets")
     c = np.array([counts.get(int(a), [0, 0]) for a in terminals], dtype=np.float64).reshape(len(terminals), 2)
     r = reach.astype(np.float64)
-    # a cell in one basin keeps the majority label of that set (ties -> failure, as in label_terminals)
-    return (nreach > 0) & np.where(nreach == 1, np.any(reach & succ_col[None, :], axis=1), r @ c[:, 0] > r @ c[:, 1])
+    # in one basin this is that set's majority label (ties -> failure, as in label_terminals); no set: 0 > 0 fails
+    return r @ c[:, 0] > r @ c[:, 1]

@@ -27,7 +27,7 @@ from .dot import AMBIGUOUS_COLOUR, NONE_COLOUR, attractor_colours, morse_graph_d
 from .errors import DataError, UsageError
 from .fileio import atomic_path, atomic_save_npz, atomic_write_json, atomic_write_text
 from .graph import load_graph, load_latents
-from .labelling import TERMINAL_RULES, label_terminals, terminal_sets
+from .labelling import TERMINAL_RULES, label_graph
 from .morse import morse as ms
 from .morse.grid import Grid
 from .project import Project, stage_key
@@ -179,10 +179,8 @@ def run(project: Project, cfg: RoaConfig, progress: bool = True) -> dict[str, An
     zT, yT = lat["zT"][sel].astype(np.float64), lat["traj_label"][sel]
     final_pos = cell_positions(grid, cells, zT)
     rule = chosen_rule(mg, "terminals", cfg.terminals, "attractors")
-    terminals = terminal_sets(attractors, morse_of_cell, final_pos, rule)
     sets_pos = [np.flatnonzero(morse_of_cell == i) for i in range(len(mg["morse_sets"]))]
-    b = ms.basins(adj, sets_pos, terminals)
-    lab = label_terminals(terminals, morse_of_cell, b.basin, final_pos, yT)
+    terminals, b, lab = label_graph(adj, sets_pos, attractors, morse_of_cell, final_pos, yT, rule)
     success = lab["success"]
     out = project.stage_dir("roa", cfg.model)
     counts_arr = np.array([lab["counts"][t] for t in terminals], dtype=np.int64).reshape(len(terminals), 2)

@@ -22,12 +22,13 @@ from typing import Any, Callable
 import numpy as np
 
 from .errors import UsageError
-from .labelling import label_terminals, terminal_sets
+from .labelling import TERMINAL_RULES, label_graph
 from .morse import morse as ms
 
 __all__ = ["parse_ints", "candidate_settings", "score_labelling", "select"]
 
-LABELLINGS = (("attractors", "strict"), ("attractors", "weighted"), ("data", "strict"), ("data", "weighted"))
+#: Ambiguous rules tried with every terminal rule (TERMINAL_RULES); the paper's (attractors, strict) comes first.
+AMBIGUOUS_TRIED = ("strict", "weighted")
 
 
 def parse_ints(text: str, name: str) -> list[int]:
@@ -59,7 +60,7 @@ def score_labelling(
     grid: Any, cells: np.ndarray, adjacency: Any, decomp: ms.MorseDecomposition, lat: dict[str, np.ndarray],
     train_ids: np.ndarray,
 ) -> list[dict[str, Any]]:
-    """Training-split F1 of every labelling (LABELLINGS) of one cell graph."""
+    """Training-split F1 of every labelling (terminal rule x AMBIGUOUS_TRIED) of one cell graph."""
     from .roa import cell_positions
     from .score import binary_metrics, morse_predict
 
@@ -67,53 +68,45 @@ def score_labelling(
     final_pos = cell_positions(grid, cells, lat["zT"][tr].astype(np.float64))
     y = lat["traj_label"][tr]
     z0 = lat["z0"][tr].astype(np.float64)
-    out = []
+    out: list[dict[str, Any]] = []
     if not decomp.attractors:
         return out
-    sets_pos = decomp.morse_sets
-    done: dict[str, tuple] = {}
-    for terminal_rule, ambiguous in LABELLINGS:
-        if terminal_rule not in done:
-            terms = terminal_sets(decomp.attractors, decomp.morse_of_cell, final_pos, terminal_rule)
-            b = ms.basins(adjacency, sets_pos, terms)
-            lab = label_terminals(terms, decomp.morse_of_cell, b.basin, final_pos, y)
-            done[terminal_rule] = (terms, b, lab)
-        terms, b, lab = done[terminal_rule]
+    for terminal_rule in TERMINAL_RULES:
+        terms, b, lab = label_graph(adjacency, decomp.morse_sets, decomp.attractors, decomp.morse_of_cell,
+                                    final_pos, y, terminal_rule)
         success = {t for t, s in lab["success"].items() if s}
-        pred, case = morse_predict(grid, cells, b.reach, terms, success, z0, ambiguous, "nearest", lab["counts"])
-        m = binary_metrics(y, pred)
-        out.append({"terminals": terminal_rule, "ambiguous": ambiguous, "train_f1": m["f1"] or 0.0,
-                    "train_coverage": float(np.mean(case == "basin")), "terminal_sets": len(terms)})
+        for ambiguous in AMBIGUOUS_TRIED:
+            pred, case = morse_predict(grid, cells, b.reach, terms, success, z0, ambiguous, "nearest", lab["counts"])
+            out.append({"terminals": terminal_rule, "ambiguous": ambiguous,
+                        "train_f1": binary_metrics(y, pred)["f1"] or 0.0,
+                        "train_coverage": float(np.mean(case == "basin")), "terminal_sets": len(terms)})
     return out
 
 
 def select(
-    cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray, z_train: np.ndarray,
+    cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray,
     build_one: Callable[[Any], tuple[Any, np.ndarray, Any]], progress: Callable[[str], None] | None = None,
-) -> tuple[Any, dict[str, Any]]:
+) -> tuple[Any, Any, dict[str, Any]]:
     """Build every candidate (``build_one(cfg_variant) -> (grid, cells, GraphResult)``) and keep the best.
 
-    Returns (the chosen GraphResult, the selection record for morse_graph.json)."""
-    best, best_key, table = None, None, []
+    Returns (the chosen GraphResult, the config it was built with, the selection record for morse_graph.json)."""
+    best, table = None, []
     for i, (k, r, dlt) in enumerate(candidate_settings(cfg)):
         variant = dataclasses.replace(cfg, subdiv=k, steps=r, delta=dlt, select=False)
         grid, cells, res = build_one(variant)
         rows = score_labelling(grid, cells, res.graph.adjacency, res.morse, lat, train_ids)
-        for j, row in enumerate(rows):
+        for row in rows:
             row.update(subdiv=k, steps=r, delta=round(res.delta, 6),
                        delta_rule="lipschitz" if dlt is None else "set", morse_sets=res.morse.num_morse_sets,
                        attractors=len(res.morse.attractors))
             table.append(row)
-            key = row["train_f1"]
-            if best_key is None or key > best_key:
-                best, best_key = (res, row), key
+            if best is None or row["train_f1"] > best[2]["train_f1"]:
+                best = (res, variant, row)
         if progress is not None:
             top = max((row["train_f1"] for row in rows), default=0.0)
             progress(f"select {i + 1}: subdiv {k}, steps {r}, delta {res.delta:.4g}: best train F1 {top:.3f}")
-        if best is None or best[0] is not res:
-            del res
     if best is None:  # no candidate has an attractor: keep the configured one
-        grid, cells, res = build_one(dataclasses.replace(cfg, select=False))
-        return res, {"on": "train", "chosen": None, "candidates": table}
-    res, row = best
-    return res, {"on": "train", "chosen": dict(row), "candidates": table}
+        variant = dataclasses.replace(cfg, select=False)
+        return build_one(variant)[2], variant, {"on": "train", "chosen": None, "candidates": table}
+    res, variant, row = best
+    return res, variant, {"on": "train", "chosen": dict(row), "candidates": table}

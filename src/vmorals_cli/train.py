@@ -37,6 +37,7 @@ __all__ = [
     "TrainConfig",
     "TrainHooks",
     "run",
+    "angle_features",
     "make_split",
     "load_split",
     "PairData",
@@ -264,8 +265,14 @@ def _load_data(project: Project, cfg: TrainConfig) -> tuple[PairData, str]:
         raise DataError("trajectories have different state dimensions: re-collect them")
     angles = angle_columns(project, arrays[0].shape[1])
     if angles.any():
-        arrays = [np.concatenate([np.cos(a[:, angles]), np.sin(a[:, angles]), a[:, ~angles]], axis=1) for a in arrays]
+        arrays = [angle_features(a, angles) for a in arrays]
     return PairData(ids, arrays, labels, "state", 1), "data"
+
+
+def angle_features(states: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """(cos, sin) of the angle columns (boolean mask ``angles``), then the other columns; (..., n) -> (..., n + k)."""
+    states = np.asarray(states, dtype=np.float64)
+    return np.concatenate([np.cos(states[..., angles]), np.sin(states[..., angles]), states[..., ~angles]], axis=-1)
 
 
 def angle_columns(project: Project, n: int) -> np.ndarray:

@@ -79,6 +79,7 @@ class LQRController:
         self.x_star = np.zeros(n)
         A, B = linearise(env, self.x_star, np.zeros(m))
         self.K, self.P = dlqr(A, B, np.diag(self.q_diag), np.diag(self.r_diag))
+        self.given_up = False
 
     def error(self, obs: np.ndarray) -> np.ndarray:
         e = np.asarray(obs, dtype=np.float64) - self.x_star
@@ -92,7 +93,7 @@ class LQRController:
         e = self.error(obs)
         if self.cutoff is not None:
             i, angle = self.cutoff
-            self.given_up = getattr(self, "given_up", False) or abs(e[i]) > angle
+            self.given_up = self.given_up or abs(e[i]) > angle
             if self.given_up:
                 return np.zeros(self.low.shape, dtype=np.float32)
         return np.clip(-self.K @ e, self.low, self.high).astype(np.float32)

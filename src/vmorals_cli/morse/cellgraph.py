@@ -179,7 +179,7 @@ def build_cell_graph(
         if total == 0:
             s = e
             continue
-        if total == e - s and np.all(cnt == 1):  # every box meets exactly one cell (a contracting map)
+        if np.all(cnt == 1):  # every box meets exactly one cell (a contracting map): no enumeration
             src = np.arange(s, e, dtype=np.int64)
             flat = jlo[s:e] @ strides
         else:
