@@ -80,3 +80,29 @@ def test_select_rejects_bad_candidate_lists(cli, patched):  # noqa: F811
     make_project(cli.project)
     r = cli("graph", "--select", "--select-steps", "3,x")
     assert r.exit_code != 0 and "comma-separated" in r.output and "Traceback" not in r.output
+
+
+def test_selection_metrics_on_a_confusion():
+    from vmorals_cli.score import binary_metrics
+    from vmorals_cli.selection import selection_metric
+
+    y = np.array([1] * 8 + [0] * 2)
+    always = binary_metrics(y, np.ones(10, dtype=bool))  # predicts the majority everywhere
+    assert selection_metric(always, "f1") > 0.88
+    assert selection_metric(always, "mcc") == 0.0 and selection_metric(always, "balanced") == 0.5
+    pred = np.array([1] * 6 + [0] * 2 + [0, 1], dtype=bool)  # tp 6, fn 2, tn 1, fp 1
+    m = binary_metrics(y, pred)
+    assert abs(selection_metric(m, "balanced") - 0.5 * (6 / 8 + 1 / 2)) < 1e-12
+    assert abs(selection_metric(m, "mcc") - (6 * 1 - 1 * 2) / np.sqrt(7 * 8 * 2 * 3)) < 1e-12
+
+
+def test_select_metric_ranks_the_candidates(cli, patched):  # noqa: F811
+    make_project(cli.project, n=40)
+    r = cli("graph", "--subdiv", "3", "--steps", "1", "--select", "--select-subdiv", "3,4", "--select-steps", "1,3",
+            "--select-metric", "mcc")
+    assert r.exit_code == 0, r.output
+    sel = json.loads((cli.project / "models/vmorals/graph/morse_graph.json").read_text())["selection"]
+    assert {c["metric"] for c in sel["candidates"]} == {"mcc"}
+    assert sel["chosen"]["train_score"] == max(c["train_score"] for c in sel["candidates"])
+    r = cli("graph", "--select", "--select-metric", "auc")
+    assert r.exit_code != 0 and "--select-metric must be one of" in r.output and "Traceback" not in r.output

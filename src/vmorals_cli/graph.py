@@ -46,6 +46,7 @@ class GraphConfig:
     select: bool = False  # choose subdiv, steps, δ and the labelling rules on the training trajectories
     select_subdiv: str = ""  # candidates for --select, e.g. "4,5,6" ("" = subdiv, subdiv-1, subdiv-2)
     select_steps: str = ""  # candidates for --select, e.g. "3,6,12,24" ("" = steps, steps/2, steps/4, 2*steps)
+    select_metric: str = "f1"  # what ranks the --select candidates on the training split: f1, mcc or balanced
 
     def check(self) -> None:
         if self.steps < 1:
@@ -65,8 +66,11 @@ class GraphConfig:
         if self.batch_size < 1:
             raise UsageError("--batch-size must be >= 1")
         if self.select:
-            from .selection import candidate_settings
+            from .selection import SELECT_METRICS, candidate_settings
 
+            if self.select_metric not in SELECT_METRICS:
+                raise UsageError(f"--select-metric must be one of {', '.join(SELECT_METRICS)} "
+                                 f"(got {self.select_metric!r})")
             candidate_settings(self)  # a bad candidate list fails here, before the stage starts
 
 
@@ -350,7 +354,9 @@ def run(project: Project, cfg: GraphConfig, progress: bool = True, dynamics: Any
     if selection is not None:
         mg["selection"] = selection
         figures.update(selected_subdiv=grid.subdiv, selected_steps=steps, selected_delta=round(res.delta, 6),
-                       selected_train_f1=(selection["chosen"] or {}).get("train_f1"))
+                       selected_train_f1=(selection["chosen"] or {}).get("train_f1"),
+                       selected_metric=cfg.select_metric,
+                       selected_train_score=(selection["chosen"] or {}).get("train_score"))
     js = atomic_write_json(out_dir / "morse_graph.json", mg)
     device = cfg.device if not callable(dynamics) or hasattr(dynamics, "parameters") else "cpu"
     return rec.finish(

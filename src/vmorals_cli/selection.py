@@ -4,8 +4,10 @@ Why: a Morse graph built from a learned LD is fragile. With one fixed setting, s
 (a leak through small Morse sets) or with almost every start in an ambiguous cell; a neighbouring setting is often
 fine (docs/results.md). The graph costs about a second, so every candidate is built and scored, and the best one is
 kept. Only training trajectories are used: their final latents label the terminal sets (as in `roa`), their
-initial latents are predicted by the score rule (`outside="nearest"`), and F1 against their labels ranks the
-candidates. The validation trajectories are never looked at.
+initial latents are predicted by the score rule (`outside="nearest"`), and a metric against their labels ranks
+the candidates: F1 (the default, the reported figure), or MCC / balanced accuracy (``--select-metric``), which do
+not reward predicting the majority outcome everywhere on a task with little basin structure. The validation
+trajectories are never looked at.
 
 Candidates: every ``subdiv`` x ``steps`` x δ (the configured δ and δ = 0; the Lipschitz rule instead of 0 when
 δ = 0 is configured) x terminal rule ("attractors",
@@ -25,10 +27,29 @@ from .errors import UsageError
 from .labelling import TERMINAL_RULES, label_graph
 from .morse import morse as ms
 
-__all__ = ["parse_ints", "candidate_settings", "score_labelling", "select"]
+__all__ = ["SELECT_METRICS", "parse_ints", "candidate_settings", "selection_metric", "score_labelling", "select"]
 
 #: Ambiguous rules tried with every terminal rule (TERMINAL_RULES); the paper's (attractors, strict) comes first.
 AMBIGUOUS_TRIED = ("strict", "weighted")
+#: Metrics that can rank the candidates (``--select-metric``).
+SELECT_METRICS = ("f1", "mcc", "balanced")
+
+
+def selection_metric(m: dict[str, Any], metric: str) -> float:
+    """The ranking value of a binary_metrics result: F1, Matthews correlation or balanced accuracy (0 where
+    undefined)."""
+    c = m["confusion"]
+    tp, fp, fn, tn = (float(c[k]) for k in ("tp", "fp", "fn", "tn"))
+    if metric == "f1":
+        return float(m["f1"] or 0.0)
+    if metric == "mcc":
+        den = ((tp + fp) * (tp + fn) * (tn + fp) * (tn + fn)) ** 0.5
+        return (tp * tn - fp * fn) / den if den else 0.0
+    if metric == "balanced":
+        tpr = tp / (tp + fn) if tp + fn else 0.0
+        tnr = tn / (tn + fp) if tn + fp else 0.0
+        return 0.5 * (tpr + tnr)
+    raise UsageError(f"--select-metric must be one of {', '.join(SELECT_METRICS)} (got {metric!r})")
 
 
 def parse_ints(text: str, name: str) -> list[int]:
@@ -58,9 +79,10 @@ def candidate_settings(cfg: Any) -> list[tuple[int, int, float | None]]:
 
 def score_labelling(
     grid: Any, cells: np.ndarray, adjacency: Any, decomp: ms.MorseDecomposition, lat: dict[str, np.ndarray],
-    train_ids: np.ndarray,
+    train_ids: np.ndarray, metric: str = "f1",
 ) -> list[dict[str, Any]]:
-    """Training-split F1 of every labelling (terminal rule x AMBIGUOUS_TRIED) of one cell graph."""
+    """Training-split F1 (and ``metric``, as "train_score") of every labelling (terminal rule x AMBIGUOUS_TRIED)
+    of one cell graph."""
     from .roa import cell_positions
     from .score import binary_metrics, morse_predict
 
@@ -77,8 +99,9 @@ def score_labelling(
         success = {t for t, s in lab["success"].items() if s}
         for ambiguous in AMBIGUOUS_TRIED:
             pred, case = morse_predict(grid, cells, b.reach, terms, success, z0, ambiguous, "nearest", lab["counts"])
-            out.append({"terminals": terminal_rule, "ambiguous": ambiguous,
-                        "train_f1": binary_metrics(y, pred)["f1"] or 0.0,
+            m = binary_metrics(y, pred)
+            out.append({"terminals": terminal_rule, "ambiguous": ambiguous, "train_f1": m["f1"] or 0.0,
+                        "train_score": selection_metric(m, metric), "metric": metric,
                         "train_coverage": float(np.mean(case == "basin")), "terminal_sets": len(terms)})
     return out
 
@@ -94,17 +117,18 @@ def select(
     for i, (k, r, dlt) in enumerate(candidate_settings(cfg)):
         variant = dataclasses.replace(cfg, subdiv=k, steps=r, delta=dlt, select=False)
         grid, cells, res = build_one(variant)
-        rows = score_labelling(grid, cells, res.graph.adjacency, res.morse, lat, train_ids)
+        rows = score_labelling(grid, cells, res.graph.adjacency, res.morse, lat, train_ids, cfg.select_metric)
         for row in rows:
             row.update(subdiv=k, steps=r, delta=round(res.delta, 6),
                        delta_rule="lipschitz" if dlt is None else "set", morse_sets=res.morse.num_morse_sets,
                        attractors=len(res.morse.attractors))
             table.append(row)
-            if best is None or row["train_f1"] > best[2]["train_f1"]:
+            if best is None or row["train_score"] > best[2]["train_score"]:
                 best = (res, variant, row)
         if progress is not None:
-            top = max((row["train_f1"] for row in rows), default=0.0)
-            progress(f"select {i + 1}: subdiv {k}, steps {r}, delta {res.delta:.4g}: best train F1 {top:.3f}")
+            top = max((row["train_score"] for row in rows), default=0.0)
+            progress(f"select {i + 1}: subdiv {k}, steps {r}, delta {res.delta:.4g}: best train {cfg.select_metric} "
+                     f"{top:.3f}")
     if best is None:  # no candidate has an attractor: keep the configured one
         variant = dataclasses.replace(cfg, select=False)
         return build_one(variant)[2], variant, {"on": "train", "chosen": None, "candidates": table}

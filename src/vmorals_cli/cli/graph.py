@@ -29,6 +29,9 @@ def graph(
         "trajectories (every candidate is built; see docs/graph.md)."),
     select_subdiv: str = typer.Option("", "--select-subdiv", help="Candidates, e.g. 4,5,6 (default K, K-1, K-2)."),
     select_steps: str = typer.Option("", "--select-steps", help="Candidates, e.g. 3,6,12,24 (default R, R/2, R/4, 2R)."),
+    select_metric: str = typer.Option(
+        "f1", "--select-metric", help="What ranks the candidates on the training split: f1, mcc (Matthews) or "
+        "balanced (balanced accuracy)."),
 ) -> None:
     """Build the cell graph over the valid cells and its Morse graph."""
     from ..graph import GraphConfig, run
@@ -36,7 +39,8 @@ def graph(
     cfg = GraphConfig(model=model, subdiv=subdiv, steps=steps, delta=delta, lipschitz_factor=lipschitz_factor,
                       lipschitz_quantile=lipschitz_quantile,
                       domain=domain, batch_size=batch_size, device=device, engine=engine, max_memory_gb=max_memory_gb,
-                      select=select, select_subdiv=select_subdiv, select_steps=select_steps)
+                      select=select, select_subdiv=select_subdiv, select_steps=select_steps,
+                      select_metric=select_metric)
     cfg.check()
     if select:
         err_console.print("graph: choosing subdiv, steps, δ and the labelling rules on the training trajectories")
@@ -56,6 +60,8 @@ def report(project, rec: dict) -> None:
     if "selected_subdiv" in f:
         rows += [("selected subdiv / steps / δ", f"{f['selected_subdiv']} / {f['selected_steps']} / {f['selected_delta']}"),
                  ("selected on train: F1", f["selected_train_f1"])]
+        if f.get("selected_metric", "f1") != "f1":
+            rows.append((f"selected on train: {f['selected_metric']}", f["selected_train_score"]))
     rows += [(f"time {k} (s)", v) for k, v in rec["timings_s"].items()]
     print_kv_table(f"Morse graph of model '{model}'", rows)
     if f["attractors"] == 0:
