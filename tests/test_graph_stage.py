@@ -98,6 +98,13 @@ def test_stages_end_to_end_and_dot_is_valid(cli, patched):
         assert proc.returncode == 0 and b"<svg" in proc.stdout
     rec = Project(cli.project).record("score:vmorals")
     assert rec["upstream"]["roa:vmorals"] == Project(cli.project).record("roa:vmorals")["run_id"]
+    # a later split replaces the headline figures but keeps the val split's under "splits"
+    assert cli("score", "--split", "train").exit_code == 0
+    rec = Project(cli.project).record("score:vmorals")
+    assert rec["params"]["split"] == "train" and set(rec["splits"]) == {"val", "train"}
+    assert rec["splits"]["val"]["f1"] == score["methods"]["morse_graph"]["f1"]
+    assert cli("score", "--split", "val", "--outside", "failure").exit_code == 0  # another rule: the others go
+    assert set(Project(cli.project).record("score:vmorals")["splits"]) == {"val"}
 
 
 def test_cmgdb_engine_matches(tmp_path, patched):

@@ -16,7 +16,8 @@ Stages and their manifest keys: ``data`` (collect or import), ``mask``, and per 
 ``graph:<model>``, ``roa:<model>``, ``score:<model>``. A stage record holds the parameters, the files read and
 written with content hashes, library versions, device, times, headline figures, a ``run_id`` (a hash of the
 parameters and outputs) and the ``run_id`` of each upstream stage it consumed. A stage is *stale* when an
-upstream stage has since been re-run with a different result, *missing* when it has no record.
+upstream stage has since been re-run with a different result, *missing* when it has no record. The score record
+is the latest split's; ``splits`` keeps the figures of every split scored on the same upstream runs and rule.
 """
 
 from __future__ import annotations

@@ -175,6 +175,19 @@ def _check_classes(y: np.ndarray, name: str, what: str) -> None:
         )
 
 
+def _splits_kept(project: Project, cfg: ScoreConfig, upstream: dict[str, str], figures: dict[str, Any]) -> dict:
+    """The figures of every split scored on the same graph and roa: the manifest holds one score record per model,
+    the latest split's, and keeps the other splits' figures under ``splits`` while nothing upstream changed."""
+    old = project.record(stage_key("score", cfg.model)) or {}
+    kept = {}
+    if old.get("upstream") == upstream:
+        same = {k: v for k, v in old.get("params", {}).items() if k != "split"}
+        if same == {k: v for k, v in dataclasses.asdict(cfg).items() if k != "split"}:
+            kept = dict(old.get("splits") or {old["params"]["split"]: old.get("figures", {})})
+    kept[cfg.split] = figures
+    return kept
+
+
 def run(project: Project, cfg: ScoreConfig, progress: bool = True) -> dict[str, Any]:
     cfg.check()
     project.require("roa", cfg.model)
@@ -229,12 +242,14 @@ def run(project: Project, cfg: ScoreConfig, progress: bool = True) -> dict[str, 
         f"f1_knn_{cfg.knn_k}": methods[f"knn_{cfg.knn_k}"]["f1"],
         "f1_majority": methods["majority"]["f1"],
     }
+    upstream = [stage_key("roa", cfg.model), stage_key("graph", cfg.model), stage_key("train", cfg.model)]
     rec_out = rec.finish(
         inputs=[roa_dir / "roa.npz", project.model_dir(cfg.model) / "latents.npz", project.split_path],
         outputs=[out],
         figures=figures,
-        upstream=[stage_key("roa", cfg.model), stage_key("graph", cfg.model), stage_key("train", cfg.model)],
+        upstream=upstream,
         command="score",
+        extra={"splits": _splits_kept(project, cfg, rec.upstream_of(*upstream), figures)},
     )
     rec_out["result"] = result
     return rec_out
