@@ -106,3 +106,24 @@ def test_select_metric_ranks_the_candidates(cli, patched):  # noqa: F811
     assert sel["chosen"]["train_score"] == max(c["train_score"] for c in sel["candidates"])
     r = cli("graph", "--select", "--select-metric", "auc")
     assert r.exit_code != 0 and "--select-metric must be one of" in r.output and "Traceback" not in r.output
+
+
+def test_default_candidates_and_a_grid_too_big_is_skipped(cli, patched, monkeypatch):  # noqa: F811
+    from types import SimpleNamespace
+
+    import vmorals_cli.graph as graph_mod
+    from vmorals_cli.selection import candidate_settings
+
+    cands = candidate_settings(SimpleNamespace(subdiv=6, steps=12, delta=0.0, select_subdiv="", select_steps=""))
+    assert cands[0] == (6, 12, 0.0) and len(cands) == 5 * 7 * 2 and len(set(cands)) == len(cands)
+    assert {k for k, _, _ in cands} == {3, 4, 5, 6, 7} and {r for _, r, _ in cands} == {1, 2, 3, 6, 12, 24, 48}
+    assert {k for k, _, _ in candidate_settings(SimpleNamespace(subdiv=1, steps=1, delta=0.1, select_subdiv="",
+                                                                select_steps=""))} == {1, 2}
+    make_project(cli.project, n=40)
+    real = graph_mod.estimate_bytes
+    monkeypatch.setattr(graph_mod, "estimate_bytes", lambda grid, n: 1e15 if grid.subdiv > 3 else real(grid, n))
+    r = cli("graph", "--subdiv", "3", "--steps", "1", "--select", "--select-subdiv", "4,3", "--select-steps", "1,3")
+    assert r.exit_code == 0, r.output
+    sel = json.loads((cli.project / "models/vmorals/graph/morse_graph.json").read_text())["selection"]
+    assert {c["subdiv"] for c in sel["candidates"]} == {3}
+    assert {s["subdiv"] for s in sel["skipped"]} == {4} and "GB" in sel["skipped"][0]["reason"]

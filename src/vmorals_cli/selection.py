@@ -9,10 +9,11 @@ the candidates: F1 (the default, the reported figure), or MCC / balanced accurac
 not reward predicting the majority outcome everywhere on a task with little basin structure. The validation
 trajectories are never looked at.
 
-Candidates: every ``subdiv`` x ``steps`` x δ (the configured δ and δ = 0; the Lipschitz rule instead of 0 when
-δ = 0 is configured) x terminal rule ("attractors",
+Candidates: every ``subdiv`` (default K+1 .. K-3) x ``steps`` (default 1, 2, R/4, R/2, R, 2R, 4R) x δ (the
+configured δ and δ = 0; the Lipschitz rule instead of 0 when δ = 0 is configured) x terminal rule ("attractors",
 "data") x ambiguous rule ("strict", "weighted"). Ties keep the earliest candidate, and the configured setting with
-the paper's rules (attractors, strict) comes first. The table of all candidates goes into morse_graph.json.
+the paper's rules (attractors, strict) comes first. A candidate grid that does not fit the memory limit is skipped
+(and listed). The table of all candidates goes into morse_graph.json.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .errors import UsageError
+from .errors import ResourceError, UsageError
 from .labelling import TERMINAL_RULES, label_graph
 from .morse import morse as ms
 
@@ -66,9 +67,10 @@ def parse_ints(text: str, name: str) -> list[int]:
 def candidate_settings(cfg: Any) -> list[tuple[int, int, float | None]]:
     """(subdiv, steps, delta) candidates; delta None = the Lipschitz rule. The configured setting comes first."""
     subdivs = parse_ints(cfg.select_subdiv, "--select-subdiv") if cfg.select_subdiv else [
-        k for k in (cfg.subdiv, cfg.subdiv - 1, cfg.subdiv - 2) if k >= 1]
+        k for k in range(cfg.subdiv + 1, cfg.subdiv - 4, -1) if 1 <= k <= 20]
+    r = cfg.steps
     steps = parse_ints(cfg.select_steps, "--select-steps") if cfg.select_steps else sorted(
-        {cfg.steps, max(1, cfg.steps // 2), max(1, cfg.steps // 4), 2 * cfg.steps}, key=lambda r: (r != cfg.steps, r))
+        {r, max(1, r // 2), max(1, r // 4), 2 * r, 4 * r, 1, 2}, key=lambda x: (x != r, x))
     if any(k < 0 or k > 20 for k in subdivs) or any(r < 1 for r in steps):
         raise UsageError("--select-subdiv needs values in 0..20 and --select-steps values >= 1")
     deltas: list[float | None] = [cfg.delta, 0.0 if cfg.delta != 0.0 else None]
@@ -113,10 +115,16 @@ def select(
     """Build every candidate (``build_one(cfg_variant) -> (grid, cells, GraphResult)``) and keep the best.
 
     Returns (the chosen GraphResult, the config it was built with, the selection record for morse_graph.json)."""
-    best, table = None, []
+    best, table, skipped = None, [], []
     for i, (k, r, dlt) in enumerate(candidate_settings(cfg)):
         variant = dataclasses.replace(cfg, subdiv=k, steps=r, delta=dlt, select=False)
-        grid, cells, res = build_one(variant)
+        try:
+            grid, cells, res = build_one(variant)
+        except ResourceError as exc:  # a finer candidate grid than the configured one may not fit
+            skipped.append({"subdiv": k, "steps": r, "reason": str(exc)})
+            if progress is not None:
+                progress(f"select {i + 1}: subdiv {k} skipped: {exc}")
+            continue
         rows = score_labelling(grid, cells, res.graph.adjacency, res.morse, lat, train_ids, cfg.select_metric)
         for row in rows:
             row.update(subdiv=k, steps=r, delta=round(res.delta, 6),
@@ -131,6 +139,7 @@ def select(
                      f"{top:.3f}")
     if best is None:  # no candidate has an attractor: keep the configured one
         variant = dataclasses.replace(cfg, select=False)
-        return build_one(variant)[2], variant, {"on": "train", "chosen": None, "candidates": table}
+        return build_one(variant)[2], variant, {"on": "train", "chosen": None, "candidates": table,
+                                                "skipped": skipped}
     res, variant, row = best
-    return res, variant, {"on": "train", "chosen": dict(row), "candidates": table}
+    return res, variant, {"on": "train", "chosen": dict(row), "candidates": table, "skipped": skipped}

@@ -27,8 +27,8 @@ def graph(
     select: bool = typer.Option(
         False, "--select/--no-select", help="Choose subdiv, steps, δ and the labelling rules by F1 on the TRAINING "
         "trajectories (every candidate is built; see docs/graph.md)."),
-    select_subdiv: str = typer.Option("", "--select-subdiv", help="Candidates, e.g. 4,5,6 (default K, K-1, K-2)."),
-    select_steps: str = typer.Option("", "--select-steps", help="Candidates, e.g. 3,6,12,24 (default R, R/2, R/4, 2R)."),
+    select_subdiv: str = typer.Option("", "--select-subdiv", help="Candidates, e.g. 4,5,6 (default K+1 .. K-3)."),
+    select_steps: str = typer.Option("", "--select-steps", help="Candidates, e.g. 3,6,12,24 (default 1, 2, R/4, R/2, R, 2R, 4R)."),
     select_metric: str = typer.Option(
         "f1", "--select-metric", help="What ranks the candidates on the training split: f1, mcc (Matthews) or "
         "balanced (balanced accuracy)."),
