@@ -27,6 +27,8 @@ def main() -> None:
     from vmorals_cli.score import binary_metrics, knn_baseline
     from vmorals_cli.train import angle_features
 
+    from predictability import final_success  # benchmarks/, the script's own folder
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-n", type=int, default=1200, help="starts per task (the last 240 are held out)")
     ap.add_argument("--flip-n", type=int, default=200)
@@ -62,11 +64,7 @@ def main() -> None:
         ctrl = cls(env)
 
         def outcome(s0: np.ndarray) -> bool:
-            obs, _ = env.reset(seed=0, options={"state": s0})
-            ctrl.reset(np.array(obs))
-            for _ in range(steps):
-                obs, *_ = env.step(ctrl.act(np.array(obs), None))
-            return bool(env.is_success(env.get_state()))
+            return final_success(env, ctrl, s0, steps)
 
         rng = np.random.default_rng(a.seed)
         S = np.array([(sampler or env.sample_initial_state)(rng) for _ in range(a.n)])

@@ -21,6 +21,15 @@ import time
 import numpy as np
 
 
+def final_success(env, ctrl, s0: np.ndarray, steps: int) -> bool:
+    """Roll the controller out from the state s0 for ``steps`` control steps (no frames); the final label."""
+    obs, _ = env.reset(seed=0, options={"state": s0})
+    ctrl.reset(np.array(obs))
+    for _ in range(steps):
+        obs, *_ = env.step(ctrl.act(np.array(obs), None))
+    return bool(env.is_success(env.get_state()))
+
+
 def main() -> None:
     from vmorals_cli import registry
     from vmorals_cli.collect import make_controller
@@ -48,11 +57,7 @@ def main() -> None:
         ctrl.cutoff = None
 
     def outcome(s0: np.ndarray) -> bool:
-        obs, _ = env.reset(seed=0, options={"state": s0})
-        ctrl.reset(np.array(obs))
-        for _ in range(steps):
-            obs, *_ = env.step(ctrl.act(np.array(obs), None))
-        return bool(env.is_success(env.get_state()))
+        return final_success(env, ctrl, s0, steps)
 
     t0 = time.perf_counter()
     rng = np.random.default_rng(a.seed)
