@@ -262,7 +262,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
         lines.append("collect and mask are shared by the models of one project (the same trajectories), so they "
                      "are paid once per system and seed. train = the summed epoch times in losses.csv (a resumed or "
                      "extended training included; the epochs ran with 1 or 2 threads, see below); graph includes "
-                     "the 24 candidates of `--select`.")
+                     "the 70 candidates of `--select`.")
     lines += ["", f"Machine: {', '.join(sorted(hosts)) or platform.node()} — {os.cpu_count()} CPU cores, no GPU "
               f"(Python {platform.python_version()})."]
     if target_rows:

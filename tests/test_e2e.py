@@ -40,6 +40,10 @@ def test_run_every_stage_then_resume_and_export(cli, tmp_path):
     assert again.exit_code == 0, again.output
     assert again.output.count("skipped") >= 5 and "Score of model" in again.output
     assert json.loads((proj / "manifest.json").read_text())["stages"]["train:vmorals"] == manifest["train:vmorals"]
+    # a run-only field (threads, workers) does not redo a finished stage
+    threads = cli("run", "--preset", "pendulum", "--latent-dim", "2", *TINY, "--set", "train.threads=1",
+                  "--set", "collect.workers=2")
+    assert threads.exit_code == 0 and threads.output.count("skipped") >= 5, threads.output
 
     # a changed graph setting redoes graph and everything after it (roa, score), not the training
     changed = cli("run", "--preset", "pendulum", "--latent-dim", "2", *TINY, "--set", "graph.steps=3")

@@ -29,6 +29,13 @@ STAGES: list[tuple[str, str, str]] = [
     ("score", "vmorals_cli.score", "ScoreConfig"),
 ]
 MANIFEST_KEY = {"collect": "data"}
+#: Fields that change how a stage runs, not what it makes: a finished stage is not redone when only these differ
+#: (e.g. `--set train.threads=1` on a project trained with 2 threads).
+RUN_ONLY_FIELDS: dict[str, frozenset[str]] = {
+    "collect": frozenset({"workers"}),
+    "train": frozenset({"threads", "preview"}),
+    "graph": frozenset({"batch_size", "device", "max_memory_gb"}),
+}
 
 
 def available_presets() -> list[str]:
@@ -101,19 +108,23 @@ def plan(project: Project, preset: dict[str, Any], stages: list[str], model: str
         rec = manifest.get(key)
         skip = ""
         upstream_reruns = any(not p.skip_reason for p in out)  # every later stage reads what an earlier one writes
-        if (not upstream_reruns and rec is not None and _same_params(rec.get("params") or {}, params, cls)
+        if (not upstream_reruns and rec is not None
+                and _same_params(rec.get("params") or {}, params, cls, RUN_ONLY_FIELDS.get(stage, frozenset()))
                 and project.state_of(key, manifest) == "done"):
             skip = "done with these parameters"
         out.append(StagePlan(stage, cfg, getattr(cfg, "model", None), skip, params))
     return out
 
 
-def _same_params(recorded: dict[str, Any], params: dict[str, Any], cls: type) -> bool:
-    """Recorded parameters equal the planned ones; a field the record lacks (added to the config after that run)
-    counts as its default, so a new option does not redo finished stages."""
+def _same_params(recorded: dict[str, Any], params: dict[str, Any], cls: type,
+                 ignore: frozenset[str] = frozenset()) -> bool:
+    """Recorded parameters equal the planned ones, ``ignore`` (run-only fields) left out; a field the record lacks
+    (added to the config after that run) counts as its default, so a new option does not redo finished stages."""
     defaults = _jsonish(dataclasses.asdict(cls()))
     filled = {**{k: v for k, v in defaults.items() if k not in recorded}, **recorded}
-    return filled == _jsonish(params)
+    planned = _jsonish(params)
+    return ({k: v for k, v in filled.items() if k not in ignore}
+            == {k: v for k, v in planned.items() if k not in ignore})
 
 
 def _jsonish(obj: Any) -> Any:
