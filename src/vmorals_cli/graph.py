@@ -44,8 +44,8 @@ class GraphConfig:
     engine: str = "vmorals"  # "vmorals" (numpy + scipy) or "cmgdb" (Morse sets and graph through CMGDB)
     max_memory_gb: float | None = None  # refuse a grid whose estimate exceeds this (default: 80% of free RAM)
     select: bool = False  # choose subdiv, steps, δ and the labelling rules on the training trajectories
-    select_subdiv: str = ""  # candidates for --select, e.g. "4,5,6" ("" = subdiv, subdiv-1, subdiv-2)
-    select_steps: str = ""  # candidates for --select, e.g. "3,6,12,24" ("" = steps, steps/2, steps/4, 2*steps)
+    select_subdiv: str = ""  # candidates for --select, e.g. "4,5,6" ("" = subdiv+1 .. subdiv-3)
+    select_steps: str = ""  # candidates for --select, e.g. "3,6,12,24" ("" = 1, 2, steps/4, /2, x1, x2, x4)
     select_metric: str = "f1"  # what ranks the --select candidates on the training split: f1, mcc or balanced
 
     def check(self) -> None:

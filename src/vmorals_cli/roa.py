@@ -53,7 +53,7 @@ def chosen_rule(mg: dict[str, Any], name: str, value: str, default: str) -> str:
     """``value``, or for "auto" the rule `graph --select` chose (morse_graph.json), else ``default``."""
     if value != "auto":
         return value
-    return str((mg.get("selection") or {}).get("chosen", {}).get(name, default))
+    return str(((mg.get("selection") or {}).get("chosen") or {}).get(name, default))
 
 
 def cell_positions(grid: Grid, cells: np.ndarray, points: np.ndarray) -> np.ndarray:

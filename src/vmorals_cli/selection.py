@@ -50,7 +50,7 @@ def selection_metric(m: dict[str, Any], metric: str) -> float:
         tpr = tp / (tp + fn) if tp + fn else 0.0
         tnr = tn / (tn + fp) if tn + fp else 0.0
         return 0.5 * (tpr + tnr)
-    raise UsageError(f"--select-metric must be one of {', '.join(SELECT_METRICS)} (got {metric!r})")
+    raise ValueError(f"unknown selection metric {metric!r}")  # GraphConfig.check names the option to the user
 
 
 def parse_ints(text: str, name: str) -> list[int]:
