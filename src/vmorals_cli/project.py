@@ -37,12 +37,35 @@ from . import __version__
 from .errors import ManifestError, MissingStageError, ResourceError, UsageError
 from .fileio import atomic_write_json, file_hash, hash_files, read_json
 
-__all__ = ["Project", "StageRun", "STAGE_COMMANDS", "DEFAULT_MODEL", "library_versions"]
+__all__ = ["Project", "StageRun", "FILES", "DEFAULT_MODEL", "library_versions"]
 
 MANIFEST_NAME = "manifest.json"
 MANIFEST_FORMAT = 1
 DEFAULT_MODEL = "vmorals"
 TRAJ_RE = re.compile(r"^traj_(\d{5,})\.npz$")
+
+#: Every named file of a project: name -> (folder, file name). The folder is "" (the project root), "data",
+#: "masks", or a per-model stage ("train" = models/<model>/, "graph" / "roa" / "score" = models/<model>/<stage>/).
+#: ``Project.path(name, model)`` is the only way to reach one; per-trajectory files have their own methods.
+FILES: dict[str, tuple[str, str]] = {
+    "split": ("", "split.json"),
+    "collect_params": ("data", ".collect.json"),
+    "import_log": ("data", "import.json"),
+    "mask_params": ("masks", ".mask.json"),
+    "mask_preview": ("masks", "preview.png"),
+    "checkpoint": ("train", "checkpoint.pt"),
+    "losses": ("train", "losses.csv"),
+    "loss_curve": ("train", "loss_curve.png"),
+    "recon_preview": ("train", "recon_preview.png"),
+    "latents": ("train", "latents.npz"),
+    "graph": ("graph", "graph.npz"),
+    "morse_graph": ("graph", "morse_graph.json"),
+    "roa": ("roa", "roa.npz"),
+    "roa_info": ("roa", "roa.json"),
+    "roa_plot": ("roa", "roa.png"),
+    "morse_graph_dot": ("roa", "morse_graph.dot"),
+    "morse_graph_png": ("roa", "morse_graph.png"),
+}
 
 #: The command a user runs to produce each stage (used in "run ... first" messages and by `status`).
 STAGE_COMMANDS = {
@@ -113,12 +136,25 @@ class Project:
 
     @property
     def split_path(self) -> Path:
-        return self.root / "split.json"
+        return self.path("split")
 
     @property
     def import_log_path(self) -> Path:
         """data/import.json: what `vmorals import` has read per trajectory (lets an import resume)."""
-        return self.data_dir / "import.json"
+        return self.path("import_log")
+
+    def path(self, name: str, model: str = DEFAULT_MODEL) -> Path:
+        """The path of the project file ``name`` (a key of :data:`FILES`); ``model`` for per-model files."""
+        folder, filename = FILES[name]
+        if folder == "":
+            return self.root / filename
+        if folder in ("data", "masks"):
+            return self.root / folder / filename
+        return self.stage_dir(folder, model) / filename
+
+    def score_path(self, model: str, split: str) -> Path:
+        """models/<model>/score/score_<split>.json."""
+        return self.stage_dir("score", model) / f"score_{split}.json"
 
     def traj_path(self, index: int) -> Path:
         return self.data_dir / f"traj_{index:05d}.npz"

@@ -12,7 +12,7 @@ from rich.console import Console
 from ..errors import VmoralsError
 from ..project import Project
 
-__all__ = ["AppState", "console", "err_console", "command_errors", "project_of", "fail"]
+__all__ = ["AppState", "console", "err_console", "command_errors", "project_of", "callbacks_of", "fail"]
 
 #: Tables and results go to stdout; progress, notes and errors to stderr (so `export-dot > mg.dot` stays clean).
 console = Console()
@@ -32,6 +32,14 @@ def project_of(ctx: typer.Context) -> Project:
     if isinstance(obj, AppState):
         return obj.project
     return Project(".")
+
+
+def callbacks_of(ctx: typer.Context | None = None):
+    """The stages' callbacks for a command: notes and progress bars on stderr (details too with --verbose)."""
+    from ..callbacks import RichCallbacks
+
+    obj = ctx.find_root().obj if ctx is not None else None
+    return RichCallbacks(err_console, verbose=bool(getattr(obj, "verbose", False)))
 
 
 def fail(message: str, code: int = 1) -> None:
