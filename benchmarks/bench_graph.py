@@ -25,7 +25,7 @@ def _dynamics(dim: int, project: str | None, model: str):
     torch.set_num_threads(2)
     if project:
         from vmorals_cli.project import Project
-        from vmorals_cli.train import load_latent_dynamics
+        from vmorals_cli.artifacts import load_latent_dynamics
 
         return load_latent_dynamics(Project(project), model, "cpu")
     torch.manual_seed(0)

@@ -33,7 +33,7 @@ def final_success(env, ctrl, s0: np.ndarray, steps: int) -> bool:
 def main() -> None:
     from vmorals_cli import registry
     from vmorals_cli.collect import make_controller
-    from vmorals_cli.score import binary_metrics, knn_baseline
+    from vmorals_cli.metrics import binary_metrics, knn_baseline
     from vmorals_cli.train import angle_features
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])

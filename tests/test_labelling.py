@@ -83,8 +83,8 @@ def test_select_rejects_bad_candidate_lists(cli, patched):  # noqa: F811
 
 
 def test_selection_metrics_on_a_confusion():
-    from vmorals_cli.score import binary_metrics
-    from vmorals_cli.selection import selection_metric
+    from vmorals_cli.metrics import binary_metrics
+    from vmorals_cli.metrics import selection_metric
 
     y = np.array([1] * 8 + [0] * 2)
     always = binary_metrics(y, np.ones(10, dtype=bool))  # predicts the majority everywhere

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from vmorals_cli.morse.grid import unit_grid
-from vmorals_cli.score import binary_metrics, knn_baseline, logistic_baseline, majority_baseline, morse_predict
+from vmorals_cli.labelling import morse_predict
+from vmorals_cli.metrics import binary_metrics, knn_baseline, logistic_baseline, majority_baseline
 
 # 2x2 grid over [-1,1]^2: cells 0 (x<0,y<0), 1 (x<0,y>0), 2 (x>0,y<0), 3 (x>0,y>0).
 GRID = unit_grid(2, 1)

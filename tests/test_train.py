@@ -10,12 +10,11 @@ import torch
 
 from vmorals_cli.data import Trajectory, save_masks, save_trajectory
 from vmorals_cli.project import Project
+from vmorals_cli.artifacts import load_latent_dynamics, load_model
 from vmorals_cli.train import (
     TrainConfig,
     TrainHooks,
     balanced_batches,
-    load_latent_dynamics,
-    load_model,
     make_split,
     run,
 )

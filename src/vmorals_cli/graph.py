@@ -10,23 +10,21 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
 
+from . import callbacks as cbs
+from .artifacts import load_latent_dynamics, load_latents, save_graph
 from .errors import DataError, ResourceError, UsageError
-from .fileio import atomic_save_npz, atomic_write_json, load_npz, read_json
 from .morse import cellgraph as cg
 from .morse import morse as ms
 from .morse.grid import DENSE_LIMIT, Grid, bounding_grid, cell_vertices, unit_grid, valid_cells
 from .project import Project, stage_key
 
-__all__ = ["GraphConfig", "GraphResult", "run", "build", "estimate_bytes", "latent_map", "load_graph", "load_latents"]
-
-LATENT_KEYS = ("z", "traj", "z0", "zT", "traj_index", "traj_label")
+__all__ = ["GraphConfig", "GraphResult", "run", "build", "estimate_bytes", "latent_map"]
 
 
 @dataclass
@@ -66,7 +64,8 @@ class GraphConfig:
         if self.batch_size < 1:
             raise UsageError("--batch-size must be >= 1")
         if self.select:
-            from .selection import SELECT_METRICS, candidate_settings
+            from .metrics import SELECT_METRICS
+            from .selection import candidate_settings
 
             if self.select_metric not in SELECT_METRICS:
                 raise UsageError(f"--select-metric must be one of {', '.join(SELECT_METRICS)} "
@@ -239,24 +238,6 @@ def _decomposition_from_cells(
 
 
 # ------------------------------------------------------------------------------------------------ I/O
-def load_latents(project: Project, model: str, stage: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """latents.npz and split.json, checked; a missing one names `vmorals train`."""
-    project.require("train", model)
-    path = project.model_dir(model) / "latents.npz"
-    if not path.exists():
-        raise DataError(f"{path} is missing: re-run `vmorals train` (the {stage} stage reads it)")
-    lat = load_npz(path, LATENT_KEYS, what="latents")
-    if not project.split_path.exists():
-        raise DataError(f"{project.split_path} is missing: re-run `vmorals train` (it makes the split)")
-    split = read_json(project.split_path, "split")
-    if not isinstance(split, dict) or not all(k in split for k in ("train", "val")):
-        raise DataError(f"{project.split_path} lacks 'train'/'val' lists: re-run `vmorals train`")
-    z = lat["z"]
-    if z.ndim != 2 or z.shape[0] == 0 or not np.all(np.isfinite(z)):
-        raise DataError(f"latents {path} are empty or not finite: re-run `vmorals train`")
-    return lat, split
-
-
 def train_latents(lat: dict[str, np.ndarray], split: dict[str, Any]) -> np.ndarray:
     keep = np.isin(lat["traj"], np.asarray(split["train"], dtype=np.int64))
     if not np.any(keep):
@@ -265,14 +246,14 @@ def train_latents(lat: dict[str, np.ndarray], split: dict[str, Any]) -> np.ndarr
 
 
 def _load_dynamics(project: Project, model: str, device: str) -> Any:
-    from .train import load_latent_dynamics
-
     return load_latent_dynamics(project, model, device)
 
 
-def run(project: Project, cfg: GraphConfig, progress: bool = True, dynamics: Any = None) -> dict[str, Any]:
+def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = None,
+        dynamics: Any = None) -> dict[str, Any]:
     """The graph stage. ``dynamics`` (a one-step callable or torch module) replaces the trained LD (tests)."""
     cfg.check()
+    cb = cbs.of(callbacks)
     lat, split = load_latents(project, cfg.model, "graph")
     z_train = train_latents(lat, split)
     if cfg.domain == "unit" and np.any(np.abs(z_train) > 1.0 + 1e-6):
@@ -308,27 +289,15 @@ def run(project: Project, cfg: GraphConfig, progress: bool = True, dynamics: Any
         y_tr = lat["traj_label"][np.isin(lat["traj_index"], train_ids)]
         if np.all(y_tr == 1) or np.all(y_tr != 1):
             raise DataError("--select needs both outcomes among the training trajectories: collect more, or drop it")
-        say = (lambda m: print(m, file=sys.stderr, flush=True)) if progress else None
-        res, used, selection = select(cfg, lat, train_ids, build_one, say)
+        res, used, selection = select(cfg, lat, train_ids, build_one, cb.note)
     else:
         res, used = build_one(cfg)[2], cfg
     grid, steps, delta_set = res.grid, used.steps, used.delta is not None
     rec.timings.update(res.timings)
-    out_dir = project.stage_dir("graph", cfg.model)
     adj = res.graph.adjacency
-    npz = atomic_save_npz(
-        out_dir / "graph.npz",
-        compress=False,
-        lower=grid.lower,
-        upper=grid.upper,
-        subdiv=np.int64(grid.subdiv),
-        cells=res.cells,
-        indptr=adj.indptr,
-        indices=adj.indices,
-        morse_of_cell=res.morse.morse_of_cell,
-        leaves_grid=res.graph.leaves_grid,
-        outside_valid=res.graph.outside_valid,
-    )
+    arrays = {"lower": grid.lower, "upper": grid.upper, "subdiv": np.int64(grid.subdiv), "cells": res.cells,
+              "indptr": adj.indptr, "indices": adj.indices, "morse_of_cell": res.morse.morse_of_cell,
+              "leaves_grid": res.graph.leaves_grid, "outside_valid": res.graph.outside_valid}
     figures = res.figures()
     mg = {
         "engine": cfg.engine,
@@ -357,33 +326,13 @@ def run(project: Project, cfg: GraphConfig, progress: bool = True, dynamics: Any
                        selected_train_f1=(selection["chosen"] or {}).get("train_f1"),
                        selected_metric=cfg.select_metric,
                        selected_train_score=(selection["chosen"] or {}).get("train_score"))
-    js = atomic_write_json(out_dir / "morse_graph.json", mg)
+    outputs = save_graph(project, cfg.model, arrays, mg)
     device = cfg.device if not callable(dynamics) or hasattr(dynamics, "parameters") else "cpu"
     return rec.finish(
-        inputs=[project.model_dir(cfg.model) / "latents.npz", project.split_path],
-        outputs=[npz, js],
+        inputs=[project.path("latents", cfg.model), project.split_path],
+        outputs=outputs,
         figures=figures,
         upstream=[stage_key("train", cfg.model)],
         device=device,
         command="graph",
     )
-
-
-def load_graph(project: Project, model: str, stage: str) -> tuple[Grid, dict[str, np.ndarray], dict[str, Any]]:
-    """(grid, graph.npz arrays, morse_graph.json) of a finished graph stage."""
-    import scipy.sparse as sp
-
-    project.require("graph", model)
-    d = project.stage_dir("graph", model)
-    arrs = load_npz(
-        d / "graph.npz", ("lower", "upper", "subdiv", "cells", "indptr", "indices", "morse_of_cell"), what="graph"
-    )
-    if not (d / "morse_graph.json").exists():
-        raise DataError(f"{d / 'morse_graph.json'} is missing: re-run `vmorals graph` (the {stage} stage reads it)")
-    mg = read_json(d / "morse_graph.json", "Morse graph")
-    grid = Grid(arrs["lower"], arrs["upper"], int(arrs["subdiv"]))
-    c = arrs["cells"].size
-    arrs["adjacency"] = sp.csr_matrix(
-        (np.ones(arrs["indices"].size), arrs["indices"], arrs["indptr"]), shape=(c, c)
-    )
-    return grid, arrs, mg

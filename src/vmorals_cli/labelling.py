@@ -1,6 +1,7 @@
 """Which Morse sets end a trajectory ("terminal sets"), which of them mean success, and the per-cell prediction.
 
 Shared by `roa`, `score` and the graph stage's selection (`graph --select`). All functions are pure.
+The prediction for an initial latent (``morse_predict``) follows the decision rule written out in score.py.
 
 Terminal sets (``terminals=``):
 - ``"attractors"``: the attractors of the Morse graph (the paper's rule).
@@ -25,7 +26,10 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "terminal_sets", "label_terminals", "label_graph", "cell_success"]
+from .morse.grid import Grid, cell_positions
+
+__all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "terminal_sets", "label_terminals", "label_graph", "cell_success",
+           "morse_predict", "chosen_rule"]
 
 TERMINAL_RULES = ("attractors", "data")
 AMBIGUOUS_RULES = ("strict", "lenient", "weighted")
@@ -99,3 +103,44 @@ def cell_success(
     r = reach.astype(np.float64)
     # in one basin this is that set's majority label (ties -> failure, as in label_terminals); no set: 0 > 0 fails
     return r @ c[:, 0] > r @ c[:, 1]
+
+
+def morse_predict(
+    grid: Grid,
+    cells: np.ndarray,
+    reach: np.ndarray,
+    attractors: list[int],
+    success: set[int],
+    z0: np.ndarray,
+    ambiguous: str = "strict",
+    outside: str = "nearest",
+    counts: dict[int, list[int]] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """(prediction (n,) bool, case (n,) str: 'basin' | 'ambiguous' | 'outside') by the module's rule.
+
+    ``attractors`` are the terminal sets (the columns of ``reach``); ``counts`` their [success, failure] final
+    latents (the weighted rule needs them)."""
+    nreach = reach.sum(axis=1)
+    cell_pred = cell_success(reach, attractors, success, counts, ambiguous)
+    pos = cell_positions(grid, cells, z0)
+    has = np.zeros(len(z0), dtype=bool)
+    has[pos >= 0] = nreach[pos[pos >= 0]] > 0
+    case = np.where(has, np.where(nreach[np.maximum(pos, 0)] == 1, "basin", "ambiguous"), "outside")
+    pred = np.zeros(len(z0), dtype=bool)
+    pred[has] = cell_pred[pos[has]]
+    miss = ~has
+    if outside == "nearest" and np.any(miss) and np.any(nreach > 0):
+        from scipy.spatial import cKDTree
+
+        cand = np.flatnonzero(nreach > 0)
+        tree = cKDTree(grid.cell_centers(cells[cand]))
+        _, j = tree.query(np.asarray(z0, dtype=np.float64)[miss])
+        pred[miss] = cell_pred[cand[j]]
+    return pred, case
+
+
+def chosen_rule(mg: dict[str, Any], name: str, value: str, default: str) -> str:
+    """``value``, or for "auto" the rule `graph --select` chose (morse_graph.json), else ``default``."""
+    if value != "auto":
+        return value
+    return str(((mg.get("selection") or {}).get("chosen") or {}).get(name, default))

@@ -33,6 +33,7 @@ __all__ = [
     "LatentDynamics",
     "LatentModel",
     "build_model",
+    "spec_from_dict",
     "contrastive_loss",
     "pair_losses",
     "LOSS_TERMS",
@@ -186,6 +187,11 @@ class LatentModel(nn.Module):
         if self.is_image:
             return F.binary_cross_entropy_with_logits(out, target)
         return F.mse_loss(out, target)
+
+
+def spec_from_dict(d: dict) -> ModelSpec:
+    """The ModelSpec stored in a checkpoint."""
+    return ModelSpec(**d)
 
 
 def build_model(spec: ModelSpec) -> LatentModel:

@@ -23,16 +23,17 @@ from typing import Any
 
 import numpy as np
 
+from .artifacts import load_graph, load_latents, save_roa
 from .dot import AMBIGUOUS_COLOUR, NONE_COLOUR, attractor_colours, morse_graph_dot
+from .callbacks import Callbacks
 from .errors import DataError, UsageError
-from .fileio import atomic_path, atomic_save_npz, atomic_write_json, atomic_write_text
-from .graph import load_graph, load_latents
-from .labelling import TERMINAL_RULES, label_graph
+from .fileio import atomic_path, atomic_write_text
+from .labelling import TERMINAL_RULES, chosen_rule, label_graph
 from .morse import morse as ms
-from .morse.grid import Grid
+from .morse.grid import Grid, cell_positions
 from .project import Project, stage_key
 
-__all__ = ["RoaConfig", "run", "cell_positions", "chosen_rule", "plot_roa", "render_dot"]
+__all__ = ["RoaConfig", "run", "plot_roa", "render_dot"]
 
 
 @dataclass
@@ -47,22 +48,6 @@ class RoaConfig:
             raise UsageError(f"--labels-from must be 'train' or 'val' (got {self.labels_from!r})")
         if self.terminals not in TERMINAL_RULES + ("auto",):
             raise UsageError(f"--terminals must be attractors, data or auto (got {self.terminals!r})")
-
-
-def chosen_rule(mg: dict[str, Any], name: str, value: str, default: str) -> str:
-    """``value``, or for "auto" the rule `graph --select` chose (morse_graph.json), else ``default``."""
-    if value != "auto":
-        return value
-    return str(((mg.get("selection") or {}).get("chosen") or {}).get(name, default))
-
-
-def cell_positions(grid: Grid, cells: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Position of each point's cell among the sorted valid ``cells``; -1 outside the grid or the valid cells."""
-    flat = grid.cell_of(points)
-    pos = np.searchsorted(cells, flat)
-    pos[pos >= cells.size] = 0
-    ok = (flat >= 0) & (cells[pos] == flat) if cells.size else np.zeros(flat.shape, dtype=bool)
-    return np.where(ok, pos, -1)
 
 
 def _cell_rgb(basin: np.ndarray, attractors: list[int]) -> np.ndarray:
@@ -160,7 +145,7 @@ def render_dot(dot_text: str, path: Path) -> bool:
     return True
 
 
-def run(project: Project, cfg: RoaConfig, progress: bool = True) -> dict[str, Any]:
+def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
     cfg.check()
     grid, arrs, mg = load_graph(project, cfg.model, "roa")
     lat, split = load_latents(project, cfg.model, "roa")
@@ -182,10 +167,7 @@ def run(project: Project, cfg: RoaConfig, progress: bool = True) -> dict[str, An
     sets_pos = [np.flatnonzero(morse_of_cell == i) for i in range(len(mg["morse_sets"]))]
     terminals, b, lab = label_graph(adj, sets_pos, attractors, morse_of_cell, final_pos, yT, rule)
     success = lab["success"]
-    out = project.stage_dir("roa", cfg.model)
     counts_arr = np.array([lab["counts"][t] for t in terminals], dtype=np.int64).reshape(len(terminals), 2)
-    npz = atomic_save_npz(out / "roa.npz", basin=b.basin, reach=b.reach, attractors=np.asarray(attractors),
-                          terminals=np.asarray(terminals), counts=counts_arr)
     counts = b.counts()
     info = {
         "attractors": attractors,
@@ -202,18 +184,18 @@ def run(project: Project, cfg: RoaConfig, progress: bool = True) -> dict[str, An
         f"failed {cfg.labels_from} trajectories fall in it (its cells, else its unique basin); ties mean failure",
         "cells": counts,
     }
-    js = atomic_write_json(out / "roa.json", info)
+    outputs = save_roa(project, cfg.model, {"basin": b.basin, "reach": b.reach, "attractors": np.asarray(attractors),
+                                            "terminals": np.asarray(terminals), "counts": counts_arr}, info)
     dot_text = morse_graph_dot(mg, success, terminals=terminals)
-    dotf = atomic_write_text(out / "morse_graph.dot", dot_text)
-    outputs = [npz, js, dotf]
+    outputs.append(atomic_write_text(project.path("morse_graph_dot", cfg.model), dot_text))
     if cfg.plot:
         sel_all = np.isin(lat["traj_index"], np.asarray(split["train"], dtype=np.int64))
-        plot_roa(out / "roa.png", grid, cells, b.basin, morse_of_cell, terminals, success,
+        plot_roa(project.path("roa_plot", cfg.model), grid, cells, b.basin, morse_of_cell, terminals, success,
                  lat["z0"][sel_all].astype(np.float64), lat["zT"][sel_all].astype(np.float64),
                  lat["traj_label"][sel_all])
-        outputs.append(out / "roa.png")
-        if render_dot(dot_text, out / "morse_graph.png"):
-            outputs.append(out / "morse_graph.png")
+        outputs.append(project.path("roa_plot", cfg.model))
+        if render_dot(dot_text, project.path("morse_graph_png", cfg.model)):
+            outputs.append(project.path("morse_graph_png", cfg.model))
     figures = {
         "attractors": len(attractors),
         "terminals": len(terminals),
@@ -224,7 +206,7 @@ def run(project: Project, cfg: RoaConfig, progress: bool = True) -> dict[str, An
         "unassigned_final_latents": lab["unassigned"],
     }
     return rec.finish(
-        inputs=[project.stage_dir("graph", cfg.model) / "graph.npz", project.model_dir(cfg.model) / "latents.npz"],
+        inputs=[project.path("graph", cfg.model), project.path("latents", cfg.model)],
         outputs=outputs,
         figures=figures,
         upstream=[stage_key("graph", cfg.model), stage_key("train", cfg.model)],

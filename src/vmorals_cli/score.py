@@ -12,8 +12,8 @@ Decision rule (written into every score file):
   the rules above); ``outside="failure"`` predicts failure.
 Coverage = fraction of the split's z0 in a valid cell with a unique basin.
 
-Baselines on the same z0, trained on the TRAIN split: majority class, logistic regression (Newton's method,
-standardised features, L2 1e-3) and k-NN (Euclidean, majority of the k nearest, ties -> success).
+Baselines on the same z0, trained on the TRAIN split (vmorals_cli.metrics): majority class, logistic regression
+(Newton's method, standardised features, L2 1e-3) and k-NN (Euclidean, majority of the k nearest, ties -> success).
 Positive class = success. Precision is undefined without positive predictions (reported as null, not 0).
 """
 
@@ -25,24 +25,14 @@ from typing import Any
 
 import numpy as np
 
+from .artifacts import load_graph, load_latents, load_roa, save_score
+from .callbacks import Callbacks
 from .errors import DataError, UsageError
-from .fileio import atomic_write_json, load_npz, read_json
-from .graph import load_graph, load_latents
-from .morse.grid import Grid
-from .labelling import AMBIGUOUS_RULES, cell_success
+from .labelling import AMBIGUOUS_RULES, chosen_rule, morse_predict
+from .metrics import binary_metrics, knn_baseline, logistic_baseline, majority_baseline
 from .project import Project, stage_key
-from .roa import cell_positions, chosen_rule
 
-__all__ = [
-    "ScoreConfig",
-    "run",
-    "morse_predict",
-    "binary_metrics",
-    "majority_baseline",
-    "logistic_baseline",
-    "knn_baseline",
-    "RULE",
-]
+__all__ = ["ScoreConfig", "run", "RULE"]
 
 RULE = __doc__.split("Decision rule (written into every score file):\n", 1)[1].split("\n\nBaselines", 1)[0]
 
@@ -64,97 +54,6 @@ class ScoreConfig:
             raise UsageError(f"--outside must be nearest or failure (got {self.outside!r})")
         if self.knn_k < 1:
             raise UsageError("--knn-k must be >= 1")
-
-
-def morse_predict(
-    grid: Grid,
-    cells: np.ndarray,
-    reach: np.ndarray,
-    attractors: list[int],
-    success: set[int],
-    z0: np.ndarray,
-    ambiguous: str = "strict",
-    outside: str = "nearest",
-    counts: dict[int, list[int]] | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """(prediction (n,) bool, case (n,) str: 'basin' | 'ambiguous' | 'outside') by the module's rule.
-
-    ``attractors`` are the terminal sets (the columns of ``reach``); ``counts`` their [success, failure] final
-    latents (the weighted rule needs them)."""
-    nreach = reach.sum(axis=1)
-    cell_pred = cell_success(reach, attractors, success, counts, ambiguous)
-    pos = cell_positions(grid, cells, z0)
-    has = np.zeros(len(z0), dtype=bool)
-    has[pos >= 0] = nreach[pos[pos >= 0]] > 0
-    case = np.where(has, np.where(nreach[np.maximum(pos, 0)] == 1, "basin", "ambiguous"), "outside")
-    pred = np.zeros(len(z0), dtype=bool)
-    pred[has] = cell_pred[pos[has]]
-    miss = ~has
-    if outside == "nearest" and np.any(miss) and np.any(nreach > 0):
-        from scipy.spatial import cKDTree
-
-        cand = np.flatnonzero(nreach > 0)
-        tree = cKDTree(grid.cell_centers(cells[cand]))
-        _, j = tree.query(np.asarray(z0, dtype=np.float64)[miss])
-        pred[miss] = cell_pred[cand[j]]
-    return pred, case
-
-
-def binary_metrics(y: np.ndarray, pred: np.ndarray) -> dict[str, Any]:
-    """Precision, recall, F1 (positive = success), accuracy, confusion matrix; None where undefined."""
-    y = np.asarray(y).astype(bool)
-    pred = np.asarray(pred).astype(bool)
-    tp = int(np.sum(y & pred))
-    fp = int(np.sum(~y & pred))
-    fn = int(np.sum(y & ~pred))
-    tn = int(np.sum(~y & ~pred))
-    precision = tp / (tp + fp) if tp + fp else None
-    recall = tp / (tp + fn) if tp + fn else None
-    f1 = 2 * tp / (2 * tp + fp + fn) if tp + fn else None
-    return {
-        "precision": precision,
-        "recall": recall,
-        "f1": f1,
-        "accuracy": (tp + tn) / len(y) if len(y) else None,
-        "confusion": {"tp": tp, "fp": fp, "fn": fn, "tn": tn},
-    }
-
-
-def majority_baseline(y_train: np.ndarray, n: int) -> np.ndarray:
-    """The training split's majority class for every trajectory (ties -> success)."""
-    return np.full(n, np.mean(np.asarray(y_train) == 1) >= 0.5, dtype=bool)
-
-
-def logistic_baseline(x_train: np.ndarray, y_train: np.ndarray, x: np.ndarray, l2: float = 1e-3) -> np.ndarray:
-    """Logistic regression fitted by Newton's method on standardised features; predicts p >= 0.5."""
-    mu, sd = x_train.mean(axis=0), x_train.std(axis=0) + 1e-12
-
-    def feats(a: np.ndarray) -> np.ndarray:
-        return np.hstack([np.ones((len(a), 1)), (a - mu) / sd])
-
-    X, y = feats(np.asarray(x_train, dtype=np.float64)), np.asarray(y_train, dtype=np.float64)
-    w = np.zeros(X.shape[1])
-    reg = l2 * np.eye(X.shape[1])
-    reg[0, 0] = 0.0
-    for _ in range(50):
-        p = 1.0 / (1.0 + np.exp(-np.clip(X @ w, -30, 30)))
-        grad = X.T @ (p - y) + reg @ w
-        hess = (X * (p * (1 - p))[:, None]).T @ X + reg + 1e-9 * np.eye(X.shape[1])
-        step = np.linalg.solve(hess, grad)
-        w -= step
-        if np.max(np.abs(step)) < 1e-8:
-            break
-    return feats(np.asarray(x, dtype=np.float64)) @ w >= 0.0
-
-
-def knn_baseline(x_train: np.ndarray, y_train: np.ndarray, x: np.ndarray, k: int = 5) -> np.ndarray:
-    """Majority vote of the k nearest training z0 (Euclidean; ties -> success)."""
-    from scipy.spatial import cKDTree
-
-    k = min(k, len(x_train))
-    _, j = cKDTree(np.asarray(x_train, dtype=np.float64)).query(np.asarray(x, dtype=np.float64), k=k)
-    j = np.asarray(j).reshape(len(x), k)
-    return np.asarray(y_train)[j].mean(axis=1) >= 0.5
 
 
 def _split_ids(split: dict[str, Any], name: str) -> np.ndarray:
@@ -188,14 +87,11 @@ def _splits_kept(project: Project, cfg: ScoreConfig, upstream: dict[str, str], f
     return kept
 
 
-def run(project: Project, cfg: ScoreConfig, progress: bool = True) -> dict[str, Any]:
+def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
     cfg.check()
-    project.require("roa", cfg.model)
+    roa, info = load_roa(project, cfg.model)
     grid, arrs, mg = load_graph(project, cfg.model, "score")
     lat, split = load_latents(project, cfg.model, "score")
-    roa_dir = project.stage_dir("roa", cfg.model)
-    roa = load_npz(roa_dir / "roa.npz", ("basin", "reach", "attractors"), what="regions of attraction")
-    info = read_json(roa_dir / "roa.json", "regions of attraction")
     terminals = [int(a) for a in roa["terminals"]] if "terminals" in roa else [int(a) for a in roa["attractors"]]
     success = {int(a) for a in info.get("success_terminals", info["success_attractors"])}
     fc = info.get("final_latent_counts", {})
@@ -229,7 +125,7 @@ def run(project: Project, cfg: ScoreConfig, progress: bool = True) -> dict[str, 
         "success_attractors": sorted(success),
         "methods": methods,
     }
-    out = atomic_write_json(project.stage_dir("score", cfg.model) / f"score_{cfg.split}.json", result)
+    out = save_score(project, cfg.model, cfg.split, result)
     mm = methods["morse_graph"]
     figures = {
         "split": cfg.split,
@@ -244,7 +140,7 @@ def run(project: Project, cfg: ScoreConfig, progress: bool = True) -> dict[str, 
     }
     upstream = [stage_key("roa", cfg.model), stage_key("graph", cfg.model), stage_key("train", cfg.model)]
     rec_out = rec.finish(
-        inputs=[roa_dir / "roa.npz", project.model_dir(cfg.model) / "latents.npz", project.split_path],
+        inputs=[project.path("roa", cfg.model), project.path("latents", cfg.model), project.split_path],
         outputs=[out],
         figures=figures,
         upstream=upstream,

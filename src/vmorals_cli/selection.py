@@ -25,32 +25,15 @@ from typing import Any, Callable
 import numpy as np
 
 from .errors import ResourceError, UsageError
-from .labelling import TERMINAL_RULES, label_graph
+from .labelling import TERMINAL_RULES, label_graph, morse_predict
+from .metrics import SELECT_METRICS, binary_metrics, selection_metric
 from .morse import morse as ms
+from .morse.grid import cell_positions
 
-__all__ = ["SELECT_METRICS", "parse_ints", "candidate_settings", "selection_metric", "score_labelling", "select"]
+__all__ = ["SELECT_METRICS", "parse_ints", "candidate_settings", "score_labelling", "select"]
 
 #: Ambiguous rules tried with every terminal rule (TERMINAL_RULES); the paper's (attractors, strict) comes first.
 AMBIGUOUS_TRIED = ("strict", "weighted")
-#: Metrics that can rank the candidates (``--select-metric``).
-SELECT_METRICS = ("f1", "mcc", "balanced")
-
-
-def selection_metric(m: dict[str, Any], metric: str) -> float:
-    """The ranking value of a binary_metrics result: F1, Matthews correlation or balanced accuracy (0 where
-    undefined)."""
-    c = m["confusion"]
-    tp, fp, fn, tn = (float(c[k]) for k in ("tp", "fp", "fn", "tn"))
-    if metric == "f1":
-        return float(m["f1"] or 0.0)
-    if metric == "mcc":
-        den = ((tp + fp) * (tp + fn) * (tn + fp) * (tn + fn)) ** 0.5
-        return (tp * tn - fp * fn) / den if den else 0.0
-    if metric == "balanced":
-        tpr = tp / (tp + fn) if tp + fn else 0.0
-        tnr = tn / (tn + fp) if tn + fp else 0.0
-        return 0.5 * (tpr + tnr)
-    raise ValueError(f"unknown selection metric {metric!r}")  # GraphConfig.check names the option to the user
 
 
 def parse_ints(text: str, name: str) -> list[int]:
@@ -85,9 +68,6 @@ def score_labelling(
 ) -> list[dict[str, Any]]:
     """Training-split F1 (and ``metric``, as "train_score") of every labelling (terminal rule x AMBIGUOUS_TRIED)
     of one cell graph."""
-    from .roa import cell_positions
-    from .score import binary_metrics, morse_predict
-
     tr = np.isin(lat["traj_index"], train_ids)
     final_pos = cell_positions(grid, cells, lat["zT"][tr].astype(np.float64))
     y = lat["traj_label"][tr]

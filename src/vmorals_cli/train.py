@@ -28,9 +28,10 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .artifacts import CHECKPOINT_FORMAT, load_checkpoint, load_split, save_checkpoint, save_latents, save_split
 from .data import load_masks, load_trajectory
 from .errors import DataError, TrainingError, UsageError
-from .fileio import atomic_path, atomic_save_npz, atomic_write_bytes, atomic_write_json, read_json
+from .fileio import atomic_write_bytes
 from .project import Project, library_versions
 
 __all__ = [
@@ -39,16 +40,11 @@ __all__ = [
     "run",
     "angle_features",
     "make_split",
-    "load_split",
     "PairData",
     "balanced_batches",
-    "load_model",
-    "load_latent_dynamics",
     "encode_all",
-    "CHECKPOINT_FORMAT",
 ]
 
-CHECKPOINT_FORMAT = 1
 #: Config fields that fix the architecture or the meaning of a sample: a checkpoint is resumed only when they match.
 ARCH_FIELDS = ("observations", "latent_dim", "history", "tau", "width", "hidden", "dyn_layers")
 
@@ -123,16 +119,6 @@ def make_split(labels: dict[int, int], val_fraction: float, seed: int) -> dict[s
     }
 
 
-def load_split(project: Project) -> dict[str, Any]:
-    """The stored split (DataError when unreadable, a MissingStageError-like hint when absent)."""
-    if not project.split_path.exists():
-        raise DataError(f"no split in {project.root}: run `vmorals train` first (it makes and stores the split)")
-    split = read_json(project.split_path, "split file")
-    if not isinstance(split, dict) or not {"train", "val", "labels"} <= set(split):
-        raise DataError(f"split file {project.split_path} is malformed: delete it and run `vmorals train --resplit`")
-    return split
-
-
 def _resolve_split(project: Project, cfg: TrainConfig, labels: dict[int, int]) -> tuple[dict[str, Any], bool]:
     """The split to use and whether it was made now."""
     frac = 0.2 if cfg.val_fraction is None else cfg.val_fraction
@@ -159,7 +145,7 @@ def _resolve_split(project: Project, cfg: TrainConfig, labels: dict[int, int]) -
             )
         return split, False
     split = make_split(labels, frac, seed)
-    atomic_write_json(project.split_path, split)
+    save_split(project, split)
     return split, True
 
 
@@ -378,28 +364,6 @@ def _validate(cfg: TrainConfig) -> None:
             raise UsageError(msg)
 
 
-# ------------------------------------------------------------------------------------------------- checkpoints
-def _load_checkpoint(path: Path) -> dict[str, Any]:
-    import torch
-
-    try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:
-        raise TrainingError(
-            f"checkpoint {path} is unreadable ({type(exc).__name__}): delete it or pass --fresh to start again"
-        ) from exc
-    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT or "state" not in ck:
-        raise TrainingError(f"checkpoint {path} is not a vmorals checkpoint: delete it or pass --fresh")
-    return ck
-
-
-def _save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    import torch
-
-    with atomic_path(path) as tmp:
-        torch.save(payload, tmp)
-
-
 # --------------------------------------------------------------------------------------------------- training
 def _evaluate(model, data: PairData, val_g: np.ndarray, cfg: TrainConfig, device: str) -> dict[str, float]:
     import torch
@@ -461,12 +425,11 @@ def run(project: Project, cfg: TrainConfig, progress: bool = True, hooks: TrainH
     if len({labels[i] for i in train_ids}) < 2:
         raise TrainingError("the training split holds a single class: the contrastive loss needs both (use more data)")
 
-    model_dir = project.model_dir(cfg.model)
-    ck_path = model_dir / "checkpoint.pt"
+    ck_path = project.path("checkpoint", cfg.model)
     upstream_run = (project.record(upstream) or {}).get("run_id")
     ck = None
     if ck_path.exists() and not (cfg.fresh or cfg.resplit):
-        ck = _load_checkpoint(ck_path)
+        ck = load_checkpoint(ck_path)
         if sorted(ck.get("split", {}).get("val", [])) != sorted(val_ids):
             raise UsageError(
                 f"model '{cfg.model}' was trained on another split than {project.relpath(project.split_path)}: "
@@ -527,7 +490,7 @@ def run(project: Project, cfg: TrainConfig, progress: bool = True, hooks: TrainH
             "versions": library_versions(),
             "device": device,
         }
-        _save_checkpoint(ck_path, payload)
+        save_checkpoint(ck_path, payload)
 
     budget_s = cfg.max_minutes * 60.0 if cfg.max_minutes > 0 else math.inf
     t_train0 = time.perf_counter()
@@ -590,14 +553,13 @@ def run(project: Project, cfg: TrainConfig, progress: bool = True, hooks: TrainH
         bar.close()
 
     # The outputs are rewritten from the checkpoint's history (resume/extend included).
-    losses_csv = model_dir / "losses.csv"
+    losses_csv = project.path("losses", cfg.model)
     _write_losses_csv(losses_csv, history)
-    curve = model_dir / "loss_curve.png"
+    curve = project.path("loss_curve", cfg.model)
     _plot_curve(curve, history, cfg.model)
-    preview = model_dir / "recon_preview.png"
+    preview = project.path("recon_preview", cfg.model)
     _plot_preview(preview, model, data, val_g if val_g.size else train_g, cfg, device)
-    latents = model_dir / "latents.npz"
-    encode_all(model, data, device, latents)
+    latents = save_latents(project, cfg.model, encode_all(model, data, device))
 
     last = history[-1] if history else {}
     figures: dict[str, Any] = {"epochs": epoch_done}
@@ -623,7 +585,7 @@ def run(project: Project, cfg: TrainConfig, progress: bool = True, hooks: TrainH
 
 
 # ------------------------------------------------------------------------------------------------------ encode
-def encode_all(model, data: PairData, device: str, path: Path | None = None, batch: int = 512) -> dict[str, np.ndarray]:
+def encode_all(model, data: PairData, device: str, batch: int = 512) -> dict[str, np.ndarray]:
     """Latent of every stack of every trajectory (CONTRACTS.md "Latents"), batched, without gradients."""
     import torch
 
@@ -648,33 +610,7 @@ def encode_all(model, data: PairData, device: str, path: Path | None = None, bat
         "traj_index": data.ids.astype(np.int64),
         "traj_label": data.labels.astype(np.int64),
     }
-    if path is not None:
-        atomic_save_npz(path, **out)
     return out
-
-
-# ------------------------------------------------------------------------------------------------ load for others
-def load_model(project: Project, model: str = "vmorals", device: str = "cpu") -> tuple[Any, dict[str, Any]]:
-    """The trained :class:`~vmorals_cli.model.LatentModel` (eval mode) and its checkpoint's metadata
-    (``config``, ``spec``, ``epoch``, ``norm`` = (mean, std) of the states or None, ``history``)."""
-    from .model import ModelSpec, build_model
-
-    project.require("train", model)
-    path = project.model_dir(model) / "checkpoint.pt"
-    if not path.exists():
-        raise DataError(f"model '{model}' has no checkpoint {path}: run `vmorals train --model {model}` again")
-    ck = _load_checkpoint(path)
-    net = build_model(ModelSpec(**ck["spec"]))
-    net.load_state_dict(ck["state"]["model"])
-    net.to(device).eval()
-    meta = {k: ck.get(k) for k in ("config", "spec", "epoch", "norm", "history", "versions")}
-    return net, meta
-
-
-def load_latent_dynamics(project: Project, model: str = "vmorals", device: str = "cpu"):
-    """LD of a trained model: a torch module mapping float32 (B, d) -> (B, d), in eval mode."""
-    net, _ = load_model(project, model, device)
-    return net.dynamics.eval()
 
 
 # ------------------------------------------------------------------------------------------------------ outputs

@@ -15,16 +15,15 @@ def export_dot(
     model: str = typer.Option("vmorals", "--model", "-m", help="Trained model (models/<model>/)."),
 ) -> None:
     """Write the Morse graph as DOT to stdout: `vmorals export-dot > mg.dot; dot -Tpng mg.dot -o mg.png`."""
+    from ..artifacts import load_morse_graph, load_roa_info
     from ..dot import morse_graph_dot
-    from ..fileio import read_json
 
     project = project_of(ctx)
     project.require("graph", model)
-    mg = read_json(project.stage_dir("graph", model) / "morse_graph.json", "Morse graph")
+    mg = load_morse_graph(project, model, "export-dot")
     success, terminals = None, None
-    roa_json = project.stage_dir("roa", model) / "roa.json"
-    if project.record(f"roa:{model}") is not None and roa_json.exists():
-        info = read_json(roa_json, "regions of attraction")
+    info = load_roa_info(project, model) if project.record(f"roa:{model}") is not None else None
+    if info is not None:
         terminals = [int(t) for t in info.get("terminals", info["attractors"])]
         good = set(info.get("success_terminals", info["success_attractors"]))
         success = {t: t in good for t in terminals}

@@ -68,12 +68,12 @@ def run(
     records = pipeline.run_pipeline(project, steps, on_stage)
     if "score" not in records:  # everything was done already: show the stored score
         score_step = steps[-1]
-        from ..fileio import read_json
+        from ..artifacts import load_score
 
         rec = project.require("score", score_step.model)
-        path = project.stage_dir("score", score_step.model) / f"score_{score_step.config.split}.json"
-        if path.exists():
-            reporters["score"](project, {**rec, "result": read_json(path, "score")})
+        result = load_score(project, score_step.model, score_step.config.split)
+        if result is not None:
+            reporters["score"](project, {**rec, "result": result})
 
 
 def _reporters():

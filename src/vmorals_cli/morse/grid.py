@@ -20,6 +20,7 @@ __all__ = [
     "valid_cells",
     "cell_vertices",
     "compact_ids",
+    "cell_positions",
 ]
 
 #: Above this many entries a dense lookup table over all cells / vertices is replaced by sorting.
@@ -174,3 +175,12 @@ def cell_vertices(grid: Grid, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray
     flat = base[:, None] + corner_off[None, :]
     verts, pos = compact_ids(flat.reshape(-1), grid.num_lattice_vertices)
     return verts, pos.reshape(flat.shape)
+
+
+def cell_positions(grid: Grid, cells: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Position of each point's cell among the sorted valid ``cells``; -1 outside the grid or the valid cells."""
+    flat = grid.cell_of(points)
+    pos = np.searchsorted(cells, flat)
+    pos[pos >= cells.size] = 0
+    ok = (flat >= 0) & (cells[pos] == flat) if cells.size else np.zeros(flat.shape, dtype=bool)
+    return np.where(ok, pos, -1)
