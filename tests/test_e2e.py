@@ -103,12 +103,12 @@ def test_stage_before_its_input_names_the_stage(cli):
 
 
 def test_every_preset_builds_valid_configs(cli):
-    from vmorals_cli import pipeline
+    from vmorals_cli import pipeline, stages
     from vmorals_cli.project import Project
 
     for name in pipeline.available_presets():
         table = pipeline.load_preset(name)
-        steps = pipeline.plan(Project(cli.project), table, [s for s, _, _ in pipeline.STAGES], "vmorals")
+        steps = pipeline.plan(Project(cli.project), table, [st.name for st in stages.STAGES], "vmorals")
         assert [s.stage for s in steps] == ["collect", "mask", "train", "graph", "roa", "score"]
         assert steps[0].config.env == name
 

@@ -22,7 +22,8 @@ from .errors import DataError, ResourceError, UsageError
 from .morse import cellgraph as cg
 from .morse import morse as ms
 from .morse.grid import DENSE_LIMIT, Grid, bounding_grid, cell_vertices, unit_grid, valid_cells
-from .project import Project, stage_key
+from .project import Project
+from .stages import upstream_keys
 
 __all__ = ["GraphConfig", "GraphResult", "run", "build", "estimate_bytes", "latent_map"]
 
@@ -332,7 +333,7 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
         inputs=[project.path("latents", cfg.model), project.split_path],
         outputs=outputs,
         figures=figures,
-        upstream=[stage_key("train", cfg.model)],
+        upstream=upstream_keys("graph", cfg.model),
         device=device,
         command="graph",
     )

@@ -8,34 +8,21 @@ the first unfinished stage (and collect / train resume inside themselves).
 from __future__ import annotations
 
 import dataclasses
-import importlib
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from typing import Any, Callable
 
+from . import stages as stage_table
+from .callbacks import Callbacks
 from .errors import UsageError
-from .project import Project, stage_key
+from .project import Project
 
-__all__ = ["STAGES", "available_presets", "load_preset", "plan", "run_pipeline", "apply_override"]
+__all__ = ["available_presets", "load_preset", "resolve_preset", "plan", "run_pipeline", "apply_override",
+           "StagePlan"]
 
-#: (stage, module, config class); the order of the pipeline.
-STAGES: list[tuple[str, str, str]] = [
-    ("collect", "vmorals_cli.collect", "CollectConfig"),
-    ("mask", "vmorals_cli.masking", "MaskConfig"),
-    ("train", "vmorals_cli.train", "TrainConfig"),
-    ("graph", "vmorals_cli.graph", "GraphConfig"),
-    ("roa", "vmorals_cli.roa", "RoaConfig"),
-    ("score", "vmorals_cli.score", "ScoreConfig"),
-]
-MANIFEST_KEY = {"collect": "data"}
-#: Fields that change how a stage runs, not what it makes: a finished stage is not redone when only these differ
-#: (e.g. `--set train.threads=1` on a project trained with 2 threads).
-RUN_ONLY_FIELDS: dict[str, frozenset[str]] = {
-    "collect": frozenset({"workers"}),
-    "train": frozenset({"threads", "preview"}),
-    "graph": frozenset({"batch_size", "device", "max_memory_gb"}),
-}
+#: Model name of `vmorals run` when --model is left out, by observations (images: V-MORALS, states: MORALS).
+DEFAULT_MODELS = {"image": "vmorals", "state": "morals"}
 
 
 def available_presets() -> list[str]:
@@ -55,11 +42,33 @@ def load_preset(name: str) -> dict[str, Any]:
     return tomllib.loads(text)
 
 
-def _config_class(stage: str) -> type:
-    for st, mod, cls in STAGES:
-        if st == stage:
-            return getattr(importlib.import_module(mod), cls)
-    raise UsageError(f"unknown stage {stage!r} (stages: {', '.join(s for s, _, _ in STAGES)})")
+def resolve_preset(
+    name: str,
+    *,
+    latent_dim: int | None = None,
+    seed: int | None = None,
+    observations: str = "image",
+    model: str | None = None,
+    overrides: list[str] = (),
+) -> tuple[dict[str, Any], list[str], str]:
+    """(the preset's tables with the options applied, the stages to run, the model name) for `vmorals run`.
+
+    The preset rules: ``--seed`` sets collect's and train's seed; ``--observations state`` applies the preset's
+    ``[train_state]`` table, drops the image-only stages (mask) and names the model "morals"; ``--set`` comes last."""
+    if observations not in DEFAULT_MODELS:
+        raise UsageError(f"--observations must be image or state, not {observations!r}")
+    table = load_preset(name)
+    if latent_dim is not None:
+        table.setdefault("train", {})["latent_dim"] = latent_dim
+    if seed is not None:
+        for stage in ("collect", "train"):
+            table.setdefault(stage, {})["seed"] = seed
+    if observations == "state":
+        table.setdefault("train", {}).update(table.get("train_state", {}))
+        table["train"]["observations"] = "state"
+    for assignment in overrides:
+        apply_override(table, assignment)
+    return table, [st.name for st in stage_table.pipeline(observations)], model or DEFAULT_MODELS[observations]
 
 
 def apply_override(preset: dict[str, Any], assignment: str) -> None:
@@ -88,8 +97,10 @@ def plan(project: Project, preset: dict[str, Any], stages: list[str], model: str
     """The config of each stage (validated against its dataclass) and whether it is already done."""
     out: list[StagePlan] = []
     manifest = project.load_manifest()["stages"] if project.manifest_path.exists() else {}
+    rerun: set[str] = set()  # manifest key bases of the planned stages that will run
     for stage in stages:
-        cls = _config_class(stage)
+        st = stage_table.get(stage)
+        cls = st.config_class()
         table = dict(preset.get(stage, {}))
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(table) - names)
@@ -104,16 +115,30 @@ def plan(project: Project, preset: dict[str, Any], stages: list[str], model: str
         except (TypeError, ValueError) as exc:
             raise UsageError(f"preset table [{stage}]: {exc}") from exc
         params = dataclasses.asdict(cfg)
-        key = MANIFEST_KEY.get(stage, stage_key(stage, getattr(cfg, "model", None)))
+        key = st.manifest_key(getattr(cfg, "model", None))
         rec = manifest.get(key)
         skip = ""
-        upstream_reruns = any(not p.skip_reason for p in out)  # every later stage reads what an earlier one writes
-        if (not upstream_reruns and rec is not None
-                and _same_params(rec.get("params") or {}, params, cls, RUN_ONLY_FIELDS.get(stage, frozenset()))
+        if (not _reads_a_rerun(st, rerun) and rec is not None
+                and _same_params(rec.get("params") or {}, params, cls, st.run_only)
                 and project.state_of(key, manifest) == "done"):
             skip = "done with these parameters"
+        if not skip:
+            rerun.add(st.key)
         out.append(StagePlan(stage, cfg, getattr(cfg, "model", None), skip, params))
     return out
+
+
+def _reads_a_rerun(st: stage_table.Stage, rerun: set[str]) -> bool:
+    """Whether a stage reads (directly or through its inputs' inputs) what a stage planned to run will rewrite."""
+    seen, todo = set(), list(st.needs)
+    while todo:
+        key = todo.pop()
+        if key in rerun:
+            return True
+        if key not in seen:
+            seen.add(key)
+            todo.extend(stage_table.by_key(key).needs)
+    return False
 
 
 def _same_params(recorded: dict[str, Any], params: dict[str, Any], cls: type,
@@ -137,6 +162,7 @@ def run_pipeline(
     project: Project,
     steps: list[StagePlan],
     on_stage: Callable[..., None] | None = None,
+    callbacks: Callbacks | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Run the planned stages in order; returns {stage: record} of those that ran."""
     done: dict[str, dict[str, Any]] = {}
@@ -147,8 +173,7 @@ def run_pipeline(
             continue
         if on_stage:
             on_stage(step, "start")
-        module = importlib.import_module(dict((s, m) for s, m, _ in STAGES)[step.stage])
-        done[step.stage] = module.run(project, step.config)
+        done[step.stage] = stage_table.get(step.stage).run(project, step.config, callbacks)
         if on_stage:
             on_stage(step, "end", done[step.stage])
     return done

@@ -12,8 +12,8 @@ Layout of a project folder::
         checkpoint.pt, losses.csv, loss_curve.png, recon_preview.png, latents.npz
         graph/  roa/  score/
 
-Stages and their manifest keys: ``data`` (collect or import), ``mask``, and per model ``train:<model>``,
-``graph:<model>``, ``roa:<model>``, ``score:<model>``. A stage record holds the parameters, the files read and
+Stages and their manifest keys (the table in stages.py): ``data`` (collect or import), ``mask``, and per model
+``train:<model>``, ``graph:<model>``, ``roa:<model>``, ``score:<model>``. A stage record holds the parameters, the files read and
 written with content hashes, library versions, device, times, headline figures, a ``run_id`` (a hash of the
 parameters and outputs) and the ``run_id`` of each upstream stage it consumed. A stage is *stale* when an
 upstream stage has since been re-run with a different result, *missing* when it has no record. The score record
@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from . import __version__
+from . import stages as _stages
 from .errors import ManifestError, MissingStageError, ResourceError, UsageError
 from .fileio import atomic_write_json, file_hash, hash_files, read_json
 
@@ -41,7 +42,7 @@ __all__ = ["Project", "StageRun", "FILES", "DEFAULT_MODEL", "library_versions"]
 
 MANIFEST_NAME = "manifest.json"
 MANIFEST_FORMAT = 1
-DEFAULT_MODEL = "vmorals"
+DEFAULT_MODEL = _stages.DEFAULT_MODEL
 TRAJ_RE = re.compile(r"^traj_(\d{5,})\.npz$")
 
 #: Every named file of a project: name -> (folder, file name). The folder is "" (the project root), "data",
@@ -67,19 +68,6 @@ FILES: dict[str, tuple[str, str]] = {
     "morse_graph_png": ("roa", "morse_graph.png"),
 }
 
-#: The command a user runs to produce each stage (used in "run ... first" messages and by `status`).
-STAGE_COMMANDS = {
-    "data": "vmorals collect` or `vmorals import",
-    "mask": "vmorals mask",
-    "train": "vmorals train",
-    "graph": "vmorals graph",
-    "roa": "vmorals roa",
-    "score": "vmorals score",
-}
-STAGE_ORDER = ["data", "mask", "train", "graph", "roa", "score"]
-MODEL_STAGES = {"train", "graph", "roa", "score"}
-
-
 def library_versions() -> dict[str, str]:
     """Versions of vmorals and the key libraries that are installed (without importing the heavy ones)."""
     from importlib import metadata
@@ -98,9 +86,8 @@ def _now() -> str:
 
 
 def stage_key(stage: str, model: str | None = None) -> str:
-    if stage in MODEL_STAGES:
-        return f"{stage}:{model or DEFAULT_MODEL}"
-    return stage
+    """The manifest key of a stage: "data", "mask", or "<stage>:<model>" for the per-model stages (stages.py)."""
+    return _stages.manifest_key(stage, model)
 
 
 def _check_model_name(model: str) -> str:
@@ -169,7 +156,7 @@ class Project:
         """Folder of a per-model stage's outputs: models/<model>/ for train, models/<model>/<stage>/ otherwise."""
         if stage == "train":
             return self.model_dir(model)
-        if stage not in MODEL_STAGES:
+        if not _stages.by_key(stage).per_model:
             raise ValueError(f"{stage} is not a per-model stage")
         return self.model_dir(model) / stage
 
@@ -231,21 +218,13 @@ class Project:
 
     def require(self, stage: str, model: str | None = None, detail: str = "") -> dict[str, Any]:
         """The record of a finished stage, or a MissingStageError naming the command to run first."""
-        key = stage_key(stage, model)
-        rec = self.record(key)
+        st = _stages.by_key(stage)
+        rec = self.record(st.manifest_key(model))
         if rec is None:
-            needed = {
-                "data": "trajectories",
-                "mask": "masks",
-                "train": f"trained model '{model or DEFAULT_MODEL}'",
-                "graph": f"Morse graph for model '{model or DEFAULT_MODEL}'",
-                "roa": f"regions of attraction for model '{model or DEFAULT_MODEL}'",
-                "score": f"score for model '{model or DEFAULT_MODEL}'",
-            }[stage]
-            cmd = STAGE_COMMANDS[stage]
-            if stage in MODEL_STAGES and model and model != DEFAULT_MODEL and stage != "train":
+            cmd = st.command
+            if st.per_model and model and model != DEFAULT_MODEL and stage != "train":
                 cmd += f" --model {model}"
-            raise MissingStageError(needed, cmd, self.root, detail)
+            raise MissingStageError(st.makes.format(model=model or DEFAULT_MODEL), cmd, self.root, detail)
         return rec
 
     def describe_files(self, paths: list[Path]) -> dict[str, Any]:
@@ -273,7 +252,7 @@ class Project:
         """One row per known stage key: {'stage', 'state' ('done'|'stale'|'missing'), 'record'}."""
         stages = self.load_manifest()["stages"]
         models = sorted({k.split(":", 1)[1] for k in stages if ":" in k}) or [DEFAULT_MODEL]
-        keys = ["data", "mask"] + [stage_key(s, m) for m in models for s in ("train", "graph", "roa", "score")]
+        keys = _stages.keys_for(models)
         rows = []
         for key in keys:
             rec = stages.get(key)

@@ -31,7 +31,8 @@ from .fileio import atomic_path, atomic_write_text
 from .labelling import TERMINAL_RULES, chosen_rule, label_graph
 from .morse import morse as ms
 from .morse.grid import Grid, cell_positions
-from .project import Project, stage_key
+from .project import Project
+from .stages import upstream_keys
 
 __all__ = ["RoaConfig", "run", "plot_roa", "render_dot"]
 
@@ -209,6 +210,6 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
         inputs=[project.path("graph", cfg.model), project.path("latents", cfg.model)],
         outputs=outputs,
         figures=figures,
-        upstream=[stage_key("graph", cfg.model), stage_key("train", cfg.model)],
+        upstream=upstream_keys("roa", cfg.model),
         command="roa",
     )

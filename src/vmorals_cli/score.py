@@ -31,6 +31,7 @@ from .errors import DataError, UsageError
 from .labelling import AMBIGUOUS_RULES, chosen_rule, morse_predict
 from .metrics import binary_metrics, knn_baseline, logistic_baseline, majority_baseline
 from .project import Project, stage_key
+from .stages import upstream_keys
 
 __all__ = ["ScoreConfig", "run", "RULE"]
 
@@ -138,7 +139,7 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
         f"f1_knn_{cfg.knn_k}": methods[f"knn_{cfg.knn_k}"]["f1"],
         "f1_majority": methods["majority"]["f1"],
     }
-    upstream = [stage_key("roa", cfg.model), stage_key("graph", cfg.model), stage_key("train", cfg.model)]
+    upstream = upstream_keys("score", cfg.model)
     rec_out = rec.finish(
         inputs=[project.path("roa", cfg.model), project.path("latents", cfg.model), project.split_path],
         outputs=[out],

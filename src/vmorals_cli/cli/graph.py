@@ -6,7 +6,7 @@ from typing import Optional
 
 import typer
 
-from .common import command_errors, err_console, print_kv_table, project_of
+from .common import callbacks_of, command_errors, err_console, print_kv_table, project_of
 
 
 @command_errors
@@ -46,7 +46,7 @@ def graph(
         err_console.print("graph: choosing subdiv, steps, δ and the labelling rules on the training trajectories")
     else:
         err_console.print(f"graph: {2 ** subdiv} cells per axis, g = LD^{steps}, engine {engine}")
-    report(project_of(ctx), run(project_of(ctx), cfg))
+    report(project_of(ctx), run(project_of(ctx), cfg, callbacks_of(ctx)))
 
 
 def report(project, rec: dict) -> None:

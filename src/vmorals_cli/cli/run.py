@@ -6,7 +6,7 @@ from typing import List, Optional
 
 import typer
 
-from .common import command_errors, console, err_console, project_of
+from .common import callbacks_of, command_errors, console, err_console, project_of
 
 
 @command_errors
@@ -26,36 +26,21 @@ def run(
     Stages already done with the same settings are skipped, so an interrupted run resumes.
     """
     from .. import pipeline
-    from ..errors import UsageError
 
     if list_presets:
         for name in pipeline.available_presets():
             console.print(f"{name}: {pipeline.load_preset(name).get('description', '')}")
         return
-    if observations not in ("image", "state"):
-        raise UsageError(f"--observations must be image or state, not {observations!r}")
     project = project_of(ctx)
-    table = pipeline.load_preset(preset)
-    if latent_dim is not None:
-        table.setdefault("train", {})["latent_dim"] = latent_dim
-    if seed is not None:
-        for stage in ("collect", "train"):
-            table.setdefault(stage, {})["seed"] = seed
-    if observations == "state":
-        table.setdefault("train", {}).update(table.get("train_state", {}))
-        table["train"]["observations"] = "state"
-    for assignment in overrides:
-        pipeline.apply_override(table, assignment)
-    model = model or ("morals" if observations == "state" else "vmorals")
-    stages = ["collect", "train", "graph", "roa", "score"] if observations == "state" else [
-        "collect", "mask", "train", "graph", "roa", "score"]
+    table, stages, model = pipeline.resolve_preset(preset, latent_dim=latent_dim, seed=seed,
+                                                   observations=observations, model=model, overrides=overrides)
     steps = pipeline.plan(project, table, stages, model)
     if dry_run:
         _print_plan(preset, steps)
         return
     project.ensure()
 
-    reporters = _reporters()
+    reporters = {step.stage: _reporter(step.stage) for step in steps}
 
     def on_stage(step, event: str, rec=None) -> None:
         if event == "skip":
@@ -65,7 +50,7 @@ def run(
         elif event == "end" and rec is not None:
             reporters[step.stage](project, rec)
 
-    records = pipeline.run_pipeline(project, steps, on_stage)
+    records = pipeline.run_pipeline(project, steps, on_stage, callbacks_of(ctx))
     if "score" not in records:  # everything was done already: show the stored score
         score_step = steps[-1]
         from ..artifacts import load_score
@@ -76,11 +61,11 @@ def run(
             reporters["score"](project, {**rec, "result": result})
 
 
-def _reporters():
-    from . import collect, graph, mask, roa, score, train
+def _reporter(stage: str):
+    """The summary printer of a stage: ``report`` of its command module cli/<stage>.py."""
+    import importlib
 
-    return {"collect": collect.report, "mask": mask.report, "train": train.report, "graph": graph.report,
-            "roa": roa.report, "score": score.report}
+    return importlib.import_module(f"{__package__}.{stage}").report
 
 
 def _print_plan(preset: str, steps) -> None:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import typer
 from rich.table import Table
 
+from .. import stages
 from ..fileio import read_json
-from ..project import STAGE_COMMANDS
 from .common import command_errors, console, project_of
 
 
@@ -25,8 +25,7 @@ def status(ctx: typer.Context) -> None:
         headline = ", ".join(f"{k}={_short(v)}" for k, v in list(figures.items())[:4])
         state = row["state"]
         if state == "missing":
-            base = row["stage"].split(":")[0]
-            headline = f"run `{STAGE_COMMANDS[base]}`"
+            headline = f"run `{stages.by_key(row['stage']).command}`"
         table.add_row(
             row["stage"],
             f"[{colours[state]}]{state}[/]",
