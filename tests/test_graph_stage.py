@@ -157,3 +157,19 @@ def test_no_attractor_and_one_class_split(cli, monkeypatch):
     r = cli("score", "--split", "val")
     assert r.exit_code != 0 and "undefined" in r.output and "0.0" not in r.output
     assert not (cli.project / "models/vmorals/score/score_val.json").exists()
+
+
+def test_render_dot_writes_a_png_through_graphviz_and_says_when_dot_is_missing(tmp_path, monkeypatch):
+    from vmorals_cli.errors import DataError
+    from vmorals_cli.roa import render_dot
+
+    out = tmp_path / "mg.png"
+    if shutil.which("dot"):
+        assert render_dot("digraph { 0 -> 1; }", out)
+        assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        with pytest.raises(DataError, match="graphviz `dot` failed"):
+            render_dot("digraph { 0 -> }", tmp_path / "bad.png")
+        assert not (tmp_path / "bad.png").exists()
+    monkeypatch.setenv("PATH", str(tmp_path))  # no `dot` on PATH: nothing written, no error
+    assert render_dot("digraph { 0 -> 1; }", tmp_path / "none.png") is False
+    assert not (tmp_path / "none.png").exists()

@@ -15,8 +15,6 @@ morse_graph.dot and morse_graph.png (through Graphviz's `dot` when installed).
 from __future__ import annotations
 
 import dataclasses
-import shutil
-import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,7 +25,7 @@ from .artifacts import load_graph, load_latents, save_roa
 from .dot import AMBIGUOUS_COLOUR, NONE_COLOUR, attractor_colours, morse_graph_dot
 from .callbacks import Callbacks
 from .errors import DataError, UsageError
-from .fileio import atomic_path, atomic_write_text
+from .fileio import atomic_path, atomic_write_bytes, atomic_write_text
 from .labelling import TERMINAL_RULES, chosen_rule, label_graph
 from .morse import morse as ms
 from .morse.grid import Grid, cell_positions
@@ -133,16 +131,18 @@ def plot_roa(
 
 
 def render_dot(dot_text: str, path: Path) -> bool:
-    """PNG of DOT text through Graphviz's `dot`; False (nothing written) when `dot` is not installed."""
-    exe = shutil.which("dot")
-    if exe is None:
-        return False
-    proc = subprocess.run([exe, "-Tpng"], input=dot_text.encode(), capture_output=True, timeout=120)
-    if proc.returncode != 0:
-        raise DataError(f"graphviz `dot` failed: {proc.stderr.decode(errors='replace').strip()[:200]}")
-    from .fileio import atomic_write_bytes
+    """PNG of DOT text through the graphviz package (Graphviz's `dot`); False (nothing written) when `dot` is not
+    installed."""
+    import graphviz
 
-    atomic_write_bytes(path, proc.stdout)
+    try:
+        png = graphviz.Source(dot_text).pipe(format="png", quiet=True)
+    except graphviz.ExecutableNotFound:
+        return False
+    except graphviz.CalledProcessError as exc:
+        err = (exc.stderr or b"").decode(errors="replace").strip()[:200]
+        raise DataError(f"graphviz `dot` failed: {err}") from exc
+    atomic_write_bytes(path, png)
     return True
 
 

@@ -6,7 +6,8 @@ import typer
 from rich.table import Table
 
 from .. import stages
-from ..fileio import read_json
+from ..artifacts import load_split
+from ..errors import DataError
 from .common import command_errors, console, project_of
 
 
@@ -35,7 +36,11 @@ def status(ctx: typer.Context) -> None:
         )
     console.print(table)
     if project.split_path.exists():
-        split = read_json(project.split_path, "split file")
+        try:
+            split = load_split(project)
+        except DataError as exc:
+            console.print(f"split: {exc}", highlight=False)
+            return
         tr, va = split.get("train", []), split.get("val", [])
         console.print(
             f"split (by trajectory, seed {split.get('seed')}): {len(tr)} train, {len(va)} validation "
