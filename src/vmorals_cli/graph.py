@@ -18,6 +18,7 @@ import numpy as np
 
 from . import callbacks as cbs
 from .artifacts import load_latent_dynamics, load_latents, save_graph
+from .config import option
 from .errors import DataError, ResourceError, UsageError
 from .morse import cellgraph as cg
 from .morse import morse as ms
@@ -30,22 +31,25 @@ __all__ = ["GraphConfig", "GraphResult", "run", "build", "estimate_bytes", "late
 
 @dataclass
 class GraphConfig:
-    model: str = "vmorals"  # which trained model (models/<model>/)
-    subdiv: int = 6  # K: 2^K cells per axis
-    steps: int = 12  # R: the map is g = LD^R
-    delta: float | None = None  # padding δ set by hand (then lipschitz_factor is unused)
-    lipschitz_factor: float = 1.0  # δ = factor · L · (half the cell diagonal), L estimated on the vertices
-    lipschitz_quantile: float = 0.5  # L = this quantile of the adjacent-vertex ratios (1.0 = the max, conservative)
-    domain: str = "unit"  # "unit" = [-1, 1]^d (the tanh range), "data" = training latents' box with a margin
-    margin: float = 0.1  # margin of the "data" domain, as a fraction of its extent on each side
-    batch_size: int = 65536  # vertices per call of LD
-    device: str = "cpu"  # torch device for LD ("cpu", "cuda")
-    engine: str = "vmorals"  # "vmorals" (numpy + scipy) or "cmgdb" (Morse sets and graph through CMGDB)
-    max_memory_gb: float | None = None  # refuse a grid whose estimate exceeds this (default: 80% of free RAM)
-    select: bool = False  # choose subdiv, steps, δ and the labelling rules on the training trajectories
-    select_subdiv: str = ""  # candidates for --select, e.g. "4,5,6" ("" = subdiv+1 .. subdiv-3)
-    select_steps: str = ""  # candidates for --select, e.g. "3,6,12,24" ("" = 1, 2, steps/4, /2, x1, x2, x4)
-    select_metric: str = "f1"  # what ranks the --select candidates on the training split: f1, mcc or balanced
+    model: str = option("vmorals", "Trained model (models/<model>/).", "--model", "-m")
+    subdiv: int = option(6, "K: 2^K cells per axis.", "--subdiv", "-k")
+    steps: int = option(12, "R: the map is g = LD^R.", "--steps", "-r")
+    delta: float | None = option(None, "Padding δ by hand (else from the Lipschitz estimate; then "
+                                 "--lipschitz-factor is unused).")
+    lipschitz_factor: float = option(1.0, "δ = factor · L · half cell diagonal, L estimated on the vertices.")
+    lipschitz_quantile: float = option(0.5, "L = this quantile of the adjacent-vertex ratios (1 = max, conservative).")
+    domain: str = option("unit", "'unit' = [-1,1]^d (the tanh range), 'data' = the training latents' box + margin.")
+    margin: float = option(0.1, "Margin of the 'data' domain, as a fraction of its extent on each side.")
+    batch_size: int = option(65536, "Vertices per call of LD.")
+    device: str = option("cpu", "Torch device for LD (cpu, cuda).")
+    engine: str = option("vmorals", "'vmorals' (numpy + scipy) or 'cmgdb' (Morse sets and graph through CMGDB).")
+    max_memory_gb: float | None = option(None, "Refuse grids needing more.", show_default="80% of free RAM")
+    select: bool = option(False, "Choose subdiv, steps, δ and the labelling rules by F1 on the TRAINING "
+                          "trajectories (every candidate is built; see docs/graph.md).", "--select/--no-select")
+    select_subdiv: str = option("", "--select candidates, e.g. 4,5,6.", show_default="K+1 .. K-3")
+    select_steps: str = option("", "--select candidates, e.g. 3,6,12,24.", show_default="1, 2, R/4, R/2, R, 2R, 4R")
+    select_metric: str = option("f1", "What ranks the --select candidates on the training split: f1, mcc (Matthews) "
+                                "or balanced (balanced accuracy).")
 
     def check(self) -> None:
         if self.steps < 1:

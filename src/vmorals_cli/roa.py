@@ -24,6 +24,7 @@ import numpy as np
 from .artifacts import load_graph, load_latents, save_roa
 from .dot import AMBIGUOUS_COLOUR, NONE_COLOUR, attractor_colours, morse_graph_dot
 from .callbacks import Callbacks
+from .config import option
 from .errors import DataError, UsageError
 from .fileio import atomic_path, atomic_write_bytes, atomic_write_text
 from .labelling import TERMINAL_RULES, chosen_rule, label_graph
@@ -37,10 +38,11 @@ __all__ = ["RoaConfig", "run", "plot_roa", "render_dot"]
 
 @dataclass
 class RoaConfig:
-    model: str = "vmorals"  # which trained model (models/<model>/)
-    labels_from: str = "train"  # final stacks that label the attractors: "train" (default) or "val" (paper)
-    plot: bool = True  # write roa.png and morse_graph.png
-    terminals: str = "auto"  # where paths end: "attractors", "data" or "auto" (graph --select's choice)
+    model: str = option("vmorals", "Trained model (models/<model>/).", "--model", "-m")
+    labels_from: str = option("train", "Final stacks labelling the attractors: train (default) or val (the paper).")
+    plot: bool = option(True, "Write roa.png and morse_graph.png.", "--plot/--no-plot")
+    terminals: str = option("auto", "Where paths end: attractors, data (also Morse sets holding > 5% of the final "
+                            "latents) or auto (graph --select's choice, else attractors).")
 
     def check(self) -> None:
         if self.labels_from not in ("train", "val"):

@@ -27,6 +27,7 @@ import numpy as np
 
 from .artifacts import load_graph, load_latents, load_roa, save_score
 from .callbacks import Callbacks
+from .config import option
 from .errors import DataError, UsageError
 from .labelling import AMBIGUOUS_RULES, chosen_rule, morse_predict
 from .metrics import binary_metrics, knn_baseline, logistic_baseline, majority_baseline
@@ -40,11 +41,13 @@ RULE = __doc__.split("Decision rule (written into every score file):\n", 1)[1].s
 
 @dataclass
 class ScoreConfig:
-    model: str = "vmorals"  # which trained model (models/<model>/)
-    split: str = "val"  # trajectories scored: "val", "train" or "all"
-    ambiguous: str = "auto"  # ambiguous cells: "strict" (all reached sets succeed), "lenient" (any), "weighted", "auto"
-    outside: str = "nearest"  # z0 outside the valid cells / no attractor: "nearest" valid cell's basin or "failure"
-    knn_k: int = 5  # k of the k-NN baseline
+    model: str = option("vmorals", "Trained model (models/<model>/).", "--model", "-m")
+    split: str = option("val", "Trajectories to score: val, train or all.")
+    ambiguous: str = option("auto", "Ambiguous cells: strict (all reached sets succeed), lenient (any), weighted, or "
+                            "auto (graph --select's choice, else strict).")
+    outside: str = option("nearest", "z0 outside the valid cells / reaching no attractor: nearest (the nearest valid "
+                          "cell's basin) or failure.")
+    knn_k: int = option(5, "k of the k-NN baseline.")
 
     def check(self) -> None:
         if self.split not in ("val", "train", "all"):

@@ -4,24 +4,18 @@ from __future__ import annotations
 
 import typer
 
-from .common import command_errors, print_kv_table, project_of
+from ..roa import RoaConfig
+from .common import callbacks_of, print_kv_table, project_of
+from .options import config_command
 
 
-@command_errors
-def roa(
-    ctx: typer.Context,
-    model: str = typer.Option("vmorals", "--model", "-m", help="Trained model (models/<model>/)."),
-    labels_from: str = typer.Option("train", "--labels-from", help="Final stacks labelling the attractors: train|val."),
-    plot: bool = typer.Option(True, "--plot/--no-plot", help="Write roa.png and morse_graph.png."),
-    terminals: str = typer.Option(
-        "auto", "--terminals", help="Where paths end: attractors, data (also Morse sets holding > 5% of the final "
-        "latents) or auto (graph --select's choice, else attractors)."),
-) -> None:
+@config_command(RoaConfig)
+def roa(ctx: typer.Context, cfg: RoaConfig) -> None:
     """Regions of attraction of the Morse graph's attractors, and which of them mean success."""
-    from ..roa import RoaConfig, run
+    from ..roa import run
 
     project = project_of(ctx)
-    report(project, run(project, RoaConfig(model=model, labels_from=labels_from, plot=plot, terminals=terminals)))
+    report(project, run(project, cfg, callbacks_of(ctx)))
 
 
 def report(project, rec: dict) -> None:

@@ -4,29 +4,21 @@ from __future__ import annotations
 
 import typer
 
-from .common import command_errors, console, err_console, project_of
+from ..score import ScoreConfig
+from .common import callbacks_of, console, err_console, project_of
+from .options import config_command
 
 
 def _f(v) -> str:
     return "undefined" if v is None else f"{v:.3f}"
 
 
-@command_errors
-def score(
-    ctx: typer.Context,
-    model: str = typer.Option("vmorals", "--model", "-m", help="Trained model (models/<model>/)."),
-    split: str = typer.Option("val", "--split", help="Trajectories to score: val, train or all."),
-    ambiguous: str = typer.Option(
-        "auto", "--ambiguous", help="Ambiguous cells: strict (all succeed), lenient (any), weighted, or auto "
-        "(graph --select's choice, else strict)."),
-    outside: str = typer.Option("nearest", "--outside", help="z0 outside the valid cells: nearest or failure."),
-    knn_k: int = typer.Option(5, "--knn-k", help="k of the k-NN baseline."),
-) -> None:
+@config_command(ScoreConfig)
+def score(ctx: typer.Context, cfg: ScoreConfig) -> None:
     """Score the outcome prediction from each trajectory's initial latent (positive = success)."""
-    from ..score import ScoreConfig, run
+    from ..score import run
 
-    report(project_of(ctx), run(project_of(ctx), ScoreConfig(model=model, split=split, ambiguous=ambiguous,
-                                                             outside=outside, knn_k=knn_k)))
+    report(project_of(ctx), run(project_of(ctx), cfg, callbacks_of(ctx)))
 
 
 def report(project, rec: dict) -> None:

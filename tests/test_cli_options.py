@@ -1,0 +1,88 @@
+"""Commands built from config dataclasses (vmorals_cli.config.option + cli.options.config_command)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from vmorals_cli.config import option
+from vmorals_cli.errors import UsageError
+
+
+def _pair(text: str) -> tuple[int, int]:
+    try:
+        a, b = (int(v) for v in text.split(","))
+    except ValueError:
+        raise UsageError(f"--box takes two comma-separated integers, got {text!r}") from None
+    return a, b
+
+
+@dataclass
+class ToyConfig:
+    name: str = option("toy", "The name.", "--name", "-n")
+    level: float | None = option(None, "A level.", show_default="none")
+    switch: bool = option(True, "A switch.", "--switch/--no-switch")
+    box: tuple[int, int] | None = option(None, "A box a,b.", parse=_pair)
+    hidden: int = option(3, "Not on the command line.", cli=False)
+
+
+def _app(seen: list) -> typer.Typer:
+    from vmorals_cli.cli.options import config_command, extra_option
+
+    app = typer.Typer()
+
+    @app.callback()
+    def main() -> None:
+        pass
+
+    @app.command("toy")
+    @config_command(ToyConfig, extra=(extra_option("loud", False, "--loud", help="Say more."),))
+    def toy(ctx: typer.Context, cfg: ToyConfig, loud: bool) -> None:
+        """A toy command."""
+        seen.append((cfg, loud))
+
+    return app
+
+
+def test_defaults_and_help_come_from_the_dataclass():
+    seen: list = []
+    app = _app(seen)
+    r = CliRunner().invoke(app, ["toy"])
+    assert r.exit_code == 0, r.output
+    assert seen == [(ToyConfig(), False)]
+    help_text = CliRunner().invoke(app, ["toy", "--help"]).output
+    for text in ("--name", "The name.", "--level", "--no-switch", "--box", "--loud", "A toy command."):
+        assert text in help_text
+    assert "--hidden" not in help_text
+
+
+def test_values_are_parsed_into_the_config():
+    seen: list = []
+    r = CliRunner().invoke(_app(seen), ["toy", "-n", "x", "--level", "0.5", "--no-switch", "--box", "2,3", "--loud"])
+    assert r.exit_code == 0, r.output
+    assert seen == [(ToyConfig(name="x", level=0.5, switch=False, box=(2, 3)), True)]
+
+
+def test_a_bad_parsed_value_is_one_line():
+    r = CliRunner().invoke(_app([]), ["toy", "--box", "2"])
+    assert r.exit_code == 2 and "--box takes two" in r.output and "Traceback" not in r.output
+
+
+@pytest.mark.parametrize("command, module, cls", [("graph", "graph", "GraphConfig"), ("roa", "roa", "RoaConfig"),
+                                                  ("score", "score", "ScoreConfig")])
+def test_every_config_field_is_an_option_of_its_command(command, module, cls):
+    import importlib
+
+    from vmorals_cli.cli.app import app
+
+    config = getattr(importlib.import_module(f"vmorals_cli.{module}"), cls)
+    help_text = CliRunner().invoke(app, [command, "--help"], terminal_width=200).output
+    for f in dataclasses.fields(config):
+        if f.metadata.get("cli", True):
+            flag = (f.metadata.get("flags") or ("--" + f.name.replace("_", "-"),))[0].split("/")[0]
+            assert flag in help_text, (command, flag)
+            assert f.metadata["help"], f"{cls}.{f.name} has no help"
