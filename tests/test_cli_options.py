@@ -86,3 +86,14 @@ def test_every_config_field_is_an_option_of_its_command(command, module, cls):
             flag = (f.metadata.get("flags") or ("--" + f.name.replace("_", "-"),))[0].split("/")[0]
             assert flag in help_text, (command, flag)
             assert f.metadata["help"], f"{cls}.{f.name} has no help"
+
+
+def test_verbose_adds_the_underlying_error(tmp_path):
+    from vmorals_cli.cli.app import app
+
+    args = ["-p", str(tmp_path / "p"), "collect", "--env", "nosuchmodule_xyz:Thing", "-n", "2"]
+    quiet = CliRunner().invoke(app, args)
+    loud = CliRunner().invoke(app, ["-v", *args])
+    assert quiet.exit_code == loud.exit_code != 0
+    assert "cause: ModuleNotFoundError" in loud.output and "cause:" not in quiet.output
+    assert "Traceback" not in loud.output

@@ -24,6 +24,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .callbacks import Callbacks, Task, of
 from .errors import ResourceError, UsageError
 from .labelling import TERMINAL_RULES, label_graph, morse_predict
 from .metrics import SELECT_METRICS, binary_metrics, selection_metric
@@ -90,11 +91,19 @@ def score_labelling(
 
 def select(
     cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray,
-    build_one: Callable[[Any], tuple[Any, np.ndarray, Any]], progress: Callable[[str], None] | None = None,
+    build_one: Callable[[Any], tuple[Any, np.ndarray, Any]], callbacks: Callbacks | None = None,
 ) -> tuple[Any, Any, dict[str, Any]]:
     """Build every candidate (``build_one(cfg_variant) -> (grid, cells, GraphResult)``) and keep the best.
 
-    Returns (the chosen GraphResult, the config it was built with, the selection record for morse_graph.json)."""
+    Returns (the chosen GraphResult, the config it was built with, the selection record for morse_graph.json).
+    A progress task counts the candidates; each candidate's best score is a detail line (``--verbose``)."""
+    cb = of(callbacks)
+    with cb.task("graph --select", total=len(candidate_settings(cfg))) as task:
+        return _select(cfg, lat, train_ids, build_one, cb, task)
+
+
+def _select(cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray, build_one: Callable, cb: Callbacks,
+            task: Task) -> tuple[Any, Any, dict[str, Any]]:
     best, table, skipped = None, [], []
     for i, (k, r, dlt) in enumerate(candidate_settings(cfg)):
         variant = dataclasses.replace(cfg, subdiv=k, steps=r, delta=dlt, select=False)
@@ -102,8 +111,8 @@ def select(
             grid, cells, res = build_one(variant)
         except ResourceError as exc:  # a finer candidate grid than the configured one may not fit
             skipped.append({"subdiv": k, "steps": r, "reason": str(exc)})
-            if progress is not None:
-                progress(f"select {i + 1}: subdiv {k} skipped: {exc}")
+            cb.note(f"select {i + 1}: subdiv {k} skipped: {exc}")
+            task.advance()
             continue
         rows = score_labelling(grid, cells, res.graph.adjacency, res.morse, lat, train_ids, cfg.select_metric)
         for row in rows:
@@ -113,10 +122,10 @@ def select(
             table.append(row)
             if best is None or row["train_score"] > best[2]["train_score"]:
                 best = (res, variant, row)
-        if progress is not None:
-            top = max((row["train_score"] for row in rows), default=0.0)
-            progress(f"select {i + 1}: subdiv {k}, steps {r}, delta {res.delta:.4g}: best train {cfg.select_metric} "
-                     f"{top:.3f}")
+        top = max((row["train_score"] for row in rows), default=0.0)
+        cb.detail(f"select {i + 1}: subdiv {k}, steps {r}, delta {res.delta:.4g}: best train {cfg.select_metric} "
+                  f"{top:.3f}")
+        task.advance()
     if best is None:  # no candidate has an attractor: keep the configured one
         variant = dataclasses.replace(cfg, select=False)
         return build_one(variant)[2], variant, {"on": "train", "chosen": None, "candidates": table,

@@ -56,6 +56,10 @@ def command_errors(func: F) -> F:
         try:
             return func(*args, **kwargs)
         except VmoralsError as exc:
+            cause = exc.__cause__
+            if cause is not None and _verbose(args, kwargs):  # --verbose: the underlying error, one more line
+                err_console.print(f"cause: {type(cause).__name__}: {str(cause).strip()[:300]}", highlight=False,
+                                  markup=False, soft_wrap=True)
             fail(str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__, exc.exit_code)
         except KeyboardInterrupt:
             err_console.print("interrupted: what was already finished is kept; run the same command to resume")
@@ -64,6 +68,13 @@ def command_errors(func: F) -> F:
             fail("out of memory: use a smaller size, batch or --subdiv")
 
     return wrapper  # type: ignore[return-value]
+
+
+def _verbose(args: tuple, kwargs: dict) -> bool:
+    for v in (*args, *kwargs.values()):
+        if hasattr(v, "find_root"):  # the click context Typer passes
+            return bool(getattr(v.find_root().obj, "verbose", False))
+    return False
 
 
 def print_kv_table(title: str, rows: list[tuple[str, Any]]) -> None:
