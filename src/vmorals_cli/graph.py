@@ -259,6 +259,10 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
     """The graph stage. ``dynamics`` (a one-step callable or torch module) replaces the trained LD (tests)."""
     cfg.check()
     cb = cbs.of(callbacks)
+    if cfg.select:
+        cb.note("graph: choosing subdiv, steps, δ and the labelling rules on the training trajectories")
+    else:
+        cb.note(f"graph: {2 ** cfg.subdiv} cells per axis, g = LD^{cfg.steps}, engine {cfg.engine}")
     lat, split = load_latents(project, cfg.model, "graph")
     z_train = train_latents(lat, split)
     if cfg.domain == "unit" and np.any(np.abs(z_train) > 1.0 + 1e-6):

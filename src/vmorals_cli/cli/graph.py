@@ -14,11 +14,6 @@ def graph(ctx: typer.Context, cfg: GraphConfig) -> None:
     """Build the cell graph over the valid cells and its Morse graph."""
     from ..graph import run
 
-    cfg.check()
-    if cfg.select:
-        err_console.print("graph: choosing subdiv, steps, δ and the labelling rules on the training trajectories")
-    else:
-        err_console.print(f"graph: {2 ** cfg.subdiv} cells per axis, g = LD^{cfg.steps}, engine {cfg.engine}")
     report(project_of(ctx), run(project_of(ctx), cfg, callbacks_of(ctx)))
 
 
