@@ -25,7 +25,7 @@ def main() -> None:
     from vmorals_cli.controllers.lqr import LQRController
     from vmorals_cli.envs.acrobot import AcrobotEnv
     from vmorals_cli.metrics import binary_metrics, knn_baseline
-    from vmorals_cli.train import angle_features
+    from vmorals_cli.dataset import angle_features
 
     from predictability import final_success  # benchmarks/, the script's own folder
 

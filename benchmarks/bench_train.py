@@ -43,7 +43,8 @@ def synthetic_project(root: Path, n: int, size: int, frames: int = 51) -> Projec
 
 def bare_step(cfg: TrainConfig, size: int, steps: int) -> float:
     torch.manual_seed(0)
-    spec = ModelSpec("image", cfg.latent_dim, cfg.history, size, 0, cfg.width, cfg.hidden, cfg.dyn_layers)
+    spec = ModelSpec(observations="image", latent_dim=cfg.latent_dim, history=cfg.history, size=size, state_dim=0,
+                     width=cfg.width, hidden=cfg.hidden, dyn_layers=cfg.dyn_layers, encoder="conv3d")
     model = build_model(spec)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     b = cfg.batch_size
@@ -76,7 +77,7 @@ def main() -> None:
             cfg = TrainConfig(epochs=1, history=args.history, threads=threads, fresh=True, model=f"bench{threads}")
             torch.set_num_threads(threads)
             bare = bare_step(cfg, args.size, steps=40)
-            rec = run(proj, cfg, progress=False)
+            rec = run(proj, cfg)
             train = float(rec["figures"]["pairs_per_s"])
             print(f"{threads:>7} {bare:>13.0f} {train:>14.0f} {train / bare:>6.2f}", flush=True)
         print(f"(size {args.size}, h {args.history}, batch {cfg.batch_size}, width {cfg.width}, hidden {cfg.hidden})")

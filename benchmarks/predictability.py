@@ -34,7 +34,7 @@ def main() -> None:
     from vmorals_cli import registry
     from vmorals_cli.collect import make_controller
     from vmorals_cli.metrics import binary_metrics, knn_baseline
-    from vmorals_cli.train import angle_features
+    from vmorals_cli.dataset import angle_features
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="cartpole")

@@ -69,7 +69,7 @@ def state_knn_f1(project: Path, k: int = 5) -> float | None:
     from vmorals_cli import registry
     from vmorals_cli.data import load_trajectory
     from vmorals_cli.metrics import binary_metrics, knn_baseline
-    from vmorals_cli.train import angle_features
+    from vmorals_cli.dataset import angle_features
 
     split_file = project / "split.json"
     stages = manifest(project)

@@ -2,22 +2,32 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 import torch.nn.functional as F
 
+from torch import nn
+
+from vmorals_cli import model as model_mod
+from vmorals_cli.errors import UsageError
 from vmorals_cli.model import (
+    DEFAULT_ENCODERS,
     LatentDynamics,
     ModelSpec,
     build_model,
     contrastive_loss,
     pair_losses,
+    register_encoder,
+    spec_from_dict,
 )
 
 
 def _spec(**kw) -> ModelSpec:
     base = dict(observations="image", latent_dim=3, history=4, size=16, state_dim=0, width=4, hidden=16, dyn_layers=1)
     base.update(kw)
+    base.setdefault("encoder", DEFAULT_ENCODERS[base["observations"]])
     return ModelSpec(**base)
 
 
@@ -43,6 +53,52 @@ def test_mlp_model_for_states():
     assert model.decode(z).shape == (7, 5)
     # state reconstruction error is the MSE of the decoder's (linear) output
     assert torch.isclose(model.recon_error(z, x), F.mse_loss(model.decode(z), x))
+
+
+def test_spec_of_an_old_checkpoint_without_encoder_gets_the_default():
+    old = {k: v for k, v in dataclasses.asdict(_spec()).items() if k != "encoder"}
+    assert spec_from_dict(old) == _spec(encoder="conv3d")
+    old_state = {k: v for k, v in dataclasses.asdict(_spec(observations="state", history=1, size=0, state_dim=5)).items()
+                 if k != "encoder"}
+    assert spec_from_dict(old_state).encoder == "mlp"
+    assert spec_from_dict(dataclasses.asdict(_spec(encoder="mlp", observations="state"))).encoder == "mlp"
+
+
+def test_unknown_encoder_is_refused_with_the_known_ones():
+    with pytest.raises(UsageError, match="unknown encoder 'nope' \\(known: conv3d, mlp\\)") as err:
+        build_model(_spec(encoder="nope"))
+    assert len(str(err.value).splitlines()) == 1
+
+
+class _ToyEncoder(nn.Module):
+    def __init__(self, spec):
+        super().__init__()
+        self.lin = nn.Linear(spec.history * spec.size * spec.size, spec.latent_dim)
+
+    def forward(self, x):
+        return torch.tanh(self.lin(x.flatten(1)))
+
+
+class _ToyDecoder(nn.Module):
+    def __init__(self, spec):
+        super().__init__()
+        self.shape = (1, spec.history, spec.size, spec.size)
+        self.lin = nn.Linear(spec.latent_dim, spec.history * spec.size * spec.size)
+
+    def forward(self, z):
+        return self.lin(z).view(z.shape[0], *self.shape)
+
+
+def test_a_registered_encoder_builds_and_trains(monkeypatch):
+    monkeypatch.setattr(model_mod, "ENCODERS", dict(model_mod.ENCODERS))  # the registration ends with the test
+    register_encoder("toy", _ToyEncoder, _ToyDecoder)
+    model = build_model(_spec(encoder="toy"))
+    assert isinstance(model.encoder, _ToyEncoder) and isinstance(model.decoder, _ToyDecoder)
+    x = (torch.rand(4, 1, 4, 16, 16) > 0.8).float()
+    t = pair_losses(model, x, x, torch.tensor([1, 0, 1, 0]), (1.0, 1.0, 1.0, 1.0), 1.0)
+    t["total"].backward()
+    assert model.decode(model.encode(x)).shape == x.shape
+    assert model.encoder.lin.weight.grad is not None
 
 
 def test_latent_dynamics_tanh_output():

@@ -2,22 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
 import pytest
 import torch
 
-from vmorals_cli.data import Trajectory, save_masks, save_trajectory
-from vmorals_cli.project import Project
 from vmorals_cli.artifacts import load_latent_dynamics, load_model
-from vmorals_cli.train import (
-    TrainConfig,
-    TrainHooks,
-    balanced_batches,
-    make_split,
-    run,
-)
+from vmorals_cli.callbacks import Callbacks
+from vmorals_cli.data import Trajectory, save_masks, save_trajectory
+from vmorals_cli.dataset import balanced_batches
+from vmorals_cli.errors import UsageError
+from vmorals_cli.project import Project
+from vmorals_cli.split import make_split
+from vmorals_cli.train import TrainConfig, run
 
 S, T = 16, 12
 FAST = ["--epochs", "1", "--width", "2", "--hidden", "16", "--batch-size", "16", "--history", "3"]
@@ -53,6 +52,20 @@ def _cfg(**kw) -> TrainConfig:
     base = dict(epochs=1, width=2, hidden=16, batch_size=16, history=3)
     base.update(kw)
     return TrainConfig(**base)
+
+
+class Hooks(Callbacks):
+    """The training hooks of a test: ``on_batch(epoch, traj_ids)`` and ``on_epoch_end(epoch, row)`` as functions."""
+
+    def __init__(self, on_batch=None, on_epoch_end=None):
+        self._on_batch, self._on_epoch_end = on_batch, on_epoch_end
+
+    def on_batch(self, epoch, traj_ids):
+        if self._on_batch:
+            self._on_batch(epoch, traj_ids)
+
+    def on_epoch_end(self, epoch, row):
+        return self._on_epoch_end(epoch, row) if self._on_epoch_end else None
 
 
 # ------------------------------------------------------------------------------------------- end to end (CLI)
@@ -137,7 +150,7 @@ def test_balanced_batches_half_each_class():
 def test_no_validation_trajectory_in_any_training_batch(tmp_path):
     proj = make_project(tmp_path / "p", n=10)
     seen: list[np.ndarray] = []
-    run(proj, _cfg(epochs=2), progress=False, hooks=TrainHooks(on_batch=lambda ep, traj: seen.append(traj.copy())))
+    run(proj, _cfg(epochs=2), Hooks(on_batch=lambda ep, traj: seen.append(traj.copy())))
     split = json.loads(proj.split_path.read_text())
     used = set(np.concatenate(seen).tolist())
     assert used and used.isdisjoint(split["val"])
@@ -167,7 +180,7 @@ def _weights(proj: Project, model: str = "vmorals") -> dict[str, torch.Tensor]:
 
 def test_resume_after_interrupt_matches_uninterrupted(tmp_path):
     ref = make_project(tmp_path / "ref")
-    run(ref, _cfg(epochs=2), progress=False)
+    run(ref, _cfg(epochs=2))
 
     proj = make_project(tmp_path / "p")
 
@@ -175,19 +188,70 @@ def test_resume_after_interrupt_matches_uninterrupted(tmp_path):
         raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        run(proj, _cfg(epochs=2), progress=False, hooks=TrainHooks(on_epoch_end=interrupt))
+        run(proj, _cfg(epochs=2), Hooks(on_epoch_end=interrupt))
     assert proj.record("train:vmorals") is None  # nothing claimed
     ck = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
     assert ck["epoch"] == 1 and len(ck["history"]) == 1
 
     epochs_run: list[int] = []
-    rec = run(proj, _cfg(epochs=2), progress=False, hooks=TrainHooks(on_batch=lambda ep, t: epochs_run.append(ep)))
+    rec = run(proj, _cfg(epochs=2), Hooks(on_batch=lambda ep, t: epochs_run.append(ep)))
     assert set(epochs_run) == {2}  # continued at epoch 2
     assert rec["figures"]["epochs"] == 2
     for k, v in _weights(ref).items():
         torch.testing.assert_close(_weights(proj)[k], v)
     rows = [r for r in (proj.model_dir("vmorals") / "losses.csv").read_text().splitlines()[1:]]
     assert [r.split(",")[0] for r in rows] == ["1", "1", "2", "2"]
+
+
+def test_on_epoch_end_false_stops_after_the_checkpoint_and_is_recorded(tmp_path):
+    proj = make_project(tmp_path / "p")
+    rec = run(proj, _cfg(epochs=3), Hooks(on_epoch_end=lambda epoch, row: epoch != 1))
+    assert rec["figures"]["epochs"] == 1 and "callback" in rec["figures"]["stopped"]
+    ck = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert ck["epoch"] == 1
+    epochs_run: list[int] = []
+    rec = run(proj, _cfg(epochs=3), Hooks(on_batch=lambda ep, t: epochs_run.append(ep)))  # the same run continues
+    assert sorted(set(epochs_run)) == [2, 3] and "stopped" not in rec["figures"]
+
+
+def test_a_checkpoint_from_before_the_encoder_name_resumes_another_encoder_does_not(tmp_path):
+    proj = make_project(tmp_path / "p")
+    run(proj, _cfg(epochs=1))
+    path = proj.model_dir("vmorals") / "checkpoint.pt"
+    ck = torch.load(path, weights_only=False)
+    assert ck["config"]["encoder"] == ck["spec"]["encoder"] == "conv3d"
+    del ck["config"]["encoder"], ck["spec"]["encoder"]  # as an older version wrote it
+    torch.save(ck, path)
+    net, meta = load_model(proj, "vmorals")
+    assert net.spec.encoder == "conv3d"
+    rec = run(proj, _cfg(epochs=2))
+    assert rec["figures"]["epochs"] == 2
+    ck = torch.load(path, weights_only=False)
+    ck["config"]["encoder"] = "toy"
+    torch.save(ck, path)
+    with pytest.raises(UsageError, match="encoder toy -> conv3d"):
+        run(proj, _cfg(epochs=3))
+
+
+def test_config_check_does_not_change_the_config_and_resolved_fills_the_defaults(tmp_path):
+    cfg = TrainConfig(observations="state", history=3)
+    before = dataclasses.asdict(cfg)
+    cfg.check()
+    res = cfg.resolved()
+    assert dataclasses.asdict(cfg) == before
+    assert (res.model, res.history, res.encoder) == ("morals", 1, "mlp")
+    img = TrainConfig().resolved()
+    assert (img.model, img.history, img.encoder) == ("vmorals", 3, "conv3d")
+    assert TrainConfig(model="m", encoder="mlp").resolved().encoder == "mlp"
+    with pytest.raises(UsageError, match="unknown encoder 'nope' .*conv3d, mlp"):
+        TrainConfig(encoder="nope").check()
+    with pytest.raises(UsageError, match=r"--val-fraction must be in \[0, 1\), got 1.5"):
+        TrainConfig(val_fraction=1.5).check()
+    # the stage records the resolved config
+    proj = make_project(tmp_path / "p", n=6)
+    cfg = _cfg(observations="state", width=8)
+    rec = run(proj, cfg)
+    assert rec["params"] == dataclasses.asdict(cfg.resolved()) and cfg.model == ""
 
 
 def test_extend_finished_run_and_refuse_changed_architecture(cli):

@@ -10,6 +10,11 @@
   output).
 * :class:`LatentDynamics` -- MLP in the latent space with a ``tanh`` output.
 
+The encoder/decoder pair is chosen by name (``ModelSpec.encoder``) from :data:`ENCODERS`: "conv3d" (the default
+for images) and "mlp" (the default for states); :func:`register_encoder` adds one. Each class is constructed as
+``cls(spec)``; the encoder maps a batch of samples to ``(B, d)`` in ``[-1, 1]``, the decoder ``(B, d)`` back to the
+samples' shape (logits for images).
+
 Losses (paper eqs. 1-5): reconstruction BCE (MSE for states), latent dynamics MSE, reconstruction-of-prediction
 BCE (MSE for states), and the contrastive loss of eq. 4 -- **with means instead of the paper's sums** (each of its
 three terms is averaged over its pairs, as the reference code does), so that its weight λ4 does not scale with the
@@ -24,6 +29,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from .errors import UsageError
+
 __all__ = [
     "ModelSpec",
     "ConvEncoder",
@@ -32,6 +39,11 @@ __all__ = [
     "MLPDecoder",
     "LatentDynamics",
     "LatentModel",
+    "ENCODERS",
+    "DEFAULT_ENCODERS",
+    "encoder_or_default",
+    "register_encoder",
+    "encoder_classes",
     "build_model",
     "spec_from_dict",
     "contrastive_loss",
@@ -55,6 +67,7 @@ class ModelSpec:
     width: int  # channels of the first conv layer (doubled per layer, at most 8x), or MLP hidden units for states
     hidden: int  # hidden units of the encoder/decoder linear layer (images) and of the latent dynamics MLP
     dyn_layers: int  # hidden layers of the latent dynamics MLP
+    encoder: str  # name of the encoder/decoder pair in ENCODERS ("conv3d" for images, "mlp" for states)
 
 
 def _n_down(size: int) -> int:
@@ -71,8 +84,9 @@ class ConvEncoder(nn.Module):
     and leaves a time axis of 1; then 3D convs with kernel (1, 4, 4). Each halves the spatial size. (Keeping the
     time axis through every layer cost 3x the time on a CPU at 32 px, h = 3, for no gain in what the latent sees.)"""
 
-    def __init__(self, size: int, history: int, latent_dim: int, width: int = 8, hidden: int = 128):
+    def __init__(self, spec: ModelSpec):
         super().__init__()
+        size, history, latent_dim, width, hidden = spec.size, spec.history, spec.latent_dim, spec.width, spec.hidden
         layers: list[nn.Module] = []
         ch_in, ch = 1, width
         s = size
@@ -92,8 +106,9 @@ class ConvDecoder(nn.Module):
     """Mirror of :class:`ConvEncoder` (the last transposed conv, kernel (h, 4, 4), restores the h frames);
     ``forward`` returns logits (apply a sigmoid for the image)."""
 
-    def __init__(self, size: int, history: int, latent_dim: int, width: int = 8, hidden: int = 128):
+    def __init__(self, spec: ModelSpec):
         super().__init__()
+        size, history, latent_dim, width, hidden = spec.size, spec.history, spec.latent_dim, spec.width, spec.hidden
         n = _n_down(size)
         chans = [width]
         for _ in range(n - 1):
@@ -128,18 +143,22 @@ def _mlp(n_in: int, n_out: int, hidden: int, layers: int) -> nn.Sequential:
 
 
 class MLPEncoder(nn.Module):
-    def __init__(self, state_dim: int, latent_dim: int, hidden: int = 64, layers: int = 2):
+    """MORALS: an MLP (two hidden layers of ``spec.width`` units) from the state to the latent, tanh output."""
+
+    def __init__(self, spec: ModelSpec):
         super().__init__()
-        self.net = _mlp(state_dim, latent_dim, hidden, layers)
+        self.net = _mlp(spec.state_dim, spec.latent_dim, spec.width, 2)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.net(x))
 
 
 class MLPDecoder(nn.Module):
-    def __init__(self, state_dim: int, latent_dim: int, hidden: int = 64, layers: int = 2):
+    """The mirror of :class:`MLPEncoder`, linear output."""
+
+    def __init__(self, spec: ModelSpec):
         super().__init__()
-        self.net = _mlp(latent_dim, state_dim, hidden, layers)
+        self.net = _mlp(spec.latent_dim, spec.state_dim, spec.width, 2)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
         return self.net(z)
@@ -189,22 +208,53 @@ class LatentModel(nn.Module):
         return F.mse_loss(out, target)
 
 
+#: Encoder name -> (encoder class, decoder class), each constructed as ``cls(spec)``.
+ENCODERS: dict[str, tuple[type[nn.Module], type[nn.Module]]] = {
+    "conv3d": (ConvEncoder, ConvDecoder),
+    "mlp": (MLPEncoder, MLPDecoder),
+}
+#: The encoder of each kind of observation when none is named (and of checkpoints older than the name).
+DEFAULT_ENCODERS = {"image": "conv3d", "state": "mlp"}
+
+
+def encoder_or_default(encoder: str | None, observations: str) -> str:
+    """``encoder``, or the default of the observations when it is empty or None (a config left at "", a spec or
+    config of a checkpoint from before the encoder was named)."""
+    return encoder or DEFAULT_ENCODERS.get(observations, "")
+
+
+def register_encoder(name: str, encoder: type[nn.Module], decoder: type[nn.Module]) -> None:
+    """Make ``ModelSpec(encoder=name)`` build ``encoder(spec)`` and ``decoder(spec)`` (replaces an entry)."""
+    if not isinstance(name, str) or not name:
+        raise ValueError("an encoder needs a non-empty name")
+    if not (callable(encoder) and callable(decoder)):
+        raise TypeError(f"encoder {name!r}: the encoder and the decoder must be classes (called as cls(spec))")
+    ENCODERS[name] = (encoder, decoder)
+
+
+def encoder_classes(name: str) -> tuple[type[nn.Module], type[nn.Module]]:
+    """The (encoder, decoder) classes registered as ``name``; an unknown name is a one-line UsageError."""
+    try:
+        return ENCODERS[name]
+    except KeyError:
+        raise UsageError(
+            f"unknown encoder {name!r} (known: {', '.join(sorted(ENCODERS))}): "
+            "pick one of those or register it with vmorals_cli.model.register_encoder"
+        ) from None
+
+
 def spec_from_dict(d: dict) -> ModelSpec:
-    """The ModelSpec stored in a checkpoint."""
-    return ModelSpec(**d)
+    """The ModelSpec stored in a checkpoint; one from before the encoder was named gets its observations' default."""
+    return ModelSpec(**{**d, "encoder": encoder_or_default(d.get("encoder"), d.get("observations", ""))})
 
 
 def build_model(spec: ModelSpec) -> LatentModel:
     if spec.latent_dim < 1:
         raise ValueError("latent dimension must be >= 1")
-    if spec.observations == "image":
-        enc = ConvEncoder(spec.size, spec.history, spec.latent_dim, spec.width, spec.hidden)
-        dec = ConvDecoder(spec.size, spec.history, spec.latent_dim, spec.width, spec.hidden)
-    elif spec.observations == "state":
-        enc = MLPEncoder(spec.state_dim, spec.latent_dim, spec.width)
-        dec = MLPDecoder(spec.state_dim, spec.latent_dim, spec.width)
-    else:
+    if spec.observations not in DEFAULT_ENCODERS:
         raise ValueError(f"unknown observations {spec.observations!r}")
+    enc_cls, dec_cls = encoder_classes(spec.encoder)
+    enc, dec = enc_cls(spec), dec_cls(spec)
     dyn = LatentDynamics(spec.latent_dim, spec.hidden, spec.dyn_layers)
     return LatentModel(spec, enc, dec, dyn)
 

@@ -6,7 +6,7 @@ from typing import Optional
 
 import typer
 
-from .common import command_errors, err_console, print_kv_table, project_of
+from .common import callbacks_of, command_errors, err_console, print_kv_table, project_of
 
 
 @command_errors
@@ -77,7 +77,7 @@ def train(
         threads=threads,
         max_minutes=max_minutes,
     )
-    report(project, stage.run(project, cfg, progress=True))
+    report(project, stage.run(project, cfg, callbacks_of(ctx)))
 
 
 def report(project, rec: dict) -> None:
