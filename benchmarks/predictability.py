@@ -63,8 +63,7 @@ def main() -> None:
     rng = np.random.default_rng(a.seed)
     S = np.array([env.sample_initial_state(rng) for _ in range(a.n)])
     y = np.array([outcome(s) for s in S])
-    hinge = np.asarray(env._hinges, dtype=bool)
-    X = angle_features(S, np.concatenate([hinge, np.zeros(S.shape[1] - hinge.size, dtype=bool)]))
+    X = angle_features(S, env.angle_mask())
     X = (X - X.mean(0)) / (X.std(0) + 1e-12)
     test = np.arange(a.n - a.test, a.n)
     cut = "no cut-off" if a.no_cutoff else f"cut-off {getattr(ctrl, 'cutoff', None)}"

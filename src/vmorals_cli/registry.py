@@ -3,19 +3,22 @@
 
 Controller names may be qualified by environment: an entry point named ``pendulum.lqr`` is the controller ``lqr``
 for env ``pendulum``; an unqualified name (``mypolicy``) is offered for every env.
+
+A controller factory is called as ``factory(env, **options)``; :func:`option_names` says which options it takes.
 """
 
 from __future__ import annotations
 
 import difflib
 import importlib
+import inspect
 from dataclasses import dataclass
 from importlib import metadata
 from typing import Any
 
 from .errors import PluginError
 
-__all__ = ["ENV_GROUP", "CONTROLLER_GROUP", "Entry", "entries", "load", "load_spec", "controller_names"]
+__all__ = ["ENV_GROUP", "CONTROLLER_GROUP", "Entry", "entries", "load", "load_spec", "controller_names", "option_names"]
 
 ENV_GROUP = "vmorals.envs"
 CONTROLLER_GROUP = "vmorals.controllers"
@@ -84,3 +87,39 @@ def load(group: str, name: str, env: str | None = None) -> Any:
     if name not in table:
         raise _unknown(what + (f" for env {env!r}" if env and group == CONTROLLER_GROUP else ""), name, list(table))
     return load_spec(table[name].value, what)
+
+
+def _keywords(fn: Any, positional: int) -> tuple[list[str], bool]:
+    """(names that can be passed by keyword after the first ``positional`` arguments, whether **kwargs is there)."""
+    names: list[str] = []
+    more = False
+    for p in inspect.signature(fn).parameters.values():
+        if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) and positional > 0:
+            positional -= 1
+        elif p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY):
+            names.append(p.name)
+        elif p.kind is p.VAR_KEYWORD:
+            more = True
+    return names, more
+
+
+def option_names(factory: Any) -> tuple[list[str], bool]:
+    """The keyword options ``factory(env, **options)`` accepts, and whether it accepts others too (``**kwargs`` that
+    go nowhere known). A class whose ``__init__`` passes ``**kwargs`` on to its base gets the base's options too."""
+    try:
+        if not isinstance(factory, type):
+            return _keywords(factory, 1)
+        names: list[str] = []
+        for klass in factory.__mro__:
+            init = klass.__dict__.get("__init__")
+            if init is None:
+                continue
+            if klass is object:
+                return names, False
+            found, more = _keywords(init, 2)  # self, env
+            names += [n for n in found if n not in names]
+            if not more:
+                return names, False
+        return names, False
+    except (TypeError, ValueError):  # no signature to read (a builtin): the factory decides
+        return [], True

@@ -30,10 +30,24 @@ class AcrobotSwingUp(LQRController):
     #: LQR takes over when x' P x is below this.
     catch: ClassVar[float] = 1000.0
 
-    def __init__(self, env: Any):
+    def __init__(
+        self,
+        env: Any,
+        *,
+        kp: float | None = None,
+        kd: float | None = None,
+        ke: float | None = None,
+        catch: float | None = None,
+        **lqr_options: Any,
+    ):
+        """Options: the gains ``kp``, ``kd``, ``ke`` and ``catch`` (left out = the class's value) and those of
+        :class:`LQRController` (``q_diag``, ``r_diag``, ``cutoff``)."""
         import mujoco
 
-        super().__init__(env)
+        super().__init__(env, **lqr_options)
+        for name, value in (("kp", kp), ("kd", kd), ("ke", ke), ("catch", catch)):
+            if value is not None:
+                setattr(self, name, float(value))
         self._mj = mujoco
         self.model = env.model
         self.data = mujoco.MjData(env.model)

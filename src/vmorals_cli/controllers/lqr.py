@@ -8,7 +8,7 @@ which is what makes the outcome depend on the initial state.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 import scipy.linalg
@@ -70,12 +70,26 @@ class LQRController:
     #: (state index, angle): give up (action 0) once the wrapped |state[index]| exceeds the angle; None = never.
     cutoff: ClassVar[tuple[int, float] | None] = None
 
-    def __init__(self, env: Any):
+    def __init__(
+        self,
+        env: Any,
+        *,
+        q_diag: Sequence[float] | None = None,
+        r_diag: Sequence[float] | None = None,
+        cutoff: Sequence[float] | float | bool | None = None,
+    ):
+        """Options (``vmorals collect --controller-option KEY=VALUE``; left out = the class's value): ``q_diag`` and
+        ``r_diag``, the cost diagonals; ``cutoff``, ``[index, angle]``, an angle alone (on the class's cut-off index,
+        else the first angle of the state) or ``false`` for none."""
         n = env.observation_space.shape[0]
         m = env.action_space.shape[0]
         self.low = np.asarray(env.action_space.low, dtype=np.float64)
         self.high = np.asarray(env.action_space.high, dtype=np.float64)
-        self.angle_mask = np.concatenate([env._hinges, np.zeros(env.model.nv, dtype=bool)])
+        self.angle_mask = np.asarray(env.angle_mask(), dtype=bool)
+        self.q_diag = _diag("q_diag", self.q_diag if q_diag is None else q_diag, n)
+        self.r_diag = _diag("r_diag", self.r_diag if r_diag is None else r_diag, m)
+        if cutoff is not None:
+            self.cutoff = _cutoff(cutoff, type(self).cutoff, self.angle_mask)
         self.x_star = np.zeros(n)
         A, B = linearise(env, self.x_star, np.zeros(m))
         self.K, self.P = dlqr(A, B, np.diag(self.q_diag), np.diag(self.r_diag))
@@ -97,6 +111,33 @@ class LQRController:
             if self.given_up:
                 return np.zeros(self.low.shape, dtype=np.float32)
         return np.clip(-self.K @ e, self.low, self.high).astype(np.float32)
+
+
+def _diag(name: str, values: Sequence[float], n: int) -> tuple[float, ...]:
+    try:
+        diag = tuple(float(v) for v in values)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a list of {n} numbers, got {values!r}") from None
+    if len(diag) != n or any(not v >= 0 for v in diag):
+        raise ValueError(f"{name} must be a list of {n} numbers >= 0, got {list(values)!r}")
+    return diag
+
+
+def _cutoff(value: Any, default: tuple[int, float] | None, angles: np.ndarray) -> tuple[int, float] | None:
+    """The ``cutoff`` option as (state index, angle), or None for ``false``."""
+    if value is False:
+        return None
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        index = default[0] if default is not None else int(np.flatnonzero(angles)[0]) if angles.any() else 0
+        return index, float(value)
+    try:
+        i, a = value
+        index, angle = int(i), float(a)
+    except (TypeError, ValueError):
+        raise ValueError(f"cutoff must be [index, angle], an angle or false, got {value!r}") from None
+    if not 0 <= index < angles.size:
+        raise ValueError(f"cutoff index {index} is not a state index (0..{angles.size - 1})")
+    return index, angle
 
 
 class PendulumLQR(LQRController):

@@ -1,7 +1,8 @@
 """``ControlEnv``: a gymnasium ``Env`` over a MuJoCo model, with the vmorals contract (docs/dev/CONTRACTS.md).
 
-The state is ``[qpos, qvel]`` with hinge angles wrapped to [-pi, pi) (``state_names`` gives the order); the
-observation is the state. One ``step`` holds the action for ``control_dt`` seconds of physics. Frames come from
+The state is ``[qpos, qvel]`` with hinge angles wrapped to [-pi, pi) (``state_names`` gives the order; ``hinges``
+marks the hinge joints of qpos, ``angle_mask()`` the angle columns of the whole state); the observation is the
+state. One ``step`` holds the action for ``control_dt`` seconds of physics. Frames come from
 ``mujoco.Renderer`` with the model's fixed ``side`` camera, shadows, reflections and skybox off.
 """
 
@@ -18,7 +19,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-__all__ = ["ControlEnv", "wrap_angle"]
+__all__ = ["ControlEnv", "wrap_angle", "angle_columns"]
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
@@ -59,7 +60,8 @@ class ControlEnv(gym.Env):
         self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
         self.n_substeps = max(1, int(round(self.control_dt / self.model.opt.timestep)))
-        self._hinges = np.array(
+        #: bool over qpos: True where the entry is a hinge angle (wrapped to [-pi, pi) by get_state)
+        self.hinges = np.array(
             [self.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE for j in range(self.model.njnt)], dtype=bool
         )
         n = self.model.nq + self.model.nv
@@ -69,10 +71,19 @@ class ControlEnv(gym.Env):
         self.action_space = gym.spaces.Box(lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
         self._renderer: Any = None
 
+    @property
+    def _hinges(self) -> np.ndarray:
+        """Old name of :attr:`hinges` (kept while train.py and benchmarks/results_table.py still read it)."""
+        return self.hinges
+
     # ------------------------------------------------------------------ state
+    def angle_mask(self) -> np.ndarray:
+        """bool over the state vector (qpos then qvel): True at the hinge angles, False elsewhere (all of qvel)."""
+        return np.concatenate([self.hinges, np.zeros(self.model.nv, dtype=bool)])
+
     def get_state(self) -> np.ndarray:
         qpos = np.array(self.data.qpos, dtype=np.float64)
-        qpos[self._hinges] = wrap_angle(qpos[self._hinges])
+        qpos[self.hinges] = wrap_angle(qpos[self.hinges])
         return np.concatenate([qpos, np.array(self.data.qvel, dtype=np.float64)])
 
     def set_state(self, state: np.ndarray) -> None:
@@ -128,3 +139,13 @@ class ControlEnv(gym.Env):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def angle_columns(env: Any) -> np.ndarray:
+    """The angle columns of ``env``'s state: its ``angle_mask()`` when it has one (every ControlEnv), else none (all
+    False: an env that does not say which entries are angles gets them treated as plain numbers)."""
+    mask = getattr(env, "angle_mask", None)
+    if callable(mask):
+        return np.asarray(mask(), dtype=bool).reshape(-1)
+    n = len(getattr(env, "state_names", ())) or int(np.prod(getattr(env.observation_space, "shape", (0,))))
+    return np.zeros(n, dtype=bool)
