@@ -54,7 +54,7 @@ def main() -> None:
     for workers in (1, 2):
         root = tempfile.mkdtemp(prefix="bench-collect-")
         try:
-            rec = run(Project(root), CollectConfig(env=args.env, n=args.n, size=args.size, workers=workers), progress=False)
+            rec = run(Project(root), CollectConfig(env=args.env, n=args.n, size=args.size, workers=workers))
             rates[workers] = rec["figures"]["frames_per_s"]
         finally:
             shutil.rmtree(root, ignore_errors=True)

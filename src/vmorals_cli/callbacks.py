@@ -64,11 +64,13 @@ class _RichTask(Task):
 
 
 class RichCallbacks(Callbacks):
-    """Notes and rich progress bars on a console (the CLI's stderr console)."""
+    """Notes and rich progress bars on a console (the CLI's stderr console); ``progress=False`` (``--no-progress``)
+    keeps the notes and drops the bars."""
 
-    def __init__(self, console: Any, verbose: bool = False):
+    def __init__(self, console: Any, verbose: bool = False, progress: bool = True):
         self.console = console
         self.verbose = verbose
+        self.progress = progress
 
     def note(self, message: str) -> None:
         self.console.print(message, highlight=False, markup=False, soft_wrap=True)
@@ -79,6 +81,9 @@ class RichCallbacks(Callbacks):
 
     @contextlib.contextmanager
     def task(self, description: str, total: int, **fields: Any) -> Iterator[Task]:
+        if not self.progress:
+            yield Task()
+            return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
         columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]

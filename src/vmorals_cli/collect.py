@@ -6,28 +6,40 @@ not depend on the number of workers or on the order they finish in. Files are wr
 a time: an interrupted collect keeps what it finished, and re-running the same command resumes (a corrupt file
 already there is reported and collected again). The parameters of the dataset being built are kept in
 ``data/.collect.json`` from the start, so a different collect into the same project is refused instead of mixed.
+
+The controller is built as ``factory(env, **cfg.controller_options)`` (``factory(env)`` without options); the
+options are part of the dataset's identity, as the controller's name is. The rollouts run through an executor
+(``executors.make_executor(workers)``); the data stage record names the state columns (``state_names``) and marks
+the angles among them (``angles``).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing as mp
+import json
 import time
-from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Callable
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
+from . import callbacks as _callbacks
 from . import registry
+from .callbacks import Callbacks
 from .data import Trajectory, load_label, load_trajectory, save_trajectory
+from .envs.base import angle_columns
 from .errors import DataError, PluginError, UsageError, VmoralsError
+from .executors import make_executor
 from .fileio import atomic_write_json, read_json
 from .project import Project
 
-__all__ = ["CollectConfig", "run", "trajectory_seed", "rollout", "make_env", "make_controller", "env_scope", "resolve"]
+__all__ = [
+    "CollectConfig", "run", "trajectory_seed", "rollout", "make_env", "make_controller", "env_scope", "resolve",
+    "parse_controller_options",
+]
 
-IDENTITY_KEYS = ("env", "controller", "steps", "size", "seed")
+#: What makes a dataset: a collect that differs in one of these is another dataset (refused without --force).
+IDENTITY_KEYS = ("env", "controller", "controller_options", "steps", "size", "seed")
 
 
 @dataclass
@@ -36,6 +48,8 @@ class CollectConfig:
     env: str = "pendulum"
     #: controller name for that env, or package.module:attr; None = the env's default controller
     controller: str | None = None
+    #: keyword options of the controller factory, called as factory(env, **controller_options)
+    controller_options: dict[str, Any] = field(default_factory=dict)
     #: number of trajectories
     n: int = 200
     #: control steps per trajectory (frames = steps + 1); None = the env's default
@@ -86,10 +100,40 @@ def env_scope(env_name: str) -> str:
     return best
 
 
-def make_controller(name: str, env_name: str, env: Any) -> Any:
+def parse_controller_options(pairs: list[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` strings (``--controller-option``) -> options; a value is read as TOML (``0.5``, ``[1, 0.8]``,
+    ``false``, ``"x"``), else kept as the string."""
+    import tomllib
+
+    options: dict[str, Any] = {}
+    for pair in pairs:
+        key, eq, raw = pair.partition("=")
+        key = key.strip()
+        if not eq or not key.isidentifier():
+            raise UsageError(f"--controller-option {pair!r} must look like KEY=VALUE (e.g. cutoff=0.5)")
+        try:
+            options[key] = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            options[key] = raw.strip()
+    return options
+
+
+def _check_options(name: str, factory: Any, options: dict[str, Any]) -> None:
+    """Options the factory's signature does not take -> one line naming them and the ones it does take."""
+    accepted, more = registry.option_names(factory)
+    unknown = [k for k in options if k not in accepted]
+    if unknown and not more:
+        listed = ", ".join(accepted) or "none"
+        raise PluginError(f"controller {name!r} has no option {', '.join(map(repr, unknown))} (its options: {listed})")
+
+
+def make_controller(name: str, env_name: str, env: Any, options: dict[str, Any] | None = None) -> Any:
+    """``factory(env, **options)`` (``factory(env)`` without options), checked for ``act``."""
     factory = registry.load(registry.CONTROLLER_GROUP, name, env=env_scope(env_name))
+    if options:
+        _check_options(name, factory, options)
     try:
-        ctrl = factory(env)
+        ctrl = factory(env, **options) if options else factory(env)
     except VmoralsError:
         raise
     except Exception as exc:
@@ -111,6 +155,8 @@ def resolve(cfg: CollectConfig) -> CollectConfig:
         raise UsageError(f"--size {cfg.size} is too large (at most 1024)")
     if cfg.workers <= 0:
         raise UsageError(f"--workers must be positive, got {cfg.workers}")
+    if not isinstance(cfg.controller_options, dict) or not all(isinstance(k, str) for k in cfg.controller_options):
+        raise UsageError(f"controller_options must be a table of named options, got {cfg.controller_options!r}")
     cls = registry.load(registry.ENV_GROUP, cfg.env)
     controller = cfg.controller or getattr(cls, "default_controller", "") or None
     if controller is None:
@@ -163,7 +209,15 @@ _WORKER: dict[str, Any] = {}
 def _worker_init(cfg_dict: dict[str, Any], root: str) -> None:
     cfg = CollectConfig(**cfg_dict)
     env = make_env(cfg.env, cfg.size)
-    _WORKER.update(cfg=cfg, env=env, ctrl=make_controller(cfg.controller, cfg.env, env), project=Project(root))
+    ctrl = make_controller(cfg.controller, cfg.env, env, cfg.controller_options)
+    _WORKER.update(cfg=cfg, env=env, ctrl=ctrl, project=Project(root))
+
+
+def _worker_close() -> None:
+    env = _WORKER.get("env")
+    _WORKER.clear()
+    if env is not None:
+        env.close()
 
 
 def _collect_one(index: int) -> tuple[int, int, int]:
@@ -174,27 +228,30 @@ def _collect_one(index: int) -> tuple[int, int, int]:
     return index, traj.label, len(traj)
 
 
-def _identity(cfg: CollectConfig) -> dict[str, Any]:
-    return {k: getattr(cfg, k) for k in IDENTITY_KEYS}
+def _identity(params: dict[str, Any]) -> dict[str, Any]:
+    """The IDENTITY_KEYS of a config's (or a record's) parameters, as JSON stores them; no controller options (a
+    dataset recorded before they existed) is the empty table."""
+    ident = {k: params.get(k) for k in IDENTITY_KEYS}
+    ident["controller_options"] = ident["controller_options"] or {}
+    return json.loads(json.dumps(ident))
 
 
-def _params_path(project: Project) -> Path:
-    return project.data_dir / ".collect.json"
-
-
-def _check_dataset(project: Project, cfg: CollectConfig, log: Callable[[str], None]) -> None:
+def _check_dataset(project: Project, cfg: CollectConfig, cb: Callbacks) -> None:
     """Refuse to mix datasets; with --force, remove the other dataset first."""
     existing = project.trajectory_indices()
-    mine = _identity(cfg)
+    mine = _identity(dataclasses.asdict(cfg))
     theirs: dict[str, Any] | None = None
     rec = project.record("data")
-    if _params_path(project).exists():
+    marker = project.path("collect_params")
+    if marker.exists():
         try:
-            theirs = read_json(_params_path(project), "collect parameters")
+            theirs = read_json(marker, "collect parameters")
         except DataError:
             theirs = None
+        if isinstance(theirs, dict):
+            theirs = _identity(theirs)
     elif rec is not None:
-        theirs = {k: rec.get("params", {}).get(k) for k in IDENTITY_KEYS} if rec.get("command") == "collect" else {"import": True}
+        theirs = _identity(rec.get("params") or {}) if rec.get("command") == "collect" else {"import": True}
     elif existing:
         theirs = {"unknown": True}
     differs = bool(existing) and theirs is not None and theirs != mine
@@ -209,8 +266,8 @@ def _check_dataset(project: Project, cfg: CollectConfig, log: Callable[[str], No
     if (differs or extra) and cfg.force:
         for i in existing if differs else extra:
             project.traj_path(i).unlink(missing_ok=True)
-        log(f"--force: removed {len(existing) if differs else len(extra)} trajectories of the previous dataset")
-    atomic_write_json(_params_path(project), mine)
+        cb.note(f"--force: removed {len(existing) if differs else len(extra)} trajectories of the previous dataset")
+    atomic_write_json(marker, mine)
 
 
 def _describe(d: dict[str, Any] | None) -> str:
@@ -220,10 +277,10 @@ def _describe(d: dict[str, Any] | None) -> str:
         return "vmorals import"
     if d.get("unknown"):
         return "no record"
-    return ", ".join(f"{k}={v}" for k, v in d.items())
+    return ", ".join(f"{k}={v}" for k, v in d.items() if not (k == "controller_options" and not v))
 
 
-def _valid_existing(project: Project, cfg: CollectConfig, log: Callable[[str], None]) -> set[int]:
+def _valid_existing(project: Project, cfg: CollectConfig, cb: Callbacks) -> set[int]:
     """Indices already collected whole; corrupt or mismatched ones are reported (and collected again)."""
     done = set()
     for i in project.trajectory_indices():
@@ -233,60 +290,44 @@ def _valid_existing(project: Project, cfg: CollectConfig, log: Callable[[str], N
         try:
             traj = load_trajectory(path)
         except DataError as exc:
-            log(f"{exc}; collecting it again")
+            cb.note(f"{exc}; collecting it again")
             continue
         if len(traj) != cfg.steps + 1 or traj.frames.shape[1:] != (cfg.size, cfg.size, 3) or traj.seed != trajectory_seed(cfg.seed, i):
-            log(f"trajectory file {path} does not match these parameters; collecting it again")
+            cb.note(f"trajectory file {path} does not match these parameters; collecting it again")
             continue
         done.add(i)
     return done
 
 
-def run(project: Project, cfg: CollectConfig, progress: bool = True, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
     """Collect ``cfg.n`` trajectories into ``project`` (resuming), record stage ``data``, return the record."""
-    if log is None:
-        from .cli.common import err_console
-
-        def log(msg: str) -> None:
-            err_console.print(msg, highlight=False, markup=False, soft_wrap=True)
-
+    cb = _callbacks.of(callbacks)
     cfg = resolve(cfg)
     # build env and controller here first: a broken plugin fails with one line, before any worker starts
     probe = make_env(cfg.env, cfg.size)
     try:
-        make_controller(cfg.controller, cfg.env, probe)
+        make_controller(cfg.controller, cfg.env, probe, cfg.controller_options)
+        angles = [bool(a) for a in angle_columns(probe)]
     finally:
         probe.close()
     rec = project.start("data", params=dataclasses.asdict(cfg) | {"force": False})
     project.data_dir.mkdir(parents=True, exist_ok=True)
-    _check_dataset(project, cfg, log)
-    done = _valid_existing(project, cfg, log)
+    _check_dataset(project, cfg, cb)
+    done = _valid_existing(project, cfg, cb)
     todo = [i for i in range(cfg.n) if i not in done]
     if done:
-        log(f"resuming: {len(done)} of {cfg.n} trajectories already collected")
+        cb.note(f"resuming: {len(done)} of {cfg.n} trajectories already collected")
 
     labels: dict[int, int] = {}
     frames_new = 0
     t0 = time.perf_counter()
     if todo:
-        workers = min(cfg.workers, len(todo))
-        with _progress_bar(progress, len(todo), cfg) as (bar, task):
-            if workers == 1:
-                _worker_init(dataclasses.asdict(cfg), str(project.root))
-                try:
-                    for i in todo:
-                        _, label, t = _collect_one(i)
-                        labels[i], frames_new = label, frames_new + t
-                        bar.advance(task)
-                finally:
-                    _WORKER["env"].close()
-                    _WORKER.clear()
-            else:
-                ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-                with ctx.Pool(workers, initializer=_worker_init, initargs=(dataclasses.asdict(cfg), str(project.root))) as pool:
-                    for i, label, t in pool.imap_unordered(_collect_one, todo, chunksize=1):
-                        labels[i], frames_new = label, frames_new + t
-                        bar.advance(task)
+        with make_executor(min(cfg.workers, len(todo))) as executor, \
+                cb.task(f"collect {cfg.env}/{cfg.controller}", len(todo)) as task:
+            init_args = (dataclasses.asdict(cfg), str(project.root))
+            for i, label, t in executor.map_unordered(_worker_init, init_args, _collect_one, todo, _worker_close):
+                labels[i], frames_new = label, frames_new + t
+                task.advance()
     elapsed = time.perf_counter() - t0
     rec.timings["rollout"] = elapsed
 
@@ -302,40 +343,10 @@ def run(project: Project, cfg: CollectConfig, progress: bool = True, log: Callab
         "resumed": len(done),
         "frames_per_s": round(frames_new / elapsed, 1) if todo and elapsed > 0 else None,
     }
-    return rec.finish(outputs=paths, figures=figures, command="collect", extra={"state_names": _state_names(cfg)})
+    extra = {"state_names": _state_names(cfg), "angles": angles}
+    return rec.finish(outputs=paths, figures=figures, command="collect", extra=extra)
 
 
 def _state_names(cfg: CollectConfig) -> list[str]:
     cls = registry.load(registry.ENV_GROUP, cfg.env)
     return list(getattr(cls, "state_names", ()))
-
-
-class _NoBar:
-    def advance(self, task: Any, n: int = 1) -> None:
-        pass
-
-
-def _progress_bar(enabled: bool, total: int, cfg: CollectConfig):
-    import contextlib
-
-    @contextlib.contextmanager
-    def cm():
-        if not enabled:
-            yield _NoBar(), None
-            return
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-        from .cli.common import err_console
-
-        with Progress(
-            TextColumn(f"collect {cfg.env}/{cfg.controller}"),
-            BarColumn(),
-            MofNCompleteColumn(),
-            TimeElapsedColumn(),
-            TimeRemainingColumn(),
-            console=err_console,
-            transient=False,
-        ) as bar:
-            yield bar, bar.add_task("collect", total=total)
-
-    return cm()

@@ -29,6 +29,8 @@ from typing import Any, Callable, Iterator
 
 import numpy as np
 
+from . import callbacks as _callbacks
+from .callbacks import Callbacks
 from .data import Trajectory, save_trajectory
 from .errors import DataError, PluginError, UsageError
 from .fileio import atomic_write_json, file_hash, read_json
@@ -367,6 +369,7 @@ class StateRenderer:
 
     def __init__(self, cfg: ImportConfig):
         from . import registry
+        from .envs.base import angle_columns
 
         if not cfg.env:
             names = ", ".join(sorted(registry.entries(registry.ENV_GROUP))) or "none"
@@ -378,6 +381,7 @@ class StateRenderer:
             raise PluginError(f"environment {cfg.env!r} failed to start: {type(exc).__name__}: {exc}".splitlines()[0])
         self.name = cfg.env
         self.state_names = tuple(getattr(self.env, "state_names", ()))
+        self.angles = [bool(a) for a in angle_columns(self.env)]
         if not self.state_names:
             raise PluginError(f"environment {cfg.env!r} has no state_names: it cannot render state files")
         self.columns = _parse_columns(cfg.columns)
@@ -517,18 +521,8 @@ def _write_log(project: Project, settings: dict, items: dict[str, dict]) -> None
     atomic_write_json(project.import_log_path, {"format": LOG_FORMAT, "settings": settings, "items": items})
 
 
-def _iter_progress(seq: list, show: bool, label: str) -> Iterator:
-    if not show:
-        yield from seq
-        return
-    from rich.console import Console
-    from rich.progress import track
-
-    yield from track(seq, description=label, console=Console(stderr=True), transient=True)
-
-
 # ---------------------------------------------------------------------------------------------------- run
-def run(project: Project, cfg: ImportConfig, progress: bool = True) -> dict[str, Any]:
+def run(project: Project, cfg: ImportConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
     """Import the trajectories of ``cfg.source`` into ``project``'s data/ and record the ``data`` stage."""
     if cfg.subsample < 1:
         raise UsageError(f"--subsample must be >= 1, got {cfg.subsample}")
@@ -551,7 +545,7 @@ def run(project: Project, cfg: ImportConfig, progress: bool = True) -> dict[str,
         raise UsageError(f"--env/--columns apply to state files only, but {source} holds {fmt} trajectories")
     renderer = StateRenderer(cfg) if fmt == "states" else None
     try:
-        return _import(project, cfg, fmt, source, labels_path, items, renderer, progress)
+        return _import(project, cfg, fmt, source, labels_path, items, renderer, _callbacks.of(callbacks))
     finally:
         if renderer is not None:
             renderer.close()
@@ -565,7 +559,7 @@ def _import(
     labels_path: Path,
     items: list[Item],
     renderer: StateRenderer | None,
-    progress: bool,
+    cb: Callbacks,
 ) -> dict[str, Any]:
     """Write the trajectories that are not there yet (or changed), then the manifest record."""
     settings = _settings(cfg, fmt, source)
@@ -586,19 +580,21 @@ def _import(
 
     imported = skipped = frames_total = 0
     log_items = dict(done)
-    for i, it in _iter_progress(list(enumerate(items)), progress, f"importing {fmt}"):
-        path = project.traj_path(i)
-        if done.get(str(i), {}).get("hash") == hashes[i] and path.exists():
-            skipped += 1
-            frames_total += int(done[str(i)].get("frames", 0))
-            continue
-        frames, states = reader(it)
-        traj = Trajectory(frames, states, np.zeros((len(frames), 0)), it.label, -1, it.name)
-        save_trajectory(path, traj)
-        log_items[str(i)] = {"hash": hashes[i], "frames": len(frames), "name": it.name}
-        frames_total += len(frames)
-        _write_log(project, settings, log_items)
-        imported += 1
+    with cb.task(f"importing {fmt}", len(items)) as task:
+        for i, it in enumerate(items):
+            path = project.traj_path(i)
+            if done.get(str(i), {}).get("hash") == hashes[i] and path.exists():
+                skipped += 1
+                frames_total += int(done[str(i)].get("frames", 0))
+            else:
+                frames, states = reader(it)
+                traj = Trajectory(frames, states, np.zeros((len(frames), 0)), it.label, -1, it.name)
+                save_trajectory(path, traj)
+                log_items[str(i)] = {"hash": hashes[i], "frames": len(frames), "name": it.name}
+                frames_total += len(frames)
+                _write_log(project, settings, log_items)
+                imported += 1
+            task.advance()
     outputs = [project.traj_path(i) for i in range(len(items))]
     source_hash = "sha256:" + hashlib.sha256(
         json.dumps({"settings": settings, "items": [hashes[i] for i in range(len(items))]}).encode()
@@ -616,7 +612,10 @@ def _import(
         outputs=outputs,
         figures=figures,
         command="import",
-        extra={"state_names": list(renderer.state_names) if renderer is not None else []},
+        extra={
+            "state_names": list(renderer.state_names) if renderer is not None else [],
+            "angles": renderer.angles if renderer is not None else [],
+        },
     )
 
 

@@ -17,10 +17,12 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
+from . import callbacks as _callbacks
+from .callbacks import Callbacks
 from .data import load_trajectory, save_masks, load_masks
 from .errors import DataError, UsageError
 from .fileio import atomic_write_bytes, atomic_write_json, read_json
@@ -156,23 +158,18 @@ def preview_image(rows: list[tuple[np.ndarray, np.ndarray]], cols: int = 5, cell
     return np.concatenate(tiles, axis=0)
 
 
-def run(project: Project, cfg: MaskConfig, progress: bool = True, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
     """Mask every trajectory of ``data/`` into ``masks/``, write the preview, record stage ``mask``."""
     import cv2
 
-    if log is None:
-        from .cli.common import err_console
-
-        def log(msg: str) -> None:
-            err_console.print(msg, highlight=False, markup=False, soft_wrap=True)
-
+    cb = _callbacks.of(callbacks)
     _check(cfg)
     data_rec = project.require("data")
     indices = project.trajectory_indices()
     if not indices:
         raise DataError(f"no trajectory files in {project.data_dir}: run `vmorals collect` or `vmorals import` again")
     rec = project.start("mask", params=dataclasses.asdict(cfg))
-    marker = project.masks_dir / ".mask.json"
+    marker = project.path("mask_params")
     ident = {"params": dataclasses.asdict(cfg), "data_run_id": data_rec.get("run_id")}
     keep_existing = False
     if marker.exists():
@@ -190,8 +187,7 @@ def run(project: Project, cfg: MaskConfig, progress: bool = True, log: Callable[
     preview_ids = set(indices[:: max(1, len(indices) // n_preview)][:n_preview])
     preview_rows = []
     fg_fraction, empty, frames_total, skipped = [], 0, 0, 0
-    bar_ctx = _bar(progress, len(indices))
-    with bar_ctx as (bar, task):
+    with cb.task("mask", len(indices)) as task:
         for i in indices:
             mpath = project.mask_path(i)
             masks = None
@@ -200,7 +196,7 @@ def run(project: Project, cfg: MaskConfig, progress: bool = True, log: Callable[
                     masks, _ = load_masks(mpath)
                     skipped += 1
                 except DataError as exc:
-                    log(f"{exc}; masking it again")
+                    cb.note(f"{exc}; masking it again")
             if masks is None or i in preview_ids:
                 traj = load_trajectory(project.traj_path(i))
                 rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, i]))
@@ -213,14 +209,14 @@ def run(project: Project, cfg: MaskConfig, progress: bool = True, log: Callable[
             empty += int((masks.reshape(len(masks), -1).max(axis=1) == 0).sum())
             if i in preview_ids:
                 preview_rows.append((seen, masks))
-            bar.advance(task)
-    preview = project.masks_dir / "preview.png"
+            task.advance()
+    preview = project.path("mask_preview")
     ok, png = cv2.imencode(".png", preview_image(preview_rows))
     if not ok:
         raise DataError("could not encode the preview PNG")
     atomic_write_bytes(preview, png.tobytes())
     if skipped:
-        log(f"resumed: kept {skipped} masks already made with these parameters")
+        cb.note(f"resumed: kept {skipped} masks already made with these parameters")
     figures = {
         "trajectories": len(indices),
         "frames": frames_total,
@@ -232,25 +228,3 @@ def run(project: Project, cfg: MaskConfig, progress: bool = True, log: Callable[
     return rec.finish(
         inputs=[project.traj_path(i) for i in indices], outputs=outputs, figures=figures, upstream=["data"], command="mask"
     )
-
-
-def _bar(enabled: bool, total: int):
-    import contextlib
-
-    class _No:
-        def advance(self, task: Any, n: int = 1) -> None:
-            pass
-
-    @contextlib.contextmanager
-    def cm():
-        if not enabled:
-            yield _No(), None
-            return
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-        from .cli.common import err_console
-
-        with Progress(TextColumn("mask"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=err_console) as p:
-            yield p, p.add_task("mask", total=total)
-
-    return cm()

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from .common import command_errors, err_console, print_kv_table, project_of
+from .common import callbacks_of, command_errors, err_console, print_kv_table, project_of
 
 
 @command_errors
@@ -55,7 +55,7 @@ def import_data(
         force=force,
     )
     project = project_of(ctx)
-    rec = run(project, cfg)
+    rec = run(project, cfg, callbacks_of(ctx))
     fig = rec["figures"]
     print_kv_table(
         f"import ({fig['format']}) -> {project.relpath(project.data_dir)}",

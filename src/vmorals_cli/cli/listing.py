@@ -44,9 +44,21 @@ def controllers(
     if env is not None:
         registry.load(registry.ENV_GROUP, env)  # unknown env -> one-line error with a suggestion
     table = Table(title="controllers" + (f" for {env}" if env else ""), title_justify="left")
-    for col in ("name", "env", "target", "from"):
+    for col in ("name", "env", "options", "target", "from"):
         table.add_column(col)
     for name, entry in sorted(registry.controller_names(env).items()):
         scope, dot, short = entry.name.rpartition(".")
-        table.add_row(name if env else (short if dot else name), scope if dot else "any", entry.value, entry.dist)
+        table.add_row(name if env else (short if dot else name), scope if dot else "any", _options(entry.value),
+                      entry.value, entry.dist)
     console.print(table)
+
+
+def _options(spec: str) -> str:
+    """The keyword options of a controller factory (`--controller-option KEY=VALUE`), for the listing."""
+    from .. import registry
+
+    try:
+        names, more = registry.option_names(registry.load_spec(spec, "controller"))
+    except Exception as exc:  # a broken plugin is listed with its error, not fatal for the listing
+        return f"[red]cannot load: {str(exc).splitlines()[0]}[/]"
+    return ", ".join(names + (["..."] if more else [])) or "-"

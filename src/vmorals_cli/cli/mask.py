@@ -7,6 +7,7 @@ from typing import Optional
 import typer
 
 from ..errors import UsageError
+from .collect import progress_callbacks
 from .common import command_errors, print_kv_table, project_of
 
 
@@ -45,7 +46,7 @@ def mask(
         crop=_ints(crop, 4, "--crop"), seed=seed,
     )
     project = project_of(ctx)
-    report(project, run(project, cfg, progress=progress))
+    report(project, run(project, cfg, progress_callbacks(ctx, progress)))
 
 
 def report(project, rec: dict) -> None:
@@ -58,6 +59,6 @@ def report(project, rec: dict) -> None:
             ("frames", f["frames"]),
             ("mean foreground fraction", f["mean_foreground_fraction"]),
             ("empty masks", f["empty_masks"]),
-            ("preview", project.relpath(project.masks_dir / "preview.png")),
+            ("preview", project.relpath(project.path("mask_preview"))),
         ],
     )

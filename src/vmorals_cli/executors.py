@@ -1,0 +1,89 @@
+"""Where a stage's independent work items run: in this process, or in a pool of worker processes.
+
+An :class:`Executor` maps ``fn`` over ``items`` and yields the results as they finish (in any order). Each worker
+first runs ``fn_init(*init_args)`` once (to build what every item needs: an env, a renderer, a controller, kept
+in module-level state of the caller's module) and, where the worker is this process, ``fn_close()`` once at the end.
+``fn``, ``fn_init`` and ``fn_close`` must be module-level functions and the arguments and results picklable, so that
+the same call works in every executor. A result must not depend on the executor: whatever is random in an item is
+seeded from the item itself (collect seeds trajectory ``i`` from ``(seed, i)``).
+
+:func:`make_executor` picks one from a worker count. A distributed engine (Ray, say) is one more subclass.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+from typing import Any, Callable, Iterable, Iterator
+
+__all__ = ["Executor", "SerialExecutor", "ProcessPoolExecutor", "make_executor"]
+
+
+class Executor:
+    """Base class. Use as a context manager (``close`` frees what the executor holds)."""
+
+    #: the number of items it works on at once
+    workers: int = 1
+
+    def map_unordered(
+        self,
+        fn_init: Callable[..., None] | None,
+        init_args: tuple[Any, ...],
+        fn: Callable[[Any], Any],
+        items: Iterable[Any],
+        fn_close: Callable[[], None] | None = None,
+    ) -> Iterator[Any]:
+        """``fn(item)`` for every item, yielded as each finishes; ``fn_init(*init_args)`` first in each worker.
+        What is left of it when the executor closes (an error, Ctrl-C) is stopped then."""
+        run = self._map(fn_init, tuple(init_args), fn, list(items), fn_close)
+        self._running = [*getattr(self, "_running", []), run]
+        return run
+
+    def _map(self, fn_init, init_args, fn, items, fn_close) -> Iterator[Any]:
+        """The work of map_unordered, a generator: subclasses implement this."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        for run in getattr(self, "_running", []):
+            run.close()
+        self._running = []
+
+    def __enter__(self) -> "Executor":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
+class SerialExecutor(Executor):
+    """Everything in this process, in the order of ``items``."""
+
+    def _map(self, fn_init, init_args, fn, items, fn_close):
+        if fn_init is not None:
+            fn_init(*init_args)
+        try:
+            for item in items:
+                yield fn(item)
+        finally:
+            if fn_close is not None:
+                fn_close()
+
+
+class ProcessPoolExecutor(Executor):
+    """A ``multiprocessing`` pool of ``workers`` processes (forkserver where the platform has it, else spawn; not
+    fork), each initialised once; one item per task."""
+
+    def __init__(self, workers: int):
+        if workers < 1:
+            raise ValueError(f"workers must be >= 1, got {workers}")
+        self.workers = int(workers)
+
+    def _map(self, fn_init, init_args, fn, items, fn_close):
+        ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
+        # the pool's exit terminates the workers (on an error or Ctrl-C too); they end without fn_close
+        with ctx.Pool(self.workers, initializer=fn_init, initargs=init_args) as pool:
+            yield from pool.imap_unordered(fn, items, chunksize=1)
+
+
+def make_executor(workers: int) -> Executor:
+    """In this process for one worker, a process pool for more."""
+    return SerialExecutor() if workers <= 1 else ProcessPoolExecutor(workers)
