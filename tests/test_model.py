@@ -58,8 +58,8 @@ def test_mlp_model_for_states():
 def test_spec_of_an_old_checkpoint_without_encoder_gets_the_default():
     old = {k: v for k, v in dataclasses.asdict(_spec()).items() if k != "encoder"}
     assert spec_from_dict(old) == _spec(encoder="conv3d")
-    old_state = {k: v for k, v in dataclasses.asdict(_spec(observations="state", history=1, size=0, state_dim=5)).items()
-                 if k != "encoder"}
+    state = _spec(observations="state", history=1, size=0, state_dim=5)
+    old_state = {k: v for k, v in dataclasses.asdict(state).items() if k != "encoder"}
     assert spec_from_dict(old_state).encoder == "mlp"
     assert spec_from_dict(dataclasses.asdict(_spec(encoder="mlp", observations="state"))).encoder == "mlp"
 

@@ -18,7 +18,7 @@ samples' shape (logits for images).
 Losses (paper eqs. 1-5): reconstruction BCE (MSE for states), latent dynamics MSE, reconstruction-of-prediction
 BCE (MSE for states), and the contrastive loss of eq. 4 -- **with means instead of the paper's sums** (each of its
 three terms is averaged over its pairs, as the reference code does), so that its weight λ4 does not scale with the
-batch size. Every torch import of vmorals goes through this module and ``train``.
+batch size. Every torch import of vmorals goes through this module, ``train`` and ``train_plots``.
 """
 
 from __future__ import annotations

@@ -20,11 +20,10 @@ true state at ``k`` (normalised with the training split's mean and std, kept in 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -85,7 +84,7 @@ class TrainConfig:
         from .model import encoder_or_default
 
         state = self.observations == "state"
-        return dataclasses.replace(
+        return replace(
             self,
             model=self.model or ("morals" if state else "vmorals"),
             history=1 if state else self.history,
