@@ -50,6 +50,8 @@ def test_collect_writes_trajectories_and_record(tmp_path):
     rec = proj.record("data")
     assert rec["command"] == "collect" and rec["params"]["controller"] == "lqr"
     assert rec["figures"]["trajectories"] == 3 and rec["figures"]["frames"] == 21
+    assert rec["state_names"] == ["theta", "omega"] and rec["angles"] == [True, False]
+    assert rec["params"]["controller_options"] == {}
 
 
 def test_workers_do_not_change_the_data(tmp_path):
@@ -135,4 +137,145 @@ def test_collect_and_mask_other_envs(tmp_path, env):
     res = cli("-p", tmp_path, "mask", "--size", "16", "--no-progress")
     assert res.exit_code == 0, res.output
     assert (tmp_path / "masks" / "preview.png").stat().st_size > 0
-    assert json.loads((tmp_path / "manifest.json").read_text())["stages"]["mask"]["upstream"]["data"]
+    stages = json.loads((tmp_path / "manifest.json").read_text())["stages"]
+    assert stages["mask"]["upstream"]["data"]
+    assert stages["data"]["angles"] == {"cartpole": [False, True, False, False], "acrobot": [True, True, False, False]}[env]
+
+
+# ------------------------------------------------------------------------------------------ controller options
+def _actions(root):
+    proj = Project(root)
+    return np.stack([load_trajectory(proj.traj_path(i)).actions for i in proj.trajectory_indices()])
+
+
+def test_controller_option_reaches_the_controller_and_is_another_dataset(tmp_path):
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    assert cli("-p", a, "collect", *SMALL).exit_code == 0
+    res = cli("-p", b, "collect", *SMALL, "--controller-option", "r_diag=[100.0]")
+    assert res.exit_code == 0, res.output
+    assert "r_diag=[100.0]" in res.output  # the summary names the options
+    assert not np.allclose(_actions(a), _actions(b))  # a costlier action: another controller
+    res = cli("-p", c, "collect", *SMALL, "--controller-option", "r_diag=[100.0]", "--workers", "2")
+    assert res.exit_code == 0, res.output
+    np.testing.assert_array_equal(_actions(b), _actions(c))  # the workers get the options too
+    rec = Project(b).record("data")
+    assert rec["params"]["controller_options"] == {"r_diag": [100.0]}
+    assert json.loads((b / "data" / ".collect.json").read_text())["controller_options"] == {"r_diag": [100.0]}
+    # the same collect resumes; another option value (or none) is another dataset, refused without --force
+    res = cli("-p", b, "collect", *SMALL, "--controller-option", "r_diag=[100.0]")
+    assert res.exit_code == 0 and Project(b).record("data")["figures"]["resumed"] == 3, res.output
+    for other in (["--controller-option", "r_diag=[10.0]"], []):
+        res = cli("-p", b, "collect", *SMALL, *other)
+        assert "controller_options" in one_line_error(res, 2) and "--force" in res.output
+    res = cli("-p", b, "collect", *SMALL, "--force")
+    assert res.exit_code == 0, res.output
+    np.testing.assert_array_equal(_actions(a), _actions(b))
+
+
+@pytest.mark.parametrize(
+    "option,code,needles",
+    [
+        ("nope=1", 1, ["'nope'", "q_diag, r_diag, cutoff"]),
+        ("q_diag=[1.0]", 1, ["failed to build", "q_diag must be a list of 2 numbers"]),
+        ("cutoff", 2, ["KEY=VALUE"]),
+    ],
+)
+def test_bad_controller_option_is_one_line(tmp_path, option, code, needles):
+    res = cli("-p", tmp_path, "collect", *SMALL, "--controller-option", option)
+    out = one_line_error(res, code)
+    assert all(n in out for n in needles), out
+    assert Project(tmp_path).trajectory_indices() == []
+
+
+def test_controller_options_as_the_controller_sees_them():
+    from vmorals_cli.collect import make_controller
+    from vmorals_cli.envs.cartpole import CartPoleEnv
+
+    pend, cart = PendulumEnv(), CartPoleEnv()
+    assert make_controller("lqr", "pendulum", pend).cutoff is None
+    assert make_controller("lqr", "pendulum", pend, {"cutoff": 0.5}).cutoff == (0, 0.5)  # the first angle
+    assert make_controller("lqr", "cartpole", cart).cutoff == (1, 0.8)
+    assert make_controller("lqr", "cartpole", cart, {"cutoff": 0.3}).cutoff == (1, 0.3)  # the class's index
+    assert make_controller("lqr", "cartpole", cart, {"cutoff": False}).cutoff is None
+    assert make_controller("lqr", "cartpole", cart, {"cutoff": [0, 2.0]}).cutoff == (0, 2.0)
+    default = make_controller("lqr", "cartpole", cart)
+    same = make_controller("lqr", "cartpole", cart, {"q_diag": [1.0, 10.0, 0.1, 0.5], "r_diag": [1.0]})
+    np.testing.assert_array_equal(default.K, same.K)  # the class's values are the defaults
+
+
+def test_a_type_error_inside_the_factory_is_not_an_unknown_option(tmp_path, monkeypatch):
+    (tmp_path / "typeerr_plugin.py").write_text(
+        "def make(env, gain=1.0):\n    return len(gain)  # TypeError for a number\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    res = cli("-p", tmp_path / "p", "collect", *SMALL, "-c", "typeerr_plugin:make", "--controller-option", "gain=2")
+    out = one_line_error(res, 1)
+    assert "failed to build: TypeError" in out and "has no option" not in out
+
+
+def test_preset_table_gives_controller_options(tmp_path):
+    from vmorals_cli.pipeline import plan
+
+    steps = plan(Project(tmp_path), {"collect": {"controller_options": {"cutoff": 0.5}}}, ["collect"], None)
+    assert steps[0].config.controller_options == {"cutoff": 0.5}
+
+
+# ----------------------------------------------------------------------------------- callbacks and executors
+def test_library_run_is_silent_and_reports_through_callbacks(tmp_path, capsys):
+    from vmorals_cli.callbacks import Callbacks
+    from vmorals_cli.collect import CollectConfig, run
+
+    class Recorder(Callbacks):
+        def __init__(self):
+            self.notes, self.tasks, self.advanced = [], [], 0
+
+        def note(self, message):
+            self.notes.append(message)
+
+        def task(self, description, total, **fields):
+            import contextlib
+
+            from vmorals_cli.callbacks import Task
+
+            rec = self
+            self.tasks.append((description, total))
+
+            class T(Task):
+                def advance(self, n=1, **f):
+                    rec.advanced += n
+
+            return contextlib.nullcontext(T())
+
+    cfg = CollectConfig(env="pendulum", n=3, steps=4, size=16)
+    run(Project(tmp_path), cfg)
+    assert capsys.readouterr().err == ""
+    Project(tmp_path).traj_path(2).unlink()
+    cb = Recorder()
+    run(Project(tmp_path), cfg, cb)
+    assert cb.notes == ["resuming: 2 of 3 trajectories already collected"]
+    assert cb.tasks == [("collect pendulum/lqr", 1)] and cb.advanced == 1
+
+
+def _square(x):
+    return x * x
+
+
+_CLOSED = []
+
+
+def _closed():
+    _CLOSED.append(True)
+
+
+def test_executors():
+    from vmorals_cli.executors import ProcessPoolExecutor, SerialExecutor, make_executor
+
+    assert isinstance(make_executor(1), SerialExecutor)
+    assert isinstance(make_executor(2), ProcessPoolExecutor) and make_executor(2).workers == 2
+    with SerialExecutor() as ex:
+        assert list(ex.map_unordered(None, (), _square, [1, 2, 3], _closed)) == [1, 4, 9]
+    assert _CLOSED == [True]
+    with SerialExecutor() as ex:  # left unfinished: closing the executor ends it (and runs fn_close)
+        it = ex.map_unordered(None, (), _square, [1, 2, 3], _closed)
+        assert next(it) == 1
+    assert _CLOSED == [True, True]

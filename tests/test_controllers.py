@@ -76,3 +76,15 @@ def test_cartpole_lqr_gives_up_past_its_cutoff_and_reset_rearms_it():
     assert np.any(ctrl.act(near, None) != 0.0)  # a new trajectory re-arms it
     final = run(env, ctrl, np.array([0.0, 0.9, 0.0, 0.0]), 100)
     assert not env.is_success(final)  # a fallen pole stays fallen
+
+
+def test_acrobot_options_reach_the_swing_up():
+    from vmorals_cli.controllers.acrobot import AcrobotSwingUp
+
+    env = registry.load(registry.ENV_GROUP, "acrobot")()
+    default, tuned = AcrobotSwingUp(env), AcrobotSwingUp(env, ke=0.0, catch=10.0, r_diag=[2.0])
+    assert (default.kp, default.kd, default.ke, default.catch, default.r_diag) == (20.0, 5.0, 8.0, 1000.0, (1.0,))
+    assert (tuned.kp, tuned.ke, tuned.catch, tuned.r_diag) == (20.0, 0.0, 10.0, (2.0,))
+    assert registry.option_names(AcrobotSwingUp) == (["kp", "kd", "ke", "catch", "q_diag", "r_diag", "cutoff"], False)
+    with pytest.raises(TypeError):
+        AcrobotSwingUp(env, nope=1)

@@ -75,3 +75,35 @@ def test_state_contract_and_render(name):
     obs, _ = env.reset(seed=1, options={"state": s})
     np.testing.assert_allclose(obs, s, atol=1e-12)
     env.close()
+
+
+@pytest.mark.parametrize("name", ENV_NAMES)
+def test_hinges_and_angle_mask(name):
+    from vmorals_cli.envs.base import angle_columns
+
+    env = make(name)
+    nq = env.model.nq
+    assert env.hinges.dtype == bool and env.hinges.shape == (nq,)
+    mask = env.angle_mask()
+    assert mask.shape == (len(env.state_names),) and not mask[nq:].any()
+    np.testing.assert_array_equal(mask[:nq], env.hinges)
+    np.testing.assert_array_equal(angle_columns(env), mask)
+    # exactly the angle columns are wrapped by get_state
+    s = np.full(len(env.state_names), 0.25)
+    s[mask] += 2 * np.pi
+    env.set_state(s)
+    np.testing.assert_allclose(env.get_state(), np.full(len(env.state_names), 0.25), atol=1e-12)
+    env.close()
+    expected = {"pendulum": [True, False], "cartpole": [False, True, False, False],
+                "acrobot": [True, True, False, False]}
+    if name in expected:
+        assert mask.tolist() == expected[name]
+
+
+def test_angle_columns_of_an_env_that_does_not_say():
+    from vmorals_cli.envs.base import angle_columns
+
+    class Plain:
+        state_names = ("a", "b", "c")
+
+    assert angle_columns(Plain()).tolist() == [False, False, False]

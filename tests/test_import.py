@@ -109,7 +109,7 @@ def test_png_folders_end_to_end_layout(cli, tmp_path):
         # RGB, not BGR, and in numeric frame order (frame_2 before frame_10 is checked below)
         np.testing.assert_array_equal(t.frames[3], bar_frame(0.4 * i + 0.15 * 3))
     rec = Project(cli.project).record("data")
-    assert rec["command"] == "import"
+    assert rec["command"] == "import" and rec["state_names"] == [] and rec["angles"] == []
     assert rec["inputs"]["source"] == str(src.resolve()) and rec["inputs"]["source_hash"].startswith("sha256:")
     assert rec["figures"]["trajectories"] == 4 and rec["figures"]["frames"] == 40
     assert rec["figures"]["success_fraction"] == 0.5
@@ -209,7 +209,8 @@ def test_states_rendered_through_pendulum(cli, tmp_path):
     assert t0.frames.shape == (10, 32, 32, 3) and t0.states.shape == (10, 2)
     np.testing.assert_allclose(t0.states[:, 0], (raw[:, 0] + np.pi) % (2 * np.pi) - np.pi)  # wrapped
     np.testing.assert_allclose(t0.states[:, 1], raw[:, 1])
-    assert Project(cli.project).record("data")["state_names"] == ["theta", "omega"]
+    rec = Project(cli.project).record("data")
+    assert rec["state_names"] == ["theta", "omega"] and rec["angles"] == [True, False]
     env = PendulumEnv(render_mode="rgb_array", size=32)
     env.reset(seed=0)
     env.set_state(raw[5])

@@ -10,6 +10,7 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -40,6 +41,7 @@ def test_installed_plugin_is_listed_and_collects(installed, tmp_path, monkeypatc
     monkeypatch.syspath_prepend(str(installed))
     res = runner.invoke(app, ["controllers", "--env", "pendulum"])
     assert res.exit_code == 0 and "pd" in res.output and "vmorals-pd-plugin" in res.output, res.output
+    assert "kp, kd" in res.output and "cutoff" in res.output, res.output  # the options of pd and of lqr
     res = runner.invoke(app, ["-p", str(tmp_path), "collect", "--env", "pendulum", "--controller", "pd", *SMALL])
     assert res.exit_code == 0, res.output
     assert Project(tmp_path).record("data")["params"]["controller"] == "pd"
@@ -57,6 +59,15 @@ def test_module_attr_spec(tmp_path, monkeypatch):
     )
     assert res.exit_code == 0, res.output
     assert load_trajectory(Project(tmp_path).traj_path(1)).frames.shape == (5, 16, 16, 3)
+    # a plugin's own options: factory(env, kp=...)
+    res = runner.invoke(app, ["-p", str(tmp_path / "kp"), "collect", "--env", "pendulum", "--controller",
+                              "vmorals_pd_plugin.pd:PendulumPD", "--controller-option", "kp=0.5", *SMALL])
+    assert res.exit_code == 0, res.output
+    assert Project(tmp_path / "kp").record("data")["params"]["controller_options"] == {"kp": 0.5}
+    a0 = load_trajectory(Project(tmp_path).traj_path(0))
+    a1 = load_trajectory(Project(tmp_path / "kp").traj_path(0))
+    np.testing.assert_allclose(a1.actions[0], np.clip(-0.5 * a1.states[0, 0] - 1.5 * a1.states[0, 1], -1, 1), atol=1e-6)
+    assert not np.allclose(a0.actions, a1.actions)
 
 
 def _module(tmp_path, monkeypatch, name, body):

@@ -61,9 +61,10 @@ class ControlEnv(gym.Env):
         self.data = mujoco.MjData(self.model)
         self.n_substeps = max(1, int(round(self.control_dt / self.model.opt.timestep)))
         #: bool over qpos: True where the entry is a hinge angle (wrapped to [-pi, pi) by get_state)
-        self.hinges = np.array(
-            [self.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE for j in range(self.model.njnt)], dtype=bool
-        )
+        self.hinges = np.zeros(self.model.nq, dtype=bool)
+        for j in range(self.model.njnt):
+            if self.model.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE:
+                self.hinges[self.model.jnt_qposadr[j]] = True
         n = self.model.nq + self.model.nv
         assert len(self.state_names) == n, "state_names must name qpos then qvel"
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64)
