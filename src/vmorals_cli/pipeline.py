@@ -15,14 +15,14 @@ from typing import Any, Callable
 
 from . import stages as stage_table
 from .callbacks import Callbacks
-from .errors import UsageError
+from .errors import UsageError, VmoralsError
 from .project import Project
 
 __all__ = ["available_presets", "load_preset", "resolve_preset", "plan", "run_pipeline", "apply_override",
            "StagePlan"]
 
-#: Model name of `vmorals run` when --model is left out, by observations (images: V-MORALS, states: MORALS).
-DEFAULT_MODELS = {"image": "vmorals", "state": "morals"}
+#: What `--observations` may be: images (V-MORALS) or true states (MORALS).
+OBSERVATIONS = ("image", "state")
 
 
 def available_presets() -> list[str]:
@@ -55,7 +55,7 @@ def resolve_preset(
 
     The preset rules: ``--seed`` sets collect's and train's seed; ``--observations state`` applies the preset's
     ``[train_state]`` table, drops the image-only stages (mask) and names the model "morals"; ``--set`` comes last."""
-    if observations not in DEFAULT_MODELS:
+    if observations not in OBSERVATIONS:
         raise UsageError(f"--observations must be image or state, not {observations!r}")
     table = load_preset(name)
     if latent_dim is not None:
@@ -68,7 +68,9 @@ def resolve_preset(
         table["train"]["observations"] = "state"
     for assignment in overrides:
         apply_override(table, assignment)
-    return table, [st.name for st in stage_table.pipeline(observations)], model or DEFAULT_MODELS[observations]
+    if model is None:  # the train stage's own default for these observations
+        model = stage_table.get("train").config_class()(observations=observations).resolved().model
+    return table, [st.name for st in stage_table.pipeline(observations)], model
 
 
 def apply_override(preset: dict[str, Any], assignment: str) -> None:
@@ -146,10 +148,23 @@ def _same_params(recorded: dict[str, Any], params: dict[str, Any], cls: type,
     """Recorded parameters equal the planned ones, ``ignore`` (run-only fields) left out; a field the record lacks
     (added to the config after that run) counts as its default, so a new option does not redo finished stages."""
     defaults = _jsonish(dataclasses.asdict(cls()))
-    filled = {**{k: v for k, v in defaults.items() if k not in recorded}, **recorded}
-    planned = _jsonish(params)
+    filled = _resolved(cls, {**{k: v for k, v in defaults.items() if k not in recorded}, **recorded})
+    planned = _resolved(cls, _jsonish(params))
     return ({k: v for k, v in filled.items() if k not in ignore}
             == {k: v for k, v in planned.items() if k not in ignore})
+
+
+def _resolved(cls: type, params: dict[str, Any]) -> dict[str, Any]:
+    """The parameters as the stage records them: through ``cls.resolved()`` when the config has one (train fills in
+    its model name and encoder), so a left-out default and its filled-in value compare equal."""
+    if not hasattr(cls, "resolved"):
+        return params
+    names = {f.name for f in dataclasses.fields(cls)}
+    try:
+        cfg = cls(**{k: v for k, v in params.items() if k in names})
+        return {**params, **_jsonish(dataclasses.asdict(cfg.resolved()))}
+    except (TypeError, ValueError, VmoralsError):
+        return params
 
 
 def _jsonish(obj: Any) -> Any:
