@@ -28,6 +28,7 @@ from . import registry
 from .callbacks import Callbacks
 from .data import Trajectory, load_label, load_trajectory, save_trajectory
 from .envs.base import angle_columns
+from .config import parse_value
 from .errors import DataError, PluginError, UsageError, VmoralsError
 from .executors import make_executor
 from .fileio import atomic_write_json, read_json
@@ -103,18 +104,13 @@ def env_scope(env_name: str) -> str:
 def parse_controller_options(pairs: list[str]) -> dict[str, Any]:
     """``KEY=VALUE`` strings (``--controller-option``) -> options; a value is read as TOML (``0.5``, ``[1, 0.8]``,
     ``false``, ``"x"``), else kept as the string."""
-    import tomllib
-
     options: dict[str, Any] = {}
     for pair in pairs:
         key, eq, raw = pair.partition("=")
         key = key.strip()
         if not eq or not key.isidentifier():
             raise UsageError(f"--controller-option {pair!r} must look like KEY=VALUE (e.g. cutoff=0.5)")
-        try:
-            options[key] = tomllib.loads(f"v = {raw.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            options[key] = raw.strip()
+        options[key] = parse_value(raw)
     return options
 
 

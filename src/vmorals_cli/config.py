@@ -16,7 +16,7 @@ from __future__ import annotations
 from dataclasses import MISSING, field
 from typing import Any, Callable
 
-__all__ = ["option", "help_of"]
+__all__ = ["option", "help_of", "parse_value"]
 
 
 def option(
@@ -40,3 +40,14 @@ def help_of(cls: type, name: str) -> str:
     from dataclasses import fields
 
     return next(f.metadata.get("help", "") for f in fields(cls) if f.name == name)
+
+
+def parse_value(text: str) -> Any:
+    """A value typed as ``KEY=VALUE`` (``--set``, ``--controller-option``): read as TOML (``0.5``, ``[1, 0.8]``,
+    ``false``, ``"x"``), else kept as the stripped string."""
+    import tomllib
+
+    try:
+        return tomllib.loads(f"v = {text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text.strip()

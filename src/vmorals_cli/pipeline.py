@@ -15,6 +15,7 @@ from typing import Any, Callable
 
 from . import stages as stage_table
 from .callbacks import Callbacks
+from .config import parse_value
 from .errors import UsageError, VmoralsError
 from .project import Project
 
@@ -79,11 +80,7 @@ def apply_override(preset: dict[str, Any], assignment: str) -> None:
     stage, dot, fld = key.strip().partition(".")
     if not eq or not dot or not fld:
         raise UsageError(f"override {assignment!r} must look like stage.field=value (e.g. train.epochs=5)")
-    try:
-        value = tomllib.loads(f"v = {raw.strip()}")["v"]
-    except tomllib.TOMLDecodeError:
-        value = raw.strip()
-    preset.setdefault(stage, {})[fld] = value
+    preset.setdefault(stage, {})[fld] = parse_value(raw)
 
 
 @dataclass
