@@ -77,9 +77,7 @@ def state_knn_f1(project: Path, k: int = 5) -> float | None:
         return None
     split = json.loads(split_file.read_text())
     env = registry.load(registry.ENV_GROUP, stages["data"]["params"]["env"])(render_mode=None, size=16)
-    nq = env.model.nq
-    hinge = np.zeros(len(env.state_names), dtype=bool)
-    hinge[:nq] = env._hinges[:nq]
+    hinge = env.angle_mask()
     env.close()
 
     def feats(ids):

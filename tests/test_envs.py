@@ -79,7 +79,7 @@ def test_state_contract_and_render(name):
 
 @pytest.mark.parametrize("name", ENV_NAMES)
 def test_hinges_and_angle_mask(name):
-    from vmorals_cli.envs.base import angle_columns
+    from vmorals_cli.envs.base import env_angle_mask
 
     env = make(name)
     nq = env.model.nq
@@ -87,7 +87,7 @@ def test_hinges_and_angle_mask(name):
     mask = env.angle_mask()
     assert mask.shape == (len(env.state_names),) and not mask[nq:].any()
     np.testing.assert_array_equal(mask[:nq], env.hinges)
-    np.testing.assert_array_equal(angle_columns(env), mask)
+    np.testing.assert_array_equal(env_angle_mask(env), mask)
     # exactly the angle columns are wrapped by get_state
     s = np.full(len(env.state_names), 0.25)
     s[mask] += 2 * np.pi
@@ -100,10 +100,10 @@ def test_hinges_and_angle_mask(name):
         assert mask.tolist() == expected[name]
 
 
-def test_angle_columns_of_an_env_that_does_not_say():
-    from vmorals_cli.envs.base import angle_columns
+def test_env_angle_mask_of_an_env_that_does_not_say():
+    from vmorals_cli.envs.base import env_angle_mask
 
     class Plain:
         state_names = ("a", "b", "c")
 
-    assert angle_columns(Plain()).tolist() == [False, False, False]
+    assert env_angle_mask(Plain()).tolist() == [False, False, False]

@@ -27,7 +27,6 @@ from . import callbacks as _callbacks
 from . import registry
 from .callbacks import Callbacks
 from .data import Trajectory, load_label, load_trajectory, save_trajectory
-from .envs.base import angle_columns
 from .config import parse_value
 from .errors import DataError, PluginError, UsageError, VmoralsError
 from .executors import make_executor
@@ -303,7 +302,9 @@ def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None
     probe = make_env(cfg.env, cfg.size)
     try:
         make_controller(cfg.controller, cfg.env, probe, cfg.controller_options)
-        angles = [bool(a) for a in angle_columns(probe)]
+        from .envs.base import env_angle_mask
+
+        angles = [bool(a) for a in env_angle_mask(probe)]
     finally:
         probe.close()
     rec = project.start("data", params=dataclasses.asdict(cfg) | {"force": False})

@@ -158,29 +158,23 @@ def angle_columns(project: Project, n: int) -> np.ndarray:
 
 
 def _env_hinge_columns(env_name: str | None, n: int) -> np.ndarray:
-    """Projects recorded before ``"angles"``: the env's hinge mask over qpos (``hinges``), then False for qvel."""
+    """Projects recorded before ``"angles"``: the env's own angle mask (envs.base.env_angle_mask) when it covers n
+    columns, else none."""
     from . import registry
+    from .envs.base import env_angle_mask
     from .errors import PluginError
 
-    mask = np.zeros(n, dtype=bool)
     if not env_name:
-        return mask
+        return np.zeros(n, dtype=bool)
     try:
         env = registry.load(registry.ENV_GROUP, env_name)(render_mode=None, size=16)
     except (PluginError, TypeError):
-        return mask
+        return np.zeros(n, dtype=bool)
     try:
-        hinges = getattr(env, "hinges", None)
-        if hinges is None:
-            hinges = getattr(env, "_hinges", [])
-        hinges = np.asarray(hinges, dtype=bool)
-        model = getattr(env, "model", None)
-        nq, nv = int(getattr(model, "nq", -1)), int(getattr(model, "nv", -1))
-        if hinges.size == nq and nq + nv == n:
-            mask[:nq] = hinges
+        mask = env_angle_mask(env)
     finally:
         env.close()
-    return mask
+    return mask if mask.size == n else np.zeros(n, dtype=bool)
 
 
 def balanced_batches(

@@ -369,8 +369,7 @@ class StateRenderer:
 
     def __init__(self, cfg: ImportConfig):
         from . import registry
-        from .envs.base import angle_columns
-
+        
         if not cfg.env:
             names = ", ".join(sorted(registry.entries(registry.ENV_GROUP))) or "none"
             raise UsageError(f"state trajectories need --env NAME to render them (available: {names})")
@@ -381,7 +380,9 @@ class StateRenderer:
             raise PluginError(f"environment {cfg.env!r} failed to start: {type(exc).__name__}: {exc}".splitlines()[0])
         self.name = cfg.env
         self.state_names = tuple(getattr(self.env, "state_names", ()))
-        self.angles = [bool(a) for a in angle_columns(self.env)]
+        from .envs.base import env_angle_mask
+
+        self.angles = [bool(a) for a in env_angle_mask(self.env)]
         if not self.state_names:
             raise PluginError(f"environment {cfg.env!r} has no state_names: it cannot render state files")
         self.columns = _parse_columns(cfg.columns)

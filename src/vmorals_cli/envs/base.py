@@ -19,7 +19,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-__all__ = ["ControlEnv", "wrap_angle", "angle_columns"]
+__all__ = ["ControlEnv", "wrap_angle", "env_angle_mask"]
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
@@ -71,11 +71,6 @@ class ControlEnv(gym.Env):
         lo, hi = self.model.actuator_ctrlrange.T
         self.action_space = gym.spaces.Box(lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
         self._renderer: Any = None
-
-    @property
-    def _hinges(self) -> np.ndarray:
-        """Old name of :attr:`hinges` (kept while train.py and benchmarks/results_table.py still read it)."""
-        return self.hinges
 
     # ------------------------------------------------------------------ state
     def angle_mask(self) -> np.ndarray:
@@ -142,7 +137,7 @@ class ControlEnv(gym.Env):
             self._renderer = None
 
 
-def angle_columns(env: Any) -> np.ndarray:
+def env_angle_mask(env: Any) -> np.ndarray:
     """The angle columns of ``env``'s state: its ``angle_mask()`` when it has one (every ControlEnv), else none (all
     False: an env that does not say which entries are angles gets them treated as plain numbers)."""
     mask = getattr(env, "angle_mask", None)
