@@ -7,8 +7,11 @@
 The field's default is the CLI default and ``help`` its help text (and its documentation: the one line per field);
 ``flags`` are the option names (default ``--field-name``; ``"--x/--no-x"`` for a bool switch). ``cli.options``
 builds a Typer command from these fields. ``parse`` turns the text typed on the command line into the field's value
-(for fields that are not a plain str/int/float/bool, e.g. "R,G,B" into a tuple); ``cli=False`` keeps a field off
-the command line (preset-only). No Typer import here: the library stays light.
+(for fields that are not a plain str/int/float/bool, e.g. "R,G,B" into a tuple) and ``typed`` what the command line
+reads before ``parse`` (``str`` unless given: ``Path``, or ``List[str]`` for a repeatable option, whose texts
+``parse`` gets as one list); ``metavar`` names the value in the help; ``argument=True`` makes the field a required
+positional argument; ``cli=False`` keeps a field off the command line (preset-only). No Typer import here: the
+library stays light.
 """
 
 from __future__ import annotations
@@ -25,11 +28,15 @@ def option(
     *flags: str,
     default_factory: Callable[[], Any] | Any = MISSING,
     show_default: bool | str = True,
-    parse: Callable[[str], Any] | None = None,
+    parse: Callable[[Any], Any] | None = None,
+    typed: Any = None,
+    metavar: str | None = None,
+    argument: bool = False,
     cli: bool = True,
 ) -> Any:
     """A dataclass field with its CLI help, option names and (optionally) a parser of the typed text."""
-    meta = {"help": help, "flags": flags, "show_default": show_default, "parse": parse, "cli": cli}
+    meta = {"help": help, "flags": flags, "show_default": show_default, "parse": parse, "typed": typed,
+            "metavar": metavar, "argument": argument, "cli": cli}
     if default_factory is not MISSING:
         return field(default_factory=default_factory, metadata=meta)
     return field(default=default, metadata=meta)

@@ -34,12 +34,13 @@ def project_of(ctx: typer.Context) -> Project:
     return Project(".")
 
 
-def callbacks_of(ctx: typer.Context | None = None):
-    """The stages' callbacks for a command: notes and progress bars on stderr (details too with --verbose)."""
+def callbacks_of(ctx: typer.Context | None = None, progress: bool = True):
+    """The stages' callbacks for a command: notes and progress bars on stderr (details too with --verbose;
+    ``progress=False``, i.e. ``--no-progress``, drops the bars and keeps the notes)."""
     from ..callbacks import RichCallbacks
 
     obj = ctx.find_root().obj if ctx is not None else None
-    return RichCallbacks(err_console, verbose=bool(getattr(obj, "verbose", False)))
+    return RichCallbacks(err_console, verbose=bool(getattr(obj, "verbose", False)), progress=progress)
 
 
 def fail(message: str, code: int = 1) -> None:

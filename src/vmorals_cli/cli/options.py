@@ -22,10 +22,14 @@ def _default(f: dataclasses.Field) -> Any:
 def _parameter(f: dataclasses.Field, hint: Any) -> inspect.Parameter:
     meta = f.metadata
     default = _default(f)
-    flags = tuple(meta.get("flags") or ()) or ("--" + f.name.replace("_", "-"),)
-    if meta.get("parse") is not None:  # typed as text, parsed into the field's value
-        hint, default = Optional[str], None
-    opt = typer.Option(default, *flags, help=meta.get("help", ""), show_default=meta.get("show_default", True))
+    if meta.get("parse") is not None:  # typed as text (or as ``typed``), parsed into the field's value
+        hint, default = Optional[meta.get("typed") or str], None
+    if meta.get("argument"):  # a required positional argument
+        opt = typer.Argument(..., help=meta.get("help", ""), metavar=meta.get("metavar"))
+    else:
+        flags = tuple(meta.get("flags") or ()) or ("--" + f.name.replace("_", "-"),)
+        opt = typer.Option(default, *flags, help=meta.get("help", ""), show_default=meta.get("show_default", True),
+                           metavar=meta.get("metavar"))
     return inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=opt, annotation=hint)
 
 
