@@ -18,8 +18,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import MISSING, dataclass
+from typing import Any, List
 
 import numpy as np
 
@@ -27,14 +27,14 @@ from . import callbacks as _callbacks
 from . import registry
 from .callbacks import Callbacks
 from .data import Trajectory, load_label, load_trajectory, save_trajectory
-from .config import parse_value
+from .config import option, parse_value
 from .errors import DataError, PluginError, UsageError, VmoralsError
 from .executors import make_executor
 from .fileio import atomic_write_json, read_json
 from .project import Project
 
 __all__ = [
-    "CollectConfig", "run", "trajectory_seed", "rollout", "make_env", "make_controller", "env_scope", "resolve",
+    "CollectConfig", "run", "trajectory_seed", "rollout", "make_env", "make_controller", "env_scope",
     "parse_controller_options",
 ]
 
@@ -44,24 +44,50 @@ IDENTITY_KEYS = ("env", "controller", "controller_options", "steps", "size", "se
 
 @dataclass
 class CollectConfig:
-    #: environment name (entry point in `vmorals.envs`) or package.module:Class
-    env: str = "pendulum"
-    #: controller name for that env, or package.module:attr; None = the env's default controller
-    controller: str | None = None
-    #: keyword options of the controller factory, called as factory(env, **controller_options)
-    controller_options: dict[str, Any] = field(default_factory=dict)
-    #: number of trajectories
-    n: int = 200
-    #: control steps per trajectory (frames = steps + 1); None = the env's default
-    steps: int | None = None
-    #: frame size in pixels (square)
-    size: int = 64
-    #: worker processes (each builds its env and renderer once)
-    workers: int = 1
-    #: base seed; trajectory i's initial state is drawn from a seed derived from (seed, i)
-    seed: int = 0
-    #: replace an existing dataset made with other parameters (otherwise refused)
-    force: bool = False
+    env: str = option("pendulum", "Environment name (entry point in `vmorals.envs`, see `vmorals envs`) or "
+                      "package.module:Class.", "--env", "-e")
+    controller: str | None = option(None, "Controller name for that env (see `vmorals controllers`) or "
+                                    "package.module:attr.", "--controller", "-c", show_default="the env's default")
+    controller_options: dict[str, Any] = option(
+        MISSING, "An option of the controller factory, called as factory(env, **options) (repeatable; the value is "
+        "read as TOML: 0.5, [1, 0.8], false), e.g. cutoff=0.5. Part of the dataset's identity. See `vmorals "
+        "controllers`.", "--controller-option", default_factory=dict, typed=List[str], metavar="KEY=VALUE",
+        parse=lambda pairs: parse_controller_options(pairs))
+    n: int = option(200, "Number of trajectories.", "-n", "--n")
+    steps: int | None = option(None, "Control steps per trajectory (frames = steps + 1).", "--steps",
+                               show_default="the env's default")
+    size: int = option(64, "Frame size in pixels (square).", "--size")
+    workers: int = option(1, "Worker processes (each builds its env and renderer once).", "--workers", "-w")
+    seed: int = option(0, "Base seed of the initial states: trajectory i's is drawn from a seed derived from "
+                       "(seed, i).", "--seed")
+    force: bool = option(False, "Replace an existing dataset made with other parameters (otherwise refused).",
+                         "--force")
+
+    def check(self) -> None:
+        """Raise a one-line UsageError (PluginError for an env that does not load) for a bad value; changes
+        nothing."""
+        if self.n <= 0:
+            raise UsageError(f"-n must be positive, got {self.n}")
+        if self.steps is not None and self.steps <= 0:
+            raise UsageError(f"--steps must be positive, got {self.steps}")
+        if self.size <= 0:
+            raise UsageError(f"--size must be positive, got {self.size}")
+        if self.size > 1024:
+            raise UsageError(f"--size {self.size} is too large (at most 1024)")
+        if self.workers <= 0:
+            raise UsageError(f"--workers must be positive, got {self.workers}")
+        if not isinstance(self.controller_options, dict) or not all(isinstance(k, str) for k in self.controller_options):
+            raise UsageError(f"controller_options must be a table of named options, got {self.controller_options!r}")
+        if self.resolved().controller is None:
+            raise UsageError(f"environment {self.env!r} has no default controller: pass --controller")
+
+    def resolved(self) -> CollectConfig:
+        """A copy with the env's defaults filled in: its default controller and default steps (the controller
+        stays None for an env without one: `check` refuses it)."""
+        cls = registry.load(registry.ENV_GROUP, self.env)
+        controller = self.controller or getattr(cls, "default_controller", "") or None
+        steps = self.steps if self.steps is not None else int(getattr(cls, "default_steps", 100))
+        return dataclasses.replace(self, controller=controller, steps=steps)
 
 
 def trajectory_seed(seed: int, index: int) -> int:
@@ -136,28 +162,6 @@ def make_controller(name: str, env_name: str, env: Any, options: dict[str, Any] 
     if not callable(getattr(ctrl, "act", None)):
         raise PluginError(f"controller {name!r} has no act(obs, frame) method")
     return ctrl
-
-
-def resolve(cfg: CollectConfig) -> CollectConfig:
-    """Check the options and fill in the env's defaults (controller, steps)."""
-    if cfg.n <= 0:
-        raise UsageError(f"-n must be positive, got {cfg.n}")
-    if cfg.steps is not None and cfg.steps <= 0:
-        raise UsageError(f"--steps must be positive, got {cfg.steps}")
-    if cfg.size <= 0:
-        raise UsageError(f"--size must be positive, got {cfg.size}")
-    if cfg.size > 1024:
-        raise UsageError(f"--size {cfg.size} is too large (at most 1024)")
-    if cfg.workers <= 0:
-        raise UsageError(f"--workers must be positive, got {cfg.workers}")
-    if not isinstance(cfg.controller_options, dict) or not all(isinstance(k, str) for k in cfg.controller_options):
-        raise UsageError(f"controller_options must be a table of named options, got {cfg.controller_options!r}")
-    cls = registry.load(registry.ENV_GROUP, cfg.env)
-    controller = cfg.controller or getattr(cls, "default_controller", "") or None
-    if controller is None:
-        raise UsageError(f"environment {cfg.env!r} has no default controller: pass --controller")
-    steps = cfg.steps if cfg.steps is not None else int(getattr(cls, "default_steps", 100))
-    return dataclasses.replace(cfg, controller=controller, steps=steps)
 
 
 def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int) -> Trajectory:
@@ -297,7 +301,8 @@ def _valid_existing(project: Project, cfg: CollectConfig, cb: Callbacks) -> set[
 def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
     """Collect ``cfg.n`` trajectories into ``project`` (resuming), record stage ``data``, return the record."""
     cb = _callbacks.of(callbacks)
-    cfg = resolve(cfg)
+    cfg.check()
+    cfg = cfg.resolved()
     # build env and controller here first: a broken plugin fails with one line, before any worker starts
     probe = make_env(cfg.env, cfg.size)
     try:

@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
 from . import callbacks as _callbacks
 from .callbacks import Callbacks
+from .config import option
 from .data import load_trajectory, save_masks, load_masks
 from .errors import DataError, UsageError
 from .fileio import atomic_write_bytes, atomic_write_json, read_json
@@ -31,37 +32,53 @@ from .project import Project
 __all__ = ["MaskConfig", "run", "mask_frames", "preview_image"]
 
 
+def _ints(n: int, flag: str) -> Callable[[str], tuple[int, ...]]:
+    """The parser of a ``--flag a,b,...`` option of ``n`` comma-separated integers (a one-line UsageError else)."""
+
+    def parse(text: str) -> tuple[int, ...]:
+        try:
+            vals = tuple(int(v) for v in text.replace(" ", "").split(","))
+        except ValueError:
+            vals = ()
+        if len(vals) != n:
+            raise UsageError(f"{flag} takes {n} comma-separated integers, got {text!r}")
+        return vals
+
+    return parse
+
+
 @dataclass
 class MaskConfig:
-    #: output mask size in pixels (square)
-    size: int = 32
-    #: standard deviation of Gaussian noise added to the RGB frame before masking, in 0-255 units (0 = none)
-    noise: float = 0.0
-    #: denoise before segmenting (median blur) and keep only the large connected components after
-    denoise: bool = False
-    #: colour distance (max over channels, 0-255) from the background above which a pixel is the system; None = Otsu
-    threshold: float | None = 40.0
-    #: background colour (R, G, B) 0-255; None = the median colour of each trajectory's first-frame border
-    background: tuple[int, int, int] | None = None
-    #: foreground as an HSV range (h0, s0, v0, h1, s1, v1) in OpenCV units (H 0-179); overrides the threshold
-    hsv_range: tuple[int, int, int, int, int, int] | None = None
-    #: crop box (x0, y0, x1, y1) in frame pixels applied first; None = the whole frame
-    crop: tuple[int, int, int, int] | None = None
-    #: seed of the image noise (trajectory i uses a seed derived from (seed, i))
-    seed: int = 0
+    size: int = option(32, "Output mask size in pixels (square).", "--size")
+    noise: float = option(0.0, "Standard deviation of the Gaussian noise added to the RGB frames before masking, "
+                          "in 0-255 units (0 = none).", "--noise")
+    denoise: bool = option(False, "Median-filter before segmenting and keep only the large connected components "
+                           "after.", "--denoise")
+    threshold: float | None = option(40.0, "Colour distance (max over channels, 0-255) to the background above "
+                                     "which a pixel is the system (None = Otsu: --otsu).", "--threshold")
+    background: tuple[int, int, int] | None = option(
+        None, "Background colour R,G,B (0-255).", "--background", show_default="median of the frame border",
+        parse=_ints(3, "--background"))
+    hsv_range: tuple[int, int, int, int, int, int] | None = option(
+        None, "Foreground HSV range h0,s0,v0,h1,s1,v1 (OpenCV units, H 0-179); overrides the threshold.",
+        "--hsv-range", parse=_ints(6, "--hsv-range"))
+    crop: tuple[int, int, int, int] | None = option(
+        None, "Crop box x0,y0,x1,y1 in frame pixels, applied first (default: the whole frame).", "--crop",
+        parse=_ints(4, "--crop"))
+    seed: int = option(0, "Seed of the image noise (trajectory i uses a seed derived from (seed, i)).", "--seed")
 
-
-def _check(cfg: MaskConfig) -> None:
-    if cfg.size <= 0:
-        raise UsageError(f"--size must be positive, got {cfg.size}")
-    if cfg.noise < 0:
-        raise UsageError(f"--noise must be >= 0, got {cfg.noise}")
-    if cfg.threshold is not None and not 0 <= cfg.threshold < 255:
-        raise UsageError(f"--threshold must be in [0, 255), got {cfg.threshold}")
-    if cfg.crop is not None:
-        x0, y0, x1, y1 = cfg.crop
-        if x0 < 0 or y0 < 0 or x1 <= x0 or y1 <= y0:
-            raise UsageError(f"--crop {cfg.crop} must be x0,y0,x1,y1 with 0 <= x0 < x1 and 0 <= y0 < y1")
+    def check(self) -> None:
+        """Raise a one-line UsageError for a bad value; changes nothing."""
+        if self.size <= 0:
+            raise UsageError(f"--size must be positive, got {self.size}")
+        if self.noise < 0:
+            raise UsageError(f"--noise must be >= 0, got {self.noise}")
+        if self.threshold is not None and not 0 <= self.threshold < 255:
+            raise UsageError(f"--threshold must be in [0, 255), got {self.threshold}")
+        if self.crop is not None:
+            x0, y0, x1, y1 = self.crop
+            if x0 < 0 or y0 < 0 or x1 <= x0 or y1 <= y0:
+                raise UsageError(f"--crop {self.crop} must be x0,y0,x1,y1 with 0 <= x0 < x1 and 0 <= y0 < y1")
 
 
 def _background(frame: np.ndarray) -> np.ndarray:
@@ -163,7 +180,7 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
     import cv2
 
     cb = _callbacks.of(callbacks)
-    _check(cfg)
+    cfg.check()
     data_rec = project.require("data")
     indices = project.trajectory_indices()
     if not indices:
