@@ -31,6 +31,7 @@ import numpy as np
 
 from . import callbacks as _callbacks
 from .callbacks import Callbacks
+from .config import option
 from .data import Trajectory, save_trajectory
 from .errors import DataError, PluginError, UsageError
 from .fileio import atomic_write_json, file_hash, read_json
@@ -48,26 +49,33 @@ LOG_FORMAT = 1
 
 @dataclass
 class ImportConfig:
-    #: the folder holding the trajectories (sub-folders of frames, video files or CSV/TXT state files)
-    source: str = "."
-    #: the labels file of `name,label` lines (default: labels.csv or labels.txt inside the source folder)
-    labels: str | None = None
-    #: the source layout: auto (detected), frames, video or states
-    format: str = "auto"
-    #: the environment whose renderer draws state trajectories (format states only)
-    env: str | None = None
-    #: rendered frame size in pixels (format states only)
-    size: int = 64
-    #: which CSV columns, in the env's state order, e.g. "0,1" (default: all columns, which must match the env)
-    columns: str | None = None
-    #: store the states as the env's get_state() reports them (angles wrapped to [-pi, pi), as collect stores them)
-    wrap_angles: bool = True
-    #: keep every N-th frame (or state row), starting with the first
-    subsample: int = 1
-    #: import at most this many trajectories (the first ones in natural order of their names)
-    max_trajectories: int | None = None
-    #: replace a different dataset already in the project
-    force: bool = False
+    source: str = option(".", "Folder of trajectories: sub-folders of frames, videos, or state CSVs/TXTs.",
+                         parse=str, typed=Path, argument=True)
+    labels: str | None = option(None, "Labels file of 'name,label' lines (1 = success).", "--labels", "-l",
+                                show_default="SOURCE/labels.csv or labels.txt", parse=str, typed=Path)
+    format: str = option("auto", "Source layout: auto (detected), frames, video or states.", "--format")
+    env: str | None = option(None, "Environment whose renderer draws the state files (e.g. pendulum; format states "
+                             "only).", "--env")
+    size: int = option(64, "Rendered frame size in pixels (format states only).", "--size")
+    columns: str | None = option(None, "CSV columns in the env's state order, e.g. 0,1 (format states only; "
+                                 "default: all columns, which must match the env).", "--columns")
+    wrap_angles: bool = option(True, "Store the states as the env's get_state() reports them: angles wrapped to "
+                               "[-pi, pi), as collect stores them.", "--wrap-angles/--no-wrap-angles")
+    subsample: int = option(1, "Keep every N-th frame / state row, starting with the first.", "--subsample")
+    max_trajectories: int | None = option(None, "Import at most N trajectories (the first in natural order of "
+                                          "their names).", "--max-trajectories")
+    force: bool = option(False, "Replace a different dataset already in the project.", "--force")
+
+    def check(self) -> None:
+        """Raise a one-line UsageError for a bad value; changes nothing."""
+        if self.subsample < 1:
+            raise UsageError(f"--subsample must be >= 1, got {self.subsample}")
+        if self.max_trajectories is not None and self.max_trajectories < 1:
+            raise UsageError(f"--max-trajectories must be >= 1, got {self.max_trajectories}")
+        if self.size < 8:
+            raise UsageError(f"--size must be >= 8 pixels, got {self.size}")
+        if self.format not in FORMATS:
+            raise UsageError(f"--format {self.format!r} is not one of {', '.join(FORMATS)}")
 
 
 # ------------------------------------------------------------------------------------------------- helpers
@@ -212,9 +220,8 @@ def _kinds(source: Path, labels_path: Path) -> dict[str, dict[str, Path]]:
 
 
 def discover(cfg: ImportConfig) -> tuple[str, Path, Path, list[Item]]:
-    """Check the source folder and its labels file; -> (format, source, labels path, items in natural order)."""
-    if cfg.format not in FORMATS:
-        raise UsageError(f"--format {cfg.format!r} is not one of {', '.join(FORMATS)}")
+    """Check the source folder and its labels file (of a checked config); -> (format, source, labels path, items in
+    natural order)."""
     source = Path(cfg.source).expanduser().resolve()
     if not source.is_dir():
         raise DataError(f"source folder {source} does not exist or is not a folder")
@@ -525,12 +532,7 @@ def _write_log(project: Project, settings: dict, items: dict[str, dict]) -> None
 # ---------------------------------------------------------------------------------------------------- run
 def run(project: Project, cfg: ImportConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
     """Import the trajectories of ``cfg.source`` into ``project``'s data/ and record the ``data`` stage."""
-    if cfg.subsample < 1:
-        raise UsageError(f"--subsample must be >= 1, got {cfg.subsample}")
-    if cfg.max_trajectories is not None and cfg.max_trajectories < 1:
-        raise UsageError(f"--max-trajectories must be >= 1, got {cfg.max_trajectories}")
-    if cfg.size < 8:
-        raise UsageError(f"--size must be >= 8 pixels, got {cfg.size}")
+    cfg.check()
     fmt, source, labels_path, items = discover(cfg)
     if cfg.max_trajectories is not None:
         items = items[: cfg.max_trajectories]
