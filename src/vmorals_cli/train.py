@@ -30,6 +30,7 @@ import numpy as np
 
 from . import callbacks as cbs
 from .artifacts import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint, save_latents
+from .config import option
 from .dataset import PairData, balanced_batches, load_pair_data, spaced
 from .errors import TrainingError, UsageError
 from .project import Project, library_versions
@@ -45,34 +46,44 @@ DEVICES = ("auto", "cpu", "cuda")
 
 @dataclass
 class TrainConfig:
-    model: str = ""  # model name (folder models/<model>/); "" = "vmorals" for images, "morals" for states
-    observations: str = "image"  # "image" (V-MORALS, masks) or "state" (MORALS, true states)
-    latent_dim: int = 3  # d, dimension of the latent space [-1, 1]^d
-    history: int = 3  # h, masks per stack (forced to 1 for states)
-    tau: int = 1  # τ, frames between the two stacks of a pair
-    rollout: int = 1  # m: the dynamics loss also compares LD^j(z_k) with E(x_{k+jτ}) for j = 2..m (1 = the paper)
-    epochs: int = 15  # epochs in total (a larger value extends a finished run)
-    batch_size: int = 64  # pairs per batch (half success, half failure)
-    lr: float = 1e-3  # Adam learning rate
-    w_recon: float = 1.0  # λ1, reconstruction BCE (MSE for states)
-    w_dynamics: float = 1.0  # λ2, latent dynamics MSE
-    w_recon_pred: float = 1.0  # λ3, BCE of the decoded prediction against the stack at k+τ
-    w_contrast: float = 0.1  # λ4, contrastive loss (means over pairs, paper eq. 4)
-    margin: float = 1.0  # m, inter-class margin on the squared latent distance
-    width: int = 16  # channels of the first conv layer (x2 per layer, max x8); MLP hidden units for states
-    hidden: int = 128  # units of the encoder/decoder linear layer and of the latent dynamics MLP
-    dyn_layers: int = 2  # hidden layers of the latent dynamics MLP
-    encoder: str = ""  # encoder/decoder pair (model.ENCODERS); "" = "conv3d" for images, "mlp" for states
-    seed: int = 0  # seed of the weights and the batches (and of a new split unless split_seed is given)
-    val_fraction: float | None = None  # validation share of a new split (0.2 when None); must match a stored split
-    split_seed: int | None = None  # seed of a new split (= seed when None); must match a stored split
-    resplit: bool = False  # replace the stored split (implies fresh)
-    fresh: bool = False  # ignore an existing checkpoint and start again
-    device: str = "auto"  # "auto" (CUDA when available), "cpu" or "cuda"
-    threads: int = 0  # CPU threads for torch (0: all cores, at most 8)
-    max_minutes: float = 0.0  # stop cleanly after this much training time (0: no limit); the checkpoint is kept
-    val_pairs: int = 2048  # at most this many validation pairs (evenly spaced) are scored per epoch
-    preview: int = 6  # validation examples in recon_preview.png
+    model: str = option("", "Model name (folder models/NAME).", "--model",
+                        show_default="vmorals for images, morals for states")
+    observations: str = option("image", "image (V-MORALS, masks) or state (MORALS, true states).", "--observations")
+    latent_dim: int = option(3, "Latent dimension d (the latent space is [-1, 1]^d).", "--latent-dim", "-d")
+    history: int = option(3, "Masks per stack h (forced to 1 for states).", "--history")
+    tau: int = option(1, "τ: frames between the two stacks of a pair.", "--tau")
+    rollout: int = option(1, "m: the dynamics loss over LD^1..LD^m against the stacks at k+τ..k+mτ (1 = the "
+                          "paper).", "--rollout")
+    epochs: int = option(15, "Epochs in total (more than done extends a finished run).", "--epochs")
+    batch_size: int = option(64, "Pairs per batch (half success, half failure).", "--batch-size")
+    lr: float = option(1e-3, "Adam learning rate.", "--lr")
+    w_recon: float = option(1.0, "λ1: reconstruction loss weight (BCE; MSE for states).", "--w-recon")
+    w_dynamics: float = option(1.0, "λ2: latent dynamics loss weight (MSE).", "--w-dynamics")
+    w_recon_pred: float = option(1.0, "λ3: reconstruction-of-prediction weight (BCE of the decoded prediction "
+                                 "against the stack at k+τ).", "--w-recon-pred")
+    w_contrast: float = option(0.1, "λ4: contrastive loss weight (means over pairs, paper eq. 4).", "--w-contrast")
+    margin: float = option(1.0, "m: inter-class margin (on the squared latent distance).", "--margin")
+    width: int = option(16, "First conv layer channels (x2 per layer, max x8; MLP hidden units for states).",
+                        "--width")
+    hidden: int = option(128, "Units of the encoder/decoder linear layer and of the latent dynamics MLP.", "--hidden")
+    dyn_layers: int = option(2, "Hidden layers of the latent dynamics MLP.", "--dyn-layers")
+    encoder: str = option("", "Encoder/decoder pair (model.ENCODERS, e.g. conv3d, mlp).", "--encoder",
+                          show_default="conv3d for images, mlp for states")
+    seed: int = option(0, "Seed of the weights and the batches (and of a new split unless --split-seed is given).",
+                       "--seed")
+    val_fraction: float | None = option(None, "Validation share of a new split; must match a stored split.",
+                                        "--val-fraction", show_default="0.2, or the stored split's")
+    split_seed: int | None = option(None, "Seed of a new split; must match a stored split.", "--split-seed",
+                                    show_default="--seed, or the stored split's")
+    resplit: bool = option(False, "Replace the stored split (retrains from scratch).", "--resplit")
+    fresh: bool = option(False, "Ignore an existing checkpoint and start again.", "--fresh")
+    device: str = option("auto", "auto (CUDA when available), cpu or cuda.", "--device")
+    threads: int = option(0, "CPU threads for torch (0: all cores, at most 8).", "--threads")
+    max_minutes: float = option(0.0, "Stop cleanly after this much training time (0: none); the checkpoint is kept.",
+                                "--max-minutes")
+    val_pairs: int = option(2048, "At most this many validation pairs (evenly spaced) are scored per epoch.",
+                            "--val-pairs")
+    preview: int = option(6, "Validation examples in recon_preview.png.", "--preview")
 
     @property
     def weights(self) -> tuple[float, float, float, float]:
