@@ -72,20 +72,86 @@ def test_a_bad_parsed_value_is_one_line():
     assert r.exit_code == 2 and "--box takes two" in r.output and "Traceback" not in r.output
 
 
-@pytest.mark.parametrize("command, module, cls", [("graph", "graph", "GraphConfig"), ("roa", "roa", "RoaConfig"),
-                                                  ("score", "score", "ScoreConfig")])
-def test_every_config_field_is_an_option_of_its_command(command, module, cls):
+STAGE_CONFIGS = [("collect", "collect", "CollectConfig"), ("mask", "masking", "MaskConfig"),
+                 ("import", "importer", "ImportConfig"), ("train", "train", "TrainConfig"),
+                 ("graph", "graph", "GraphConfig"), ("roa", "roa", "RoaConfig"), ("score", "score", "ScoreConfig")]
+
+
+def _config(module: str, cls: str) -> type:
     import importlib
 
+    return getattr(importlib.import_module(f"vmorals_cli.{module}"), cls)
+
+
+@pytest.mark.parametrize("command, module, cls", STAGE_CONFIGS)
+def test_every_config_field_is_an_option_of_its_command(command, module, cls):
     from vmorals_cli.cli.app import app
 
-    config = getattr(importlib.import_module(f"vmorals_cli.{module}"), cls)
+    config = _config(module, cls)
     help_text = CliRunner().invoke(app, [command, "--help"], terminal_width=200).output
     for f in dataclasses.fields(config):
         if f.metadata.get("cli", True):
-            flag = (f.metadata.get("flags") or ("--" + f.name.replace("_", "-"),))[0].split("/")[0]
+            if f.metadata.get("argument"):
+                flag = f.name
+            else:
+                flag = (f.metadata.get("flags") or ("--" + f.name.replace("_", "-"),))[0].split("/")[0]
             assert flag in help_text, (command, flag)
             assert f.metadata["help"], f"{cls}.{f.name} has no help"
+
+
+@pytest.mark.parametrize("command, module, cls", STAGE_CONFIGS)
+def test_check_changes_nothing(command, module, cls):
+    """A stage's config has one validation, ``check()``, which fills in no default (``resolved()`` returns a copy)."""
+    config = _config(module, cls)
+    cfg = config()
+    before = dataclasses.asdict(cfg)
+    cfg.check()
+    assert dataclasses.asdict(cfg) == before
+    if hasattr(cfg, "resolved"):
+        cfg.resolved()
+        assert dataclasses.asdict(cfg) == before
+
+
+def test_check_is_one_line_usage_error():
+    from vmorals_cli.collect import CollectConfig
+    from vmorals_cli.importer import ImportConfig
+    from vmorals_cli.masking import MaskConfig
+
+    for cfg, text in [(CollectConfig(n=0), "-n must be positive"), (MaskConfig(crop=(5, 5, 1, 1)), "--crop"),
+                      (ImportConfig(format="xx"), "--format 'xx'"), (ImportConfig(subsample=0), "--subsample")]:
+        with pytest.raises(UsageError, match=text):
+            cfg.check()
+
+
+def test_collect_resolved_fills_the_env_defaults():
+    from vmorals_cli.collect import CollectConfig
+
+    cfg = CollectConfig()
+    res = cfg.resolved()
+    assert res.controller and res.steps and cfg.controller is None and cfg.steps is None
+    assert res.resolved() == res
+
+
+def test_repeatable_and_positional_options(monkeypatch, tmp_path):
+    """--controller-option (repeatable, parsed into a dict), import's positional DIR (a path kept as a string)."""
+    import vmorals_cli.collect as collect
+    import vmorals_cli.importer as importer
+    from vmorals_cli.cli.app import app
+
+    seen: list = []
+
+    def fake_run(project, cfg, callbacks=None):
+        seen.append((cfg, getattr(callbacks, "progress", None)))
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(collect, "run", fake_run)
+    monkeypatch.setattr(importer, "run", fake_run)
+    p = ["-p", str(tmp_path / "p")]
+    CliRunner().invoke(app, [*p, "collect", "--controller-option", "cutoff=0.5", "--controller-option", "x=[1, 2]",
+                             "--no-progress"])
+    CliRunner().invoke(app, [*p, "import", "./some/dir/", "--states"])
+    assert seen[0] == (collect.CollectConfig(controller_options={"cutoff": 0.5, "x": [1, 2]}), False)
+    assert seen[1][0] == importer.ImportConfig(source="some/dir", format="states")
 
 
 def test_verbose_adds_the_underlying_error(tmp_path):
