@@ -66,7 +66,8 @@ def test_no_import_cycle():
 
 def test_library_does_not_import_the_cli():
     g = import_graph()
-    bad = [(a, b) for a, b in g.edges if b.startswith("vmorals_cli.cli") and not a.startswith("vmorals_cli.cli")]
+    cli_side = ("vmorals_cli.cli", "vmorals_cli.__main__")  # `python -m vmorals_cli` is the CLI too
+    bad = [(a, b) for a, b in g.edges if b.startswith("vmorals_cli.cli") and not a.startswith(cli_side)]
     assert bad == []
 
 

@@ -115,3 +115,21 @@ def test_bad_controller_with_workers_fails_fast(tmp_path, monkeypatch):
     """)
     res = runner.invoke(app, ["-p", str(tmp_path / "q"), "collect", "--controller", "boom_plugin:Boom", "--workers", "2", *SMALL])
     assert res.exit_code != 0 and "failed to build" in res.output and "no gains" in res.output
+
+
+def test_installed_encoder_plugin_trains_and_loads(installed, tmp_path, monkeypatch):
+    """An encoder/decoder pair registered in the entry point group vmorals.encoders: `train --encoder flat`, and
+    the checkpoint loads again by its name."""
+    from test_train import FAST, make_project
+
+    from vmorals_cli.artifacts import load_model
+
+    monkeypatch.syspath_prepend(str(installed))
+    proj = make_project(tmp_path / "p")
+    res = runner.invoke(app, ["-p", str(proj.root), "train", "--encoder", "flat", "--latent-dim", "2", *FAST])
+    assert res.exit_code == 0, res.output
+    assert proj.record("train:vmorals")["params"]["encoder"] == "flat"
+    net, meta = load_model(proj, "vmorals")
+    assert meta["spec"]["encoder"] == "flat" and type(net.encoder).__name__ == "FlatEncoder"
+    bad = runner.invoke(app, ["-p", str(proj.root), "train", "--encoder", "nosuch", "--model", "other", *FAST])
+    assert bad.exit_code == 2 and "unknown encoder 'nosuch'" in bad.output and "flat" in bad.output

@@ -11,8 +11,8 @@
 * :class:`LatentDynamics` -- MLP in the latent space with a ``tanh`` output.
 
 The encoder/decoder pair is chosen by name (``ModelSpec.encoder``) from :data:`ENCODERS`: "conv3d" (the default
-for images) and "mlp" (the default for states); :func:`register_encoder` adds one. Each class is constructed as
-``cls(spec)``; the encoder maps a batch of samples to ``(B, d)`` in ``[-1, 1]``, the decoder ``(B, d)`` back to the
+for images) and "mlp" (the default for states); :func:`register_encoder` adds one in-process, a plugin registers a
+pair in the entry point group ``vmorals.encoders``. Each class is constructed as ``cls(spec)``; the encoder maps a batch of samples to ``(B, d)`` in ``[-1, 1]``, the decoder ``(B, d)`` back to the
 samples' shape (logits for images).
 
 Losses (paper eqs. 1-5): reconstruction BCE (MSE for states), latent dynamics MSE, reconstruction-of-prediction
@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .errors import UsageError
+from .errors import PluginError, UsageError
 
 __all__ = [
     "ModelSpec",
@@ -234,13 +234,21 @@ def register_encoder(name: str, encoder: type[nn.Module], decoder: type[nn.Modul
 
 def encoder_classes(name: str) -> tuple[type[nn.Module], type[nn.Module]]:
     """The (encoder, decoder) classes registered as ``name``; an unknown name is a one-line UsageError."""
-    try:
+    if name in ENCODERS:
         return ENCODERS[name]
-    except KeyError:
+    from . import registry
+
+    plugins = registry.entries(registry.ENCODER_GROUP)
+    if name not in plugins:
+        known = ", ".join(sorted(set(ENCODERS) | set(plugins)))
         raise UsageError(
-            f"unknown encoder {name!r} (known: {', '.join(sorted(ENCODERS))}): "
-            "pick one of those or register it with vmorals_cli.model.register_encoder"
-        ) from None
+            f"unknown encoder {name!r} (known: {known}): pick one of those, or register a pair in the "
+            f"entry point group {registry.ENCODER_GROUP} (or with vmorals_cli.model.register_encoder)"
+        )
+    pair = registry.load_spec(plugins[name].value, "encoder")
+    if not (isinstance(pair, tuple) and len(pair) == 2 and all(callable(c) for c in pair)):
+        raise PluginError(f"encoder {name!r} ({plugins[name].value}) must be a tuple (encoder class, decoder class)")
+    return pair
 
 
 def spec_from_dict(d: dict) -> ModelSpec:

@@ -18,10 +18,14 @@ from typing import Any
 
 from .errors import PluginError
 
-__all__ = ["ENV_GROUP", "CONTROLLER_GROUP", "Entry", "entries", "load", "load_spec", "controller_names", "option_names"]
+__all__ = ["ENV_GROUP", "CONTROLLER_GROUP", "ENCODER_GROUP", "Entry", "entries", "load", "load_spec", "controller_names", "option_names"]
 
 ENV_GROUP = "vmorals.envs"
 CONTROLLER_GROUP = "vmorals.controllers"
+#: Encoder/decoder pairs of plugins: name -> "module:attr", attr a tuple (encoder class, decoder class). The
+#: built-in pairs are in model.ENCODERS. Only registered names are loaded: a name read from a checkpoint never
+#: imports a module:attr spec.
+ENCODER_GROUP = "vmorals.encoders"
 
 
 @dataclass(frozen=True)
