@@ -4,7 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["PALETTE", "AMBIGUOUS_COLOUR", "NONE_COLOUR", "MORSE_COLOUR", "attractor_colours", "morse_graph_dot"]
+__all__ = ["PALETTE", "AMBIGUOUS_COLOUR", "NONE_COLOUR", "MORSE_COLOUR", "attractor_colours", "shown_morse_sets",
+           "morse_graph_dot"]
 
 #: Attractor colours (matplotlib's tab10 without its grey), in attractor order; shared with the ROA plot.
 PALETTE = ["#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b", "#e377c2", "#bcbd22", "#17becf"]
@@ -18,22 +19,50 @@ def attractor_colours(attractors: list[int]) -> dict[int, str]:
     return {int(a): PALETTE[i % len(PALETTE)] for i, a in enumerate(attractors)}
 
 
+def shown_morse_sets(morse_graph: dict[str, Any], terminals: list[int] | None = None,
+                     full: bool = False) -> tuple[list[int], list[tuple[int, int]]]:
+    """(the Morse sets to draw, the edges between them): all of them with ``full``, else the non-trivial ones and
+    the terminal sets (a trivial Morse set, vmorals_cli.morse.conley, isolates nothing), with i -> j wherever j was
+    reachable from i through the hidden ones. A Morse graph without the index (older files) is drawn whole."""
+    from .morse.morse import collapsed_edges
+
+    sets = morse_graph.get("morse_sets", [])
+    edges = [(int(a), int(b)) for a, b in morse_graph.get("edges", [])]
+    keep_always = {int(a) for a in morse_graph.get("attractors", [])} | {int(t) for t in terminals or []}
+    keep = [int(m["id"]) for m in sets if full or not m.get("trivial", False) or int(m["id"]) in keep_always]
+    if len(keep) == len(sets):
+        return keep, edges
+    return keep, collapsed_edges(edges, set(keep))
+
+
 def morse_graph_dot(
     morse_graph: dict[str, Any],
     success: dict[int, bool] | None = None,
     name: str = "MorseGraph",
     terminals: list[int] | None = None,
+    full: bool = False,
 ) -> str:
     """DOT text: one node per Morse set (id, size in cells, attractor / success / failure), the reduced edges.
 
     ``terminals`` (default: the attractors) are the Morse sets coloured as in the ROA plot; a terminal set that is
-    not an attractor (`roa --terminals data`) is marked "terminal"."""
+    not an attractor (`roa --terminals data`) is marked "terminal". Trivial Morse sets are hidden unless ``full``
+    (:func:`shown_morse_sets`); the graph's label says how many."""
     atts = [int(a) for a in morse_graph.get("attractors", [])]
     colours = attractor_colours(atts if terminals is None else [int(t) for t in terminals])
+    keep, edges = shown_morse_sets(morse_graph, terminals, full)
+    hidden = len(morse_graph.get("morse_sets", [])) - len(keep)
     lines = [f"digraph {name} {{", '  node [shape=ellipse, style=filled, fontname="Helvetica"];']
+    if hidden:
+        lines.append(f'  label="{hidden} trivial Morse set{"s" if hidden != 1 else ""} hidden (export-dot --full '
+                     'shows all)"; labelloc=b; fontname="Helvetica"; fontsize=10;')
+    shown = set(keep)
     for ms in morse_graph.get("morse_sets", []):
         i, size = int(ms["id"]), int(ms["size"])
+        if i not in shown:
+            continue
         label = f"M{i}\\n{size} cell{'s' if size != 1 else ''}"
+        if ms.get("betti") is not None:  # the index pair's homology, H_0 .. H_d (morse.conley)
+            label += "\\nH: " + " ".join(str(int(x)) for x in ms["betti"])
         attrs = {"fillcolor": MORSE_COLOUR}
         if i in colours:
             attrs["fillcolor"] = colours[i]
@@ -47,7 +76,7 @@ def morse_graph_dot(
         attrs["label"] = label
         body = ", ".join(f'{k}="{v}"' for k, v in attrs.items())
         lines.append(f"  {i} [{body}];")
-    for a, b in morse_graph.get("edges", []):
+    for a, b in edges:
         lines.append(f"  {int(a)} -> {int(b)};")
     lines.append("}")
     return "\n".join(lines) + "\n"

@@ -22,6 +22,7 @@ from .config import option
 from .errors import DataError, ResourceError, UsageError
 from .morse import cellgraph as cg
 from .morse import morse as ms
+from .morse.conley import is_trivial, morse_set_betti
 from .morse.grid import DENSE_LIMIT, Grid, bounding_grid, cell_vertices, unit_grid, valid_cells
 from .project import Project
 from .stages import upstream_keys
@@ -307,7 +308,12 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
     arrays = {"lower": grid.lower, "upper": grid.upper, "subdiv": np.int64(grid.subdiv), "cells": res.cells,
               "indptr": adj.indptr, "indices": adj.indices, "morse_of_cell": res.morse.morse_of_cell,
               "leaves_grid": res.graph.leaves_grid, "outside_valid": res.graph.outside_valid}
+    t0 = time.perf_counter()
+    betti = [morse_set_betti(grid, res.cells, adj, s) for s in res.morse.morse_sets]
+    res.timings["conley"] = time.perf_counter() - t0
+    rec.timings["conley"] = res.timings["conley"]
     figures = res.figures()
+    figures["nontrivial_morse_sets"] = sum(not is_trivial(b) for b in betti)
     mg = {
         "engine": cfg.engine,
         "steps": steps,
@@ -321,9 +327,11 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
             + ("max" if cfg.lipschitz_quantile >= 1 else f"{cfg.lipschitz_quantile} quantile")
             + " of |g(v) - g(w)| / |v - w| over adjacent vertices"),
         "morse_sets": [
-            {"id": i, "size": int(s.size), "attractor": i in res.morse.attractors}
-            for i, s in enumerate(res.morse.morse_sets)
+            {"id": i, "size": int(s.size), "attractor": i in res.morse.attractors, "betti": b, "trivial": is_trivial(b)}
+            for i, (s, b) in enumerate(zip(res.morse.morse_sets, betti))
         ],
+        "index_test": "relative Betti numbers over GF(2) of the index pair (M ∪ F(M), F(M) \\ M); trivial = all "
+                      "zero (vmorals_cli.morse.conley)",
         "edges": [list(e) for e in res.morse.edges],
         "attractors": res.morse.attractors,
         "figures": figures,

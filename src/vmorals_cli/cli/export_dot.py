@@ -13,6 +13,7 @@ from .common import command_errors, err_console, project_of
 def export_dot(
     ctx: typer.Context,
     model: str = typer.Option("vmorals", "--model", "-m", help="Trained model (models/<model>/)."),
+    full: bool = typer.Option(False, "--full", help="Every Morse set, the trivial ones too (hidden by default)."),
 ) -> None:
     """Write the Morse graph as DOT to stdout: `vmorals export-dot > mg.dot; dot -Tpng mg.dot -o mg.png`."""
     from ..artifacts import load_morse_graph, load_roa_info
@@ -29,5 +30,5 @@ def export_dot(
         success = {t: t in good for t in terminals}
     else:
         err_console.print("note: no `vmorals roa` yet, attractors are not marked success/failure")
-    sys.stdout.write(morse_graph_dot(mg, success, terminals=terminals))
+    sys.stdout.write(morse_graph_dot(mg, success, terminals=terminals, full=full))
     sys.stdout.flush()

@@ -22,7 +22,8 @@ def report(project, rec: dict) -> None:
     f = rec["figures"]
     model = rec["params"]["model"]
     rows = [("cells", f["cells"]), ("valid cells", f["valid_cells"]), ("vertices", f["vertices"]),
-            ("edges", f["edges"]), ("Morse sets", f["morse_sets"]), ("attractors", f["attractors"]),
+            ("edges", f["edges"]), ("Morse sets", f["morse_sets"]),
+            ("non-trivial Morse sets", f.get("nontrivial_morse_sets", "-")), ("attractors", f["attractors"]),
             ("L (estimate)", f["lipschitz"]), ("δ", f["delta"]), ("cells leaving the grid", f["cells_leaving_grid"]),
             ("cells leaving the valid cells", f["cells_leaving_valid"])]
     if "selected_subdiv" in f:

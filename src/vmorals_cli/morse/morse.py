@@ -26,6 +26,7 @@ __all__ = [
     "strong_components",
     "morse_decomposition",
     "reduced_morse_graph",
+    "collapsed_edges",
     "basins",
 ]
 
@@ -94,6 +95,20 @@ def reduced_morse_graph(num: int, reachable: dict[int, set[int]]) -> list[tuple[
     dag.add_nodes_from(range(num))
     dag.add_edges_from((i, j) for i, js in reachable.items() for j in js)
     return sorted(nx.transitive_reduction(dag).edges())
+
+
+def collapsed_edges(edges: list[tuple[int, int]], keep: set[int]) -> list[tuple[int, int]]:
+    """The Morse graph restricted to the Morse sets ``keep``: i -> j when j is reachable from i (through any sets,
+    kept or not), transitively reduced. Used to hide trivial Morse sets (morse.conley) from the displayed graph."""
+    import networkx as nx
+
+    full = nx.DiGraph(list(edges))
+    full.add_nodes_from(keep)
+    order = nx.DiGraph()
+    order.add_nodes_from(keep)
+    for i in keep:
+        order.add_edges_from((i, j) for j in nx.descendants(full, i) if j in keep)
+    return sorted(nx.transitive_reduction(order).edges())
 
 
 def morse_decomposition(adj: sp.spmatrix) -> MorseDecomposition:
