@@ -90,6 +90,20 @@ def test_stages_end_to_end_and_dot_is_valid(cli, patched):
     # The fixture's map is the true dynamics: only starts in ambiguous cells near x = 0 can be missed.
     assert score["methods"]["morse_graph"]["f1"] >= 0.8 and score["rule"]["ambiguous"] == "strict"
     assert score["coverage"] > 0.5
+    # what the graph itself says: both outcomes are attractors (the true bistable map), and the stricter figures
+    g = score["graph"]
+    assert g["outcomes_as_attractors"] and g["success_attractors"] == g["failure_attractors"] == 1
+    assert g["data_terminal_sets"] == 0 and g["morse_sets"] == 3 and g["nontrivial_morse_sets"] == 3
+    basin = score["methods"]["morse_graph_basin_only"]["confusion"]
+    assert basin["tp"] + basin["tn"] <= score["cases"]["basin"]  # only unique-basin starts can be right
+    full = score["methods"]["morse_graph"]["confusion"]
+    assert basin["tp"] + basin["tn"] <= full["tp"] + full["tn"]
+    # the fixture's rules are the paper's (attractors, strict): the same prediction
+    assert score["methods"]["morse_graph_paper_rules"] == score["methods"]["morse_graph"]
+    rec = Project(cli.project).record("score:vmorals")
+    assert rec["figures"]["f1_basin_only"] == score["methods"]["morse_graph_basin_only"]["f1"]
+    assert rec["figures"]["outcomes_as_attractors"] is True
+    assert "both outcomes are attractors" in r.output
     r = cli("export-dot")
     assert r.exit_code == 0
     assert r.stdout.startswith("digraph") and "success" in r.stdout and "failure" in r.stdout

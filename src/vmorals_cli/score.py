@@ -29,7 +29,8 @@ from .artifacts import load_graph, load_latents, load_roa, save_score
 from .callbacks import Callbacks
 from .config import option
 from .errors import DataError, UsageError
-from .labelling import AMBIGUOUS_RULES, chosen_rule, morse_predict
+from .labelling import AMBIGUOUS_RULES, chosen_rule, label_graph, morse_predict
+from .morse.grid import cell_positions
 from .metrics import binary_metrics, knn_baseline, logistic_baseline, majority_baseline
 from .project import Project, stage_key
 from .stages import upstream_keys
@@ -91,6 +92,40 @@ def _splits_kept(project: Project, cfg: ScoreConfig, upstream: dict[str, str], f
     return kept
 
 
+def _paper_rules(grid: Any, arrs: dict[str, Any], mg: dict[str, Any], lat: dict[str, np.ndarray],
+                 split: dict[str, Any], z0: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict[int, bool]]:
+    """The prediction of z0 under the paper's rules on this graph (terminal sets = the attractors, labelled by the
+    training final latents; ambiguous = strict; outside = nearest), its cases, and each attractor's outcome."""
+    cells, moc, adj = arrs["cells"], arrs["morse_of_cell"], arrs["adjacency"]
+    tr = np.isin(lat["traj_index"], np.asarray(split["train"], dtype=np.int64))
+    final_pos = cell_positions(grid, cells, lat["zT"][tr].astype(np.float64))
+    sets_pos = [np.flatnonzero(moc == i) for i in range(len(mg["morse_sets"]))]
+    attractors = [int(a) for a in mg["attractors"]]
+    terms, b, lab = label_graph(adj, sets_pos, attractors, moc, final_pos, lat["traj_label"][tr], "attractors")
+    good = {t for t, ok in lab["success"].items() if ok}
+    pred, case = morse_predict(grid, cells, b.reach, terms, good, z0, "strict", "nearest", lab["counts"])
+    return pred, case, {int(t): bool(ok) for t, ok in lab["success"].items()}
+
+
+def _graph_measures(mg: dict[str, Any], terminals: list[int], attractor_success: dict[int, bool],
+                    paper_case: np.ndarray) -> dict[str, Any]:
+    """What the Morse graph itself says (issue: a true graph, not only a score)."""
+    sets = mg.get("morse_sets", [])
+    has_index = all("trivial" in m for m in sets)
+    outcomes = {int(a): ("success" if ok else "failure") for a, ok in attractor_success.items()}
+    return {
+        "morse_sets": len(sets),
+        "nontrivial_morse_sets": sum(not m["trivial"] for m in sets) if has_index else None,
+        "attractors": [{"id": a, "size": int(sets[a]["size"]), "outcome": o} for a, o in sorted(outcomes.items())],
+        "success_attractors": sum(o == "success" for o in outcomes.values()),
+        "failure_attractors": sum(o == "failure" for o in outcomes.values()),
+        # both outcomes are attractors of the graph itself: no path between them, no data-held terminal set needed
+        "outcomes_as_attractors": "success" in outcomes.values() and "failure" in outcomes.values(),
+        "data_terminal_sets": len(set(terminals) - set(outcomes)),
+        "coverage_paper_rules": float(np.mean(paper_case == "basin")) if paper_case.size else 0.0,
+    }
+
+
 def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
     cfg.check()
     roa, info = load_roa(project, cfg.model)
@@ -111,8 +146,13 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
     rec = project.start("score", cfg.model, params=dataclasses.asdict(cfg))
     pred, case = morse_predict(grid, arrs["cells"], roa["reach"], terminals, success, z0, ambiguous, cfg.outside,
                                counts)
+    paper_pred, paper_case, attractor_success = _paper_rules(grid, arrs, mg, lat, split, z0)
     methods = {
         "morse_graph": binary_metrics(y, pred),
+        # only starts whose cell lies in a unique basin count as predicted; ambiguous and outside ones count as wrong
+        "morse_graph_basin_only": binary_metrics(y, np.where(case == "basin", pred, y != 1)),
+        # the paper's rules on this graph: paths end at the attractors, an ambiguous cell succeeds only if all do
+        "morse_graph_paper_rules": binary_metrics(y, paper_pred),
         "majority": binary_metrics(y, majority_baseline(y_tr, len(y))),
         "logistic": binary_metrics(y, logistic_baseline(z_tr, y_tr, z0)),
         f"knn_{cfg.knn_k}": binary_metrics(y, knn_baseline(z_tr, y_tr, z0, cfg.knn_k)),
@@ -128,6 +168,7 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
                  "outside": cfg.outside, "text": RULE},
         "success_attractors": sorted(success),
         "methods": methods,
+        "graph": _graph_measures(mg, terminals, attractor_success, paper_case),
     }
     out = save_score(project, cfg.model, cfg.split, result)
     mm = methods["morse_graph"]
@@ -141,6 +182,9 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
         "f1_logistic": methods["logistic"]["f1"],
         f"f1_knn_{cfg.knn_k}": methods[f"knn_{cfg.knn_k}"]["f1"],
         "f1_majority": methods["majority"]["f1"],
+        "f1_basin_only": methods["morse_graph_basin_only"]["f1"],
+        "f1_paper_rules": methods["morse_graph_paper_rules"]["f1"],
+        **{k: v for k, v in result["graph"].items() if k != "attractors"},
     }
     upstream = upstream_keys("score", cfg.model)
     rec_out = rec.finish(

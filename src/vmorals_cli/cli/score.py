@@ -10,7 +10,7 @@ from .options import config_command
 
 
 def _f(v) -> str:
-    return "undefined" if v is None else f"{v:.3f}"
+    return "-" if v is None else f"{v:.3f}"
 
 
 @config_command(ScoreConfig)
@@ -31,8 +31,9 @@ def report(project, rec: dict) -> None:
     ambiguous, outside = rule.get("ambiguous", rec["params"]["ambiguous"]), rec["params"]["outside"]
     table = Table(title=f"Score of model '{model}' on split '{split}' ({res['trajectories']} trajectories, "
                   f"{res['successes']} successes)", title_justify="left")
-    for col in ("method", "precision", "recall", "F1", "accuracy", "TP", "FP", "FN", "TN"):
-        table.add_column(col, justify="right" if col != "method" else "left")
+    table.add_column("method", justify="left", no_wrap=True, min_width=max(len(k) for k in res["methods"]))
+    for col in ("prec.", "rec.", "F1", "acc.", "TP", "FP", "FN", "TN"):
+        table.add_column(col, justify="right")
     for name, m in res["methods"].items():
         c = m["confusion"]
         table.add_row(name, _f(m["precision"]), _f(m["recall"]), _f(m["f1"]), _f(m["accuracy"]),
@@ -43,5 +44,14 @@ def report(project, rec: dict) -> None:
                   f"{cs['ambiguous']}, outside the valid cells or reaching no attractor: {cs['outside']})")
     console.print(f"rule: terminal sets {rule.get('terminals', 'attractors')}, ambiguous cells {ambiguous}, "
                   f"outside cells {outside} (see docs/graph.md)")
+    g = res.get("graph")
+    if g:
+        atts = ", ".join(f"M{a['id']} {a['outcome']} ({a['size']} cells)" for a in g["attractors"]) or "none"
+        nontrivial = g["nontrivial_morse_sets"] if g["nontrivial_morse_sets"] is not None else "?"
+        verdict = ("both outcomes are attractors" if g["outcomes_as_attractors"] else
+                   "the graph alone does not separate the outcomes (not both are attractors)")
+        console.print(f"Morse graph: {g['morse_sets']} Morse sets ({nontrivial} non-trivial); attractors: {atts}; "
+                      f"{verdict}" + (f"; {g['data_terminal_sets']} data-held terminal set(s) used"
+                                      if g["data_terminal_sets"] else ""))
     if res["methods"]["morse_graph"]["precision"] is None:
-        err_console.print("note: the Morse graph predicted no success, so its precision is undefined")
+        err_console.print("note: the Morse graph predicted no success, so its precision is undefined (-)")
