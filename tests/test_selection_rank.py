@@ -1,0 +1,49 @@
+"""graph --select's ranking: "truth" requires both outcomes as (non-trivial) attractors and prefers few non-trivial
+Morse sets and fine grids among candidates near the best training score; "score" is the training score alone."""
+
+from __future__ import annotations
+
+import json
+
+from vmorals_cli.selection import choose
+
+from test_graph_stage import make_project, patched  # noqa: F401  (the bistable dynamics fixture)
+
+
+def row(score, both=True, nontrivial=3, subdiv=4):
+    return {"train_score": score, "outcomes_as_attractors": both, "nontrivial": nontrivial, "subdiv": subdiv}
+
+
+def test_score_rank_takes_the_best_training_score_earliest_on_ties():
+    table = [row(0.9), row(0.95, both=False), row(0.95)]
+    assert choose(table, "score") == (1, "")
+
+
+def test_truth_rank_requires_both_outcomes_and_prefers_few_sets_then_fine_grids():
+    table = [
+        row(0.99, both=False),  # the best score, but the graph does not separate the outcomes
+        row(0.95, nontrivial=5, subdiv=6),
+        row(0.94, nontrivial=2, subdiv=4),  # within 0.02 of 0.95, fewer non-trivial Morse sets
+        row(0.94, nontrivial=2, subdiv=5),  # the same, on a finer grid: chosen
+        row(0.80, nontrivial=1, subdiv=7),  # too far below the best eligible score
+    ]
+    assert choose(table, "truth") == (3, "")
+
+
+def test_truth_rank_without_a_true_graph_falls_back_and_says_so():
+    pick, note = choose([row(0.9, both=False), row(0.7, both=False)], "truth")
+    assert pick == 0 and "no candidate graph has both outcomes as attractors" in note
+    assert choose([], "truth") == (None, "")
+
+
+def test_select_on_the_bistable_map_chooses_a_true_graph(cli, patched):  # noqa: F811
+    make_project(cli.project)
+    r = cli("graph", "--select", "--subdiv", "4", "--steps", "3", "--select-subdiv", "4,3", "--select-steps", "2,3")
+    assert r.exit_code == 0, r.output
+    mg = json.loads((cli.project / "models/vmorals/graph/morse_graph.json").read_text())
+    sel = mg["selection"]
+    assert sel["rank"] == "truth" and "fallback" not in sel
+    assert sel["chosen"]["outcomes_as_attractors"] and sel["chosen"]["terminals"] == "attractors"
+    assert all("nontrivial" in c for c in sel["candidates"])
+    bad = cli("graph", "--select", "--select-rank", "best")
+    assert bad.exit_code == 2 and "--select-rank must be one of truth, score" in bad.output
