@@ -22,7 +22,7 @@ from .config import option
 from .errors import DataError, ResourceError, UsageError
 from .morse import cellgraph as cg
 from .morse import morse as ms
-from .morse.conley import is_trivial, morse_set_betti
+from .morse.conley import exit_cells, is_trivial, morse_set_betti
 from .morse.grid import DENSE_LIMIT, Grid, bounding_grid, cell_vertices, unit_grid, valid_cells
 from .project import Project
 from .stages import upstream_keys
@@ -51,6 +51,9 @@ class GraphConfig:
     select_steps: str = option("", "--select candidates, e.g. 3,6,12,24.", show_default="1, 2, R/4, R/2, R, 2R, 4R")
     select_metric: str = option("f1", "What ranks the --select candidates on the training split: f1, mcc (Matthews) "
                                 "or balanced (balanced accuracy).")
+    select_rank: str = option("truth", "How --select chooses: truth (only graphs with both outcomes as attractors; "
+                              "among those within 0.02 of their best training score the fewest non-trivial Morse "
+                              "sets, then the finest grid) or score (the training score alone).")
 
     def check(self) -> None:
         if self.steps < 1:
@@ -76,6 +79,10 @@ class GraphConfig:
             if self.select_metric not in SELECT_METRICS:
                 raise UsageError(f"--select-metric must be one of {', '.join(SELECT_METRICS)} "
                                  f"(got {self.select_metric!r})")
+            from .selection import SELECT_RANKS
+
+            if self.select_rank not in SELECT_RANKS:
+                raise UsageError(f"--select-rank must be one of {', '.join(SELECT_RANKS)} (got {self.select_rank!r})")
             candidate_settings(self)  # a bad candidate list fails here, before the stage starts
 
 
@@ -327,7 +334,8 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
             + ("max" if cfg.lipschitz_quantile >= 1 else f"{cfg.lipschitz_quantile} quantile")
             + " of |g(v) - g(w)| / |v - w| over adjacent vertices"),
         "morse_sets": [
-            {"id": i, "size": int(s.size), "attractor": i in res.morse.attractors, "betti": b, "trivial": is_trivial(b)}
+            {"id": i, "size": int(s.size), "attractor": i in res.morse.attractors, "betti": b, "trivial": is_trivial(b),
+             "exit_cells": exit_cells(adj, s)}
             for i, (s, b) in enumerate(zip(res.morse.morse_sets, betti))
         ],
         "index_test": "relative Betti numbers over GF(2) of the index pair (M ∪ F(M), F(M) \\ M); trivial = all "
@@ -342,7 +350,10 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
         figures.update(selected_subdiv=grid.subdiv, selected_steps=steps, selected_delta=round(res.delta, 6),
                        selected_train_f1=(selection["chosen"] or {}).get("train_f1"),
                        selected_metric=cfg.select_metric,
-                       selected_train_score=(selection["chosen"] or {}).get("train_score"))
+                       selected_train_score=(selection["chosen"] or {}).get("train_score"),
+                       selected_rank=selection.get("rank"))
+        if selection.get("fallback"):
+            figures["selection_fallback"] = selection["fallback"]
     outputs = save_graph(project, cfg.model, arrays, mg)
     device = cfg.device if not callable(dynamics) or hasattr(dynamics, "parameters") else "cpu"
     return rec.finish(

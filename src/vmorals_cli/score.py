@@ -113,14 +113,19 @@ def _graph_measures(mg: dict[str, Any], terminals: list[int], attractor_success:
     sets = mg.get("morse_sets", [])
     has_index = all("trivial" in m for m in sets)
     outcomes = {int(a): ("success" if ok else "failure") for a, ok in attractor_success.items()}
+    # an attractor with a trivial index (its paths all leave the model) is a leaf of the graph, not of the map
+    true = [o for a, o in outcomes.items() if not sets[a].get("trivial", False)]
     return {
         "morse_sets": len(sets),
         "nontrivial_morse_sets": sum(not m["trivial"] for m in sets) if has_index else None,
-        "attractors": [{"id": a, "size": int(sets[a]["size"]), "outcome": o} for a, o in sorted(outcomes.items())],
-        "success_attractors": sum(o == "success" for o in outcomes.values()),
-        "failure_attractors": sum(o == "failure" for o in outcomes.values()),
-        # both outcomes are attractors of the graph itself: no path between them, no data-held terminal set needed
-        "outcomes_as_attractors": "success" in outcomes.values() and "failure" in outcomes.values(),
+        # closed: F maps the set into itself (an attracting block of the model); else some of its paths leave
+        "attractors": [{"id": a, "size": int(sets[a]["size"]), "outcome": o, "trivial": bool(sets[a].get("trivial")),
+                        "closed": sets[a].get("exit_cells") == 0 if "exit_cells" in sets[a] else None}
+                       for a, o in sorted(outcomes.items())],
+        "success_attractors": true.count("success"),
+        "failure_attractors": true.count("failure"),
+        # both outcomes are (non-trivial) attractors of the graph itself: no path between them, no data-held set
+        "outcomes_as_attractors": "success" in true and "failure" in true,
         "data_terminal_sets": len(set(terminals) - set(outcomes)),
         "coverage_paper_rules": float(np.mean(paper_case == "basin")) if paper_case.size else 0.0,
     }

@@ -29,10 +29,15 @@ from .errors import ResourceError, UsageError
 from .labelling import TERMINAL_RULES, label_graph, morse_predict
 from .metrics import SELECT_METRICS, binary_metrics, selection_metric
 from .morse import morse as ms
+from .morse.conley import is_trivial, morse_set_betti
 from .morse.grid import cell_positions
 
-__all__ = ["SELECT_METRICS", "parse_ints", "candidate_settings", "score_labelling", "select"]
+__all__ = ["SELECT_METRICS", "SELECT_RANKS", "parse_ints", "candidate_settings", "score_labelling", "choose", "select"]
 
+#: How --select ranks its candidates (``--select-rank``).
+SELECT_RANKS = ("truth", "score")
+#: "truth" ranking: candidates within this much of the best training score count as equally good.
+NEAR = 0.02
 #: Ambiguous rules tried with every terminal rule (TERMINAL_RULES); the paper's (attractors, strict) comes first.
 AMBIGUOUS_TRIED = ("strict", "weighted")
 
@@ -65,10 +70,11 @@ def candidate_settings(cfg: Any) -> list[tuple[int, int, float | None]]:
 
 def score_labelling(
     grid: Any, cells: np.ndarray, adjacency: Any, decomp: ms.MorseDecomposition, lat: dict[str, np.ndarray],
-    train_ids: np.ndarray, metric: str = "f1",
+    train_ids: np.ndarray, metric: str = "f1", trivial: set[int] = frozenset(),
 ) -> list[dict[str, Any]]:
     """Training-split F1 (and ``metric``, as "train_score") of every labelling (terminal rule x AMBIGUOUS_TRIED)
-    of one cell graph."""
+    of one cell graph, and whether both outcomes are held by attractors with a non-trivial index (``trivial`` =
+    the ids of the trivial Morse sets: a leaf whose paths all leave the model is not an attractor of the map)."""
     tr = np.isin(lat["traj_index"], train_ids)
     final_pos = cell_positions(grid, cells, lat["zT"][tr].astype(np.float64))
     y = lat["traj_label"][tr]
@@ -80,13 +86,36 @@ def score_labelling(
         terms, b, lab = label_graph(adjacency, decomp.morse_sets, decomp.attractors, decomp.morse_of_cell,
                                     final_pos, y, terminal_rule)
         success = {t for t, s in lab["success"].items() if s}
+        held = {t: ok for t, ok in lab["success"].items() if t not in trivial}
+        both = terminal_rule == "attractors" and any(held.values()) and not all(held.values())
         for ambiguous in AMBIGUOUS_TRIED:
             pred, case = morse_predict(grid, cells, b.reach, terms, success, z0, ambiguous, "nearest", lab["counts"])
             m = binary_metrics(y, pred)
             out.append({"terminals": terminal_rule, "ambiguous": ambiguous, "train_f1": m["f1"] or 0.0,
                         "train_score": selection_metric(m, metric), "metric": metric,
-                        "train_coverage": float(np.mean(case == "basin")), "terminal_sets": len(terms)})
+                        "train_coverage": float(np.mean(case == "basin")), "terminal_sets": len(terms),
+                        "outcomes_as_attractors": bool(both)})
     return out
+
+
+def choose(table: list[dict[str, Any]], rank: str, near: float = NEAR) -> tuple[int | None, str]:
+    """(the row of the chosen candidate, a fallback note or ""). ``rank="score"``: the best training score (ties:
+    the earliest row). ``rank="truth"``: only rows whose graph has both outcomes as attractors under the paper's
+    rules count; among those within ``near`` of their best training score, the fewest non-trivial Morse sets,
+    then the finest grid, then the higher score, then the earliest row. Without such a row: the "score" choice,
+    and a note saying so."""
+    if not table:
+        return None, ""
+    by_score = max(range(len(table)), key=lambda i: (table[i]["train_score"], -i))
+    if rank == "score":
+        return by_score, ""
+    eligible = [i for i, r in enumerate(table) if r.get("outcomes_as_attractors")]
+    if not eligible:
+        return by_score, ("no candidate graph has both outcomes as attractors: chosen by the training score alone "
+                          "(the Morse graph does not separate the outcomes by itself)")
+    top = max(table[i]["train_score"] for i in eligible)
+    near_top = [i for i in eligible if table[i]["train_score"] >= top - near]
+    return min(near_top, key=lambda i: (table[i]["nontrivial"], -table[i]["subdiv"], -table[i]["train_score"], i)), ""
 
 
 def select(
@@ -104,7 +133,7 @@ def select(
 
 def _select(cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray, build_one: Callable, cb: Callbacks,
             task: Task) -> tuple[Any, Any, dict[str, Any]]:
-    best, table, skipped = None, [], []
+    table, skipped, variants = [], [], []
     for i, (k, r, dlt) in enumerate(candidate_settings(cfg)):
         variant = dataclasses.replace(cfg, subdiv=k, steps=r, delta=dlt, select=False)
         try:
@@ -114,21 +143,31 @@ def _select(cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray, build_o
             cb.note(f"select {i + 1}: subdiv {k} skipped: {exc}")
             task.advance()
             continue
-        rows = score_labelling(grid, cells, res.graph.adjacency, res.morse, lat, train_ids, cfg.select_metric)
+        trivial = {j for j, m in enumerate(res.morse.morse_sets)
+                   if is_trivial(morse_set_betti(grid, cells, res.graph.adjacency, m))}
+        rows = score_labelling(grid, cells, res.graph.adjacency, res.morse, lat, train_ids, cfg.select_metric, trivial)
+        nontrivial = res.morse.num_morse_sets - len(trivial)
         for row in rows:
             row.update(subdiv=k, steps=r, delta=round(res.delta, 6),
                        delta_rule="lipschitz" if dlt is None else "set", morse_sets=res.morse.num_morse_sets,
-                       attractors=len(res.morse.attractors))
+                       nontrivial=nontrivial, attractors=len(res.morse.attractors))
             table.append(row)
-            if best is None or row["train_score"] > best[2]["train_score"]:
-                best = (res, variant, row)
+            variants.append(variant)
         top = max((row["train_score"] for row in rows), default=0.0)
         cb.detail(f"select {i + 1}: subdiv {k}, steps {r}, delta {res.delta:.4g}: best train {cfg.select_metric} "
                   f"{top:.3f}")
         task.advance()
-    if best is None:  # no candidate has an attractor: keep the configured one
+    pick, fallback = choose(table, cfg.select_rank)
+    record = {"on": "train", "rank": cfg.select_rank, "chosen": None, "candidates": table, "skipped": skipped}
+    if pick is None:  # no candidate has an attractor: keep the configured one
         variant = dataclasses.replace(cfg, select=False)
-        return build_one(variant)[2], variant, {"on": "train", "chosen": None, "candidates": table,
-                                                "skipped": skipped}
-    res, variant, row = best
-    return res, variant, {"on": "train", "chosen": dict(row), "candidates": table, "skipped": skipped}
+        record["fallback"] = "no candidate graph has an attractor: the configured graph is kept"
+        cb.note(f"graph --select: {record['fallback']}")
+        return build_one(variant)[2], variant, record
+    if fallback:
+        record["fallback"] = fallback
+        cb.note(f"graph --select: {fallback}")
+    record["chosen"] = dict(table[pick])
+    record["best_train_score"] = max(r["train_score"] for r in table)
+    variant = variants[pick]
+    return build_one(variant)[2], variant, record

@@ -28,7 +28,8 @@ def report(project, rec: dict) -> None:
             ("cells leaving the valid cells", f["cells_leaving_valid"])]
     if "selected_subdiv" in f:
         rows += [("selected subdiv / steps / δ", f"{f['selected_subdiv']} / {f['selected_steps']} / {f['selected_delta']}"),
-                 ("selected on train: F1", f["selected_train_f1"])]
+                 ("selected on train: F1", f["selected_train_f1"]),
+                 ("selected by", f.get("selected_rank", "score"))]
         if f.get("selected_metric", "f1") != "f1":
             rows.append((f"selected on train: {f['selected_metric']}", f["selected_train_score"]))
     rows += [(f"time {k} (s)", v) for k, v in rec["timings_s"].items()]

@@ -46,7 +46,9 @@ def report(project, rec: dict) -> None:
                   f"outside cells {outside} (see docs/graph.md)")
     g = res.get("graph")
     if g:
-        atts = ", ".join(f"M{a['id']} {a['outcome']} ({a['size']} cells)" for a in g["attractors"]) or "none"
+        atts = ", ".join(f"M{a['id']} {a['outcome']} ({a['size']} cells{', trivial' if a.get('trivial') else ''}"
+                         f"{', paths leave the model' if a.get('closed') is False else ''})"
+                         for a in g["attractors"]) or "none"
         nontrivial = g["nontrivial_morse_sets"] if g["nontrivial_morse_sets"] is not None else "?"
         verdict = ("both outcomes are attractors" if g["outcomes_as_attractors"] else
                    "the graph alone does not separate the outcomes (not both are attractors)")

@@ -31,7 +31,7 @@ import numpy as np
 
 from .grid import Grid
 
-__all__ = ["index_pair", "relative_betti", "morse_set_betti", "is_trivial"]
+__all__ = ["index_pair", "relative_betti", "morse_set_betti", "exit_cells", "is_trivial"]
 
 
 def index_pair(adjacency: Any, members: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -103,6 +103,12 @@ def morse_set_betti(grid: Grid, cells: np.ndarray, adjacency: Any, members: np.n
     p1, p0 = index_pair(adjacency, members)
     cells = np.asarray(cells, dtype=np.int64)
     return relative_betti(grid, cells[p1], cells[p0])
+
+
+def exit_cells(adjacency: Any, members: np.ndarray) -> int:
+    """How many cells outside the set its image reaches (|P0|): 0 for a set that F maps into itself (an attracting
+    block of the model); a leaf of the Morse graph with exits has paths that leave the model."""
+    return int(index_pair(adjacency, members)[1].size)
 
 
 def is_trivial(betti: list[int]) -> bool:
