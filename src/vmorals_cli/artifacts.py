@@ -79,23 +79,65 @@ def load_latents(project: Project, model: str, stage: str) -> tuple[dict[str, np
 
 # -------------------------------------------------------------------------------------------------- checkpoint
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
+    """Write a checkpoint: ``payload`` holds tensors, numbers, strings, lists, tuples and dicts only (what
+    :func:`load_checkpoint` reads back with ``weights_only=True``)."""
     import torch
 
     with atomic_path(path) as tmp:
         torch.save(payload, tmp)
 
 
+def _numpy_array_globals() -> list[Any]:
+    """What unpickling a plain numpy array needs (the norm arrays of checkpoints from before they were stored as
+    lists): the array reconstructor (under its numpy 1 and numpy 2 names), ndarray, dtype and the dtype classes of
+    numbers. None of them runs code; anything else a file asks for is refused."""
+    rebuild = np.ndarray.__reduce__(np.zeros(1))[0]  # numpy(._)core.multiarray._reconstruct
+    allowed: list[Any] = [np.ndarray, np.dtype, rebuild,
+                          (rebuild, "numpy.core.multiarray._reconstruct"),
+                          (rebuild, "numpy._core.multiarray._reconstruct")]
+    for code in "?bBhHiIlLqQefdg":
+        allowed.append(type(np.dtype(code)))
+    return allowed
+
+
 def load_checkpoint(path: Path) -> dict[str, Any]:
+    """A checkpoint written by :func:`save_checkpoint`, loaded with ``torch.load(weights_only=True)``: a file that
+    would need any other object to unpickle (code, a class of another package) is refused in one line and nothing in
+    it runs. ``norm`` comes back as (mean, std) float64 arrays or None."""
     import torch
 
+    model = path.parent.name
+    retrain = f"delete it and retrain with `vmorals train --model {model} --fresh`"
+    if path.is_dir():
+        raise TrainingError(f"checkpoint {path} is a directory, not a file: remove it and retrain with "
+                            f"`vmorals train --model {model} --fresh`")
     try:
-        ck = torch.load(path, map_location="cpu", weights_only=False)
+        with torch.serialization.safe_globals(_numpy_array_globals()):
+            ck = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:
-        raise TrainingError(
-            f"checkpoint {path} is unreadable ({type(exc).__name__}): delete it or pass --fresh to start again"
-        ) from exc
-    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT or "state" not in ck:
-        raise TrainingError(f"checkpoint {path} is not a vmorals checkpoint: delete it or pass --fresh")
+        text = str(exc)
+        if "Weights only load failed" in text or "Unsupported global" in text or "weights_only" in text:
+            raise TrainingError(
+                f"checkpoint {path} holds objects other than tensors and plain values (not written by this "
+                f"version of vmorals, or tampered with): it was not loaded; {retrain}"
+            ) from exc
+        raise TrainingError(f"checkpoint {path} is unreadable ({type(exc).__name__}): {retrain}") from exc
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT or not isinstance(ck.get("state"), dict):
+        raise TrainingError(f"checkpoint {path} is not a vmorals checkpoint: {retrain}")
+    for key in ("config", "spec"):
+        if not isinstance(ck.get(key), dict):
+            raise TrainingError(f"checkpoint {path} has no {key} table: {retrain}")
+    if "encoder" in ck["spec"] and ck["spec"]["encoder"]:
+        from .registry import check_recorded_name
+
+        check_recorded_name(ck["spec"]["encoder"], "encoder", str(path))
+    norm = ck.get("norm")
+    if norm is not None:
+        try:
+            mean, std = (np.asarray(v, dtype=np.float64).reshape(-1) for v in norm)
+        except (TypeError, ValueError) as exc:
+            raise TrainingError(f"checkpoint {path} has a malformed norm entry: {retrain}") from exc
+        ck["norm"] = (mean, std)
     return ck
 
 
@@ -109,8 +151,14 @@ def load_model(project: Project, model: str = "vmorals", device: str = "cpu") ->
     if not path.exists():
         raise DataError(f"model '{model}' has no checkpoint {path}: run `vmorals train --model {model}` again")
     ck = load_checkpoint(path)
-    net = build_model(spec_from_dict(ck["spec"]))
-    net.load_state_dict(ck["state"]["model"])
+    try:
+        net = build_model(spec_from_dict(ck["spec"]))
+        net.load_state_dict(ck["state"]["model"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # a spec or weights that do not fit together
+        raise TrainingError(
+            f"checkpoint {path} does not match its model spec ({type(exc).__name__}): delete it and retrain with "
+            f"`vmorals train --model {model} --fresh`"
+        ) from exc
     net.to(device).eval()
     meta = {k: ck.get(k) for k in ("config", "spec", "epoch", "norm", "history", "versions")}
     return net, meta

@@ -154,12 +154,13 @@ def angle_columns(project: Project, n: int) -> np.ndarray:
     if recorded is not None:
         angles = np.asarray(recorded, dtype=bool).reshape(-1)
         return angles if angles.size == n else np.zeros(n, dtype=bool)
-    return _env_hinge_columns((record.get("params") or {}).get("env"), n)
+    return _env_hinge_columns((record.get("params") or {}).get("env"), n, str(project.manifest_path))
 
 
-def _env_hinge_columns(env_name: str | None, n: int) -> np.ndarray:
+def _env_hinge_columns(env_name: str | None, n: int, source: str) -> np.ndarray:
     """Projects recorded before ``"angles"``: the env's own angle mask (envs.base.env_angle_mask) when it covers n
-    columns, else none."""
+    columns, else none. The name comes from the manifest: only a registered env is built (a module:attr spec
+    recorded there is never imported; it counts as an unknown env)."""
     from . import registry
     from .envs.base import env_angle_mask
     from .errors import PluginError
@@ -167,7 +168,7 @@ def _env_hinge_columns(env_name: str | None, n: int) -> np.ndarray:
     if not env_name:
         return np.zeros(n, dtype=bool)
     try:
-        env = registry.load(registry.ENV_GROUP, env_name)(render_mode=None, size=16)
+        env = registry.load_recorded(registry.ENV_GROUP, env_name, source)(render_mode=None, size=16)
     except (PluginError, TypeError):
         return np.zeros(n, dtype=bool)
     try:

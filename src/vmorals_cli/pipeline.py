@@ -8,6 +8,7 @@ the first unfinished stage (and collect / train resume inside themselves).
 from __future__ import annotations
 
 import dataclasses
+import json
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
@@ -75,12 +76,114 @@ def resolve_preset(
 
 
 def apply_override(preset: dict[str, Any], assignment: str) -> None:
-    """Apply ``stage.field=value`` (value parsed as TOML, else kept as a string)."""
+    """Apply ``stage.field=value`` (value parsed as TOML, else kept as a string). The stage must be one of the
+    pipeline's and the field one of its config's (one-line UsageError naming the valid ones); the value's type is
+    checked with the whole table by :func:`plan`."""
     key, eq, raw = assignment.partition("=")
     stage, dot, fld = key.strip().partition(".")
-    if not eq or not dot or not fld:
+    stage, fld = stage.strip(), fld.strip()
+    if not eq or not dot or not stage or not fld:
         raise UsageError(f"override {assignment!r} must look like stage.field=value (e.g. train.epochs=5)")
+    names = [st.name for st in stage_table.STAGES]
+    if stage not in names:
+        raise UsageError(f"--set {assignment}: there is no stage {stage!r} (stages: {', '.join(names)})")
+    fields = _field_names(stage_table.get(stage).config_class())
+    if fld not in fields:
+        raise UsageError(f"--set {assignment}: preset table [{stage}] has unknown key(s) {fld}; "
+                         f"valid: {', '.join(sorted(fields))}")
     preset.setdefault(stage, {})[fld] = parse_value(raw)
+
+
+def _field_names(cls: type) -> set[str]:
+    return {f.name for f in dataclasses.fields(cls)}
+
+
+def _kind(hint: Any) -> str:
+    """What a config field takes, in words (for the messages)."""
+    import types
+    import typing
+
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        return " or ".join(_kind(a) for a in args) + " (or none)" * (len(args) < len(typing.get_args(hint)))
+    origin = typing.get_origin(hint) or hint
+    return {int: "an integer", float: "a number", str: "a string", bool: "true or false",
+            tuple: f"a list of {len(args)} integers", dict: "a table {key = value}"}.get(origin, str(hint))
+
+
+def _typed(value: Any, hint: Any, parse: Callable[[Any], Any] | None) -> tuple[bool, Any]:
+    """(whether ``value`` fits the field's type ``hint``, the value as the config takes it)."""
+    import types
+    import typing
+
+    if isinstance(hint, types.UnionType) or typing.get_origin(hint) is typing.Union:
+        if value is None and type(None) in typing.get_args(hint):
+            return True, None
+        for arg in typing.get_args(hint):
+            if arg is not type(None):
+                ok, out = _typed(value, arg, parse)
+                if ok:
+                    return True, out
+        return False, value
+    origin = typing.get_origin(hint) or hint
+    if origin is bool:
+        return isinstance(value, bool), value
+    if origin is int:
+        return isinstance(value, int) and not isinstance(value, bool), value
+    if origin is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        return ok, float(value) if ok else value
+    if origin is str:
+        return isinstance(value, str), value
+    if origin is tuple:
+        if isinstance(value, str) and parse is not None:  # "1,2,3" as typed on the command line
+            try:
+                value = parse(value)
+            except (UsageError, ValueError):
+                return False, value
+        args = typing.get_args(hint)
+        ok = (isinstance(value, (list, tuple)) and len(value) == len(args)
+              and all(isinstance(v, int) and not isinstance(v, bool) for v in value))
+        return ok, tuple(value) if ok else value
+    if origin is dict:
+        return isinstance(value, dict), value
+    return True, value
+
+
+def build_config(stage: str, table: dict[str, Any]) -> Any:
+    """The config of ``stage`` from a preset table: unknown keys and values of the wrong type are one-line
+    UsageErrors naming the table, then the config's own ``check()`` runs (so a bad value stops ``vmorals run``,
+    and ``--dry-run``, before any stage has run)."""
+    import typing
+
+    cls = stage_table.get(stage).config_class()
+    names = _field_names(cls)
+    unknown = sorted(set(table) - names)
+    if unknown:
+        raise UsageError(
+            f"preset table [{stage}] has unknown key(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}"
+        )
+    hints = typing.get_type_hints(cls)
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in table:
+            continue
+        ok, values[f.name] = _typed(table[f.name], hints[f.name], f.metadata.get("parse"))
+        if not ok:
+            example = f.default if f.default not in (None, dataclasses.MISSING) else "VALUE"
+            example = example if isinstance(example, str) else json.dumps(example)
+            raise UsageError(f"preset table [{stage}]: {f.name} must be {_kind(hints[f.name])}, "
+                             f"got {table[f.name]!r} (e.g. --set {stage}.{f.name}={example})")
+    try:
+        cfg = cls(**values)
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"preset table [{stage}]: {exc}".splitlines()[0]) from exc
+    try:
+        cfg.check()
+    except VmoralsError as exc:
+        exc.args = (f"preset table [{stage}]: {exc}",)
+        raise
+    return cfg
 
 
 @dataclass
@@ -93,26 +196,27 @@ class StagePlan:
 
 
 def plan(project: Project, preset: dict[str, Any], stages: list[str], model: str | None) -> list[StagePlan]:
-    """The config of each stage (validated against its dataclass) and whether it is already done."""
+    """The config of each stage (validated against its dataclass and its ``check()``, every stage before any
+    runs) and whether it is already done. The preset's tables of stages left out (mask, for states) are
+    validated too."""
+    tables: dict[str, dict[str, Any]] = {}
+    for st in stage_table.STAGES:
+        table = preset.get(st.name, {})
+        if not isinstance(table, dict):
+            raise UsageError(f"preset entry {st.name!r} must be a table [{st.name}], got {table!r}")
+        tables[st.name] = table
+        if st.name not in stages and table:
+            build_config(st.name, dict(table))
     out: list[StagePlan] = []
     manifest = project.load_manifest()["stages"] if project.manifest_path.exists() else {}
     rerun: set[str] = set()  # manifest key bases of the planned stages that will run
     for stage in stages:
         st = stage_table.get(stage)
         cls = st.config_class()
-        table = dict(preset.get(stage, {}))
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(table) - names)
-        if unknown:
-            raise UsageError(
-                f"preset table [{stage}] has unknown key(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}"
-            )
-        if model is not None and "model" in names and stage != "collect" and stage != "mask":
+        table = dict(tables[stage])
+        if model is not None and "model" in _field_names(cls) and stage != "collect" and stage != "mask":
             table.setdefault("model", model)
-        try:
-            cfg = cls(**table)
-        except (TypeError, ValueError) as exc:
-            raise UsageError(f"preset table [{stage}]: {exc}") from exc
+        cfg = build_config(stage, table)
         params = dataclasses.asdict(cfg)
         key = st.manifest_key(getattr(cfg, "model", None))
         rec = manifest.get(key)
@@ -145,16 +249,24 @@ def _same_params(recorded: dict[str, Any], params: dict[str, Any], cls: type,
     """Recorded parameters equal the planned ones, ``ignore`` (run-only fields) left out; a field the record lacks
     (added to the config after that run) counts as its default, so a new option does not redo finished stages."""
     defaults = _jsonish(dataclasses.asdict(cls()))
-    filled = _resolved(cls, {**{k: v for k, v in defaults.items() if k not in recorded}, **recorded})
+    filled = _resolved(cls, {**{k: v for k, v in defaults.items() if k not in recorded}, **recorded}, from_file=True)
     planned = _resolved(cls, _jsonish(params))
     return ({k: v for k, v in filled.items() if k not in ignore}
             == {k: v for k, v in planned.items() if k not in ignore})
 
 
-def _resolved(cls: type, params: dict[str, Any]) -> dict[str, Any]:
+#: Config fields that name a plugin (resolving a config loads it).
+PLUGIN_FIELDS = ("env", "controller", "encoder")
+
+
+def _resolved(cls: type, params: dict[str, Any], from_file: bool = False) -> dict[str, Any]:
     """The parameters as the stage records them: through ``cls.resolved()`` when the config has one (train fills in
-    its model name and encoder), so a left-out default and its filled-in value compare equal."""
+    its model name and encoder), so a left-out default and its filled-in value compare equal. Parameters read from
+    the manifest (``from_file``) that name a module:attr plugin are compared as recorded (they were recorded
+    resolved): a spec read from a file is never imported."""
     if not hasattr(cls, "resolved"):
+        return params
+    if from_file and any(isinstance(params.get(k), str) and ":" in params[k] for k in PLUGIN_FIELDS):
         return params
     names = {f.name for f in dataclasses.fields(cls)}
     try:

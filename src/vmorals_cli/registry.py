@@ -1,6 +1,10 @@
 """Environments and controllers by name: entry points (groups ``vmorals.envs``, ``vmorals.controllers``) or a
 ``package.module:attr`` spec. The built-ins are registered through the same entry points (pyproject.toml).
 
+A ``module:attr`` spec is imported only when the user names it (on the command line or in a preset): a name read
+back from a project file (the manifest's ``params.env``, a checkpoint's encoder) goes through
+:func:`load_recorded`, which matches it against the registered entry points and never imports a spec.
+
 Controller names may be qualified by environment: an entry point named ``pendulum.lqr`` is the controller ``lqr``
 for env ``pendulum``; an unqualified name (``mypolicy``) is offered for every env.
 
@@ -18,7 +22,8 @@ from typing import Any
 
 from .errors import PluginError
 
-__all__ = ["ENV_GROUP", "CONTROLLER_GROUP", "ENCODER_GROUP", "Entry", "entries", "load", "load_spec", "controller_names", "option_names"]
+__all__ = ["ENV_GROUP", "CONTROLLER_GROUP", "ENCODER_GROUP", "Entry", "entries", "load", "load_spec", "load_recorded",
+           "check_recorded_name", "controller_names", "option_names"]
 
 ENV_GROUP = "vmorals.envs"
 CONTROLLER_GROUP = "vmorals.controllers"
@@ -75,22 +80,48 @@ def controller_names(env: str | None = None) -> dict[str, Entry]:
     return out
 
 
-def _unknown(what: str, name: str, known: list[str]) -> PluginError:
+def _unknown(what: str, name: str, known: list[str], scope: str = "") -> PluginError:
     close = difflib.get_close_matches(name, known, n=1, cutoff=0.5)
     hint = f" Did you mean {close[0]!r}?" if close else ""
     listed = ", ".join(sorted(known)) or "none"
-    return PluginError(f"unknown {what} {name!r} (available: {listed}).{hint}")
+    return PluginError(f"unknown {what} {name!r}{scope} (available: {listed}).{hint}")
+
+
+def _what(group: str) -> str:
+    return {ENV_GROUP: "environment", CONTROLLER_GROUP: "controller", ENCODER_GROUP: "encoder"}.get(group, group)
 
 
 def load(group: str, name: str, env: str | None = None) -> Any:
-    """The object registered as ``name`` in ``group`` (or named by a module:attr spec)."""
-    what = "environment" if group == ENV_GROUP else "controller"
+    """The object registered as ``name`` in ``group`` (or named by a module:attr spec: only for a name the user
+    typed; a name read from a file goes through :func:`load_recorded`)."""
+    what = _what(group)
     if ":" in name:
         return load_spec(name, what)
     table = controller_names(env) if group == CONTROLLER_GROUP else entries(group)
     if name not in table:
-        raise _unknown(what + (f" for env {env!r}" if env and group == CONTROLLER_GROUP else ""), name, list(table))
+        scope = f" for env {env!r}" if env and group == CONTROLLER_GROUP else ""
+        raise _unknown(what, name, list(table), scope)
     return load_spec(table[name].value, what)
+
+
+def check_recorded_name(name: Any, what: str, source: str) -> str:
+    """``name`` as read from a project file (``source``, e.g. "manifest.json"): a plain registered-style name, or a
+    one-line PluginError. A ``module:attr`` spec is refused: data files never name code to import."""
+    if not isinstance(name, str) or not name:
+        raise PluginError(f"the {what} name {name!r} recorded in {source} is not a name: restore the file or re-run "
+                          "the stage that wrote it")
+    if ":" in name:
+        raise PluginError(
+            f"the {what} {name!r} recorded in {source} is a module:attr spec: vmorals does not import code named in "
+            f"a project file; register it as an entry point (group vmorals.*) or name it on the command line"
+        )
+    return name
+
+
+def load_recorded(group: str, name: Any, source: str, env: str | None = None) -> Any:
+    """The object registered as ``name`` in ``group``, for a name read back from a project file (``source``): only
+    registered entry points are looked up; a module:attr spec is never imported (one-line PluginError)."""
+    return load(group, check_recorded_name(name, _what(group), source), env)
 
 
 def _keywords(fn: Any, positional: int) -> tuple[list[str], bool]:

@@ -339,6 +339,8 @@ class Trainer:
         return {k: v / n for k, v in sums.items()}
 
     def _save_checkpoint(self, epoch: int) -> None:
+        """Tensors, numbers, strings, lists and dicts only: artifacts.load_checkpoint reads it back with
+        ``torch.load(weights_only=True)`` and refuses anything else."""
         import torch
 
         cfg, model, data = self.cfg, self.model, self.data
@@ -356,7 +358,8 @@ class Trainer:
             },
             "rng": {"torch": torch.get_rng_state(), "numpy_seed": [cfg.seed, epoch]},
             "history": self.history,
-            "norm": (data.mean, data.std) if data.mean is not None else None,
+            # plain lists (float64 round-trips exactly): the checkpoint loads with weights_only=True
+            "norm": [data.mean.tolist(), data.std.tolist()] if data.mean is not None else None,
             "upstream_run": self.upstream_run,
             "split": {"seed": self.split["seed"], "train": self.train_ids, "val": self.val_ids},
             "versions": library_versions(),

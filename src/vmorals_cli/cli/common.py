@@ -44,8 +44,10 @@ def callbacks_of(ctx: typer.Context | None = None, progress: bool = True):
 
 
 def fail(message: str, code: int = 1) -> None:
-    """Print one error line to stderr and exit with ``code``."""
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    """Print one error line to stderr and exit with ``code`` (the message is text, not markup: "[train]" stays)."""
+    from rich.markup import escape
+
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 
