@@ -22,18 +22,18 @@ from typing import Any
 import numpy as np
 
 from .artifacts import load_graph, load_latents, save_roa
-from .dot import AMBIGUOUS_COLOUR, NONE_COLOUR, attractor_colours, morse_graph_dot
+from .dot import morse_graph_dot
 from .callbacks import Callbacks
 from .config import option
 from .errors import DataError, UsageError
-from .fileio import atomic_path, atomic_write_bytes, atomic_write_text
+from .fileio import atomic_write_bytes, atomic_write_text
 from .labelling import TERMINAL_RULES, chosen_rule, label_graph
-from .morse import morse as ms
-from .morse.grid import Grid, cell_positions
+from .roa_plots import plot_roa
+from .morse.grid import cell_positions
 from .project import Project
 from .stages import upstream_keys
 
-__all__ = ["RoaConfig", "run", "plot_roa", "render_dot"]
+__all__ = ["RoaConfig", "run", "render_dot"]
 
 
 @dataclass
@@ -49,87 +49,6 @@ class RoaConfig:
             raise UsageError(f"--labels-from must be 'train' or 'val' (got {self.labels_from!r})")
         if self.terminals not in TERMINAL_RULES + ("auto",):
             raise UsageError(f"--terminals must be attractors, data or auto (got {self.terminals!r})")
-
-
-def _cell_rgb(basin: np.ndarray, attractors: list[int]) -> np.ndarray:
-    from matplotlib.colors import to_rgb
-
-    col = attractor_colours(attractors)
-    rgb = np.empty((basin.size, 3))
-    rgb[:] = to_rgb(AMBIGUOUS_COLOUR)
-    rgb[basin == ms.NO_BASIN] = to_rgb(NONE_COLOUR)
-    for a, c in col.items():
-        rgb[basin == a] = to_rgb(c)
-    return rgb
-
-
-def plot_roa(
-    path: Path,
-    grid: Grid,
-    cells: np.ndarray,
-    basin: np.ndarray,
-    morse_of_cell: np.ndarray,
-    attractors: list[int],
-    success: dict[int, bool],
-    z0: np.ndarray,
-    zT: np.ndarray,
-    labels: np.ndarray,
-) -> None:
-    """ROA partition (2D map; 3D: 4 slices along z3 through the valid cells) with Morse sets and the data overlaid."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Patch
-
-    d, n = grid.dim, grid.n
-    rgb = _cell_rgb(basin, attractors)
-    rgb[morse_of_cell >= 0] *= 0.45  # Morse sets drawn darker in their basin's colour
-    full = np.ones((grid.num_cells, 3))
-    full[cells] = rgb
-    img = full.reshape((n,) * d + (3,)) if d >= 2 else full.reshape(1, n, 3)
-    if d <= 2:
-        slices: list = [None]
-    else:  # 4 slices where the valid cells are (quantiles of their z3 index), not evenly over the whole grid
-        z3_index = (np.asarray(cells) // n ** (d - 3)) % n
-        slices = sorted(set(np.quantile(z3_index, [0.125, 0.375, 0.625, 0.875]).round().astype(int)))
-    fig, axes = plt.subplots(1, len(slices), figsize=(5 * len(slices), 5), squeeze=False)
-    ext_y = (grid.lower[1], grid.upper[1]) if d >= 2 else (0, 1)
-    for ax, s in zip(axes[0], slices):
-        if d >= 3:
-            sl = img[:, :, s, :] if d == 3 else img[(slice(None), slice(None), s) + (0,) * (d - 3)]
-            lo3 = grid.lower[2] + s * grid.h[2]
-            ax.set_title(f"z3 in [{lo3:.2f}, {lo3 + grid.h[2]:.2f}]")
-            sel0 = (z0[:, 2] >= lo3 - 2 * grid.h[2]) & (z0[:, 2] <= lo3 + 3 * grid.h[2])
-            selT = (zT[:, 2] >= lo3 - 2 * grid.h[2]) & (zT[:, 2] <= lo3 + 3 * grid.h[2])
-        else:
-            sl = img
-            sel0 = np.ones(len(z0), dtype=bool)
-            selT = np.ones(len(zT), dtype=bool)
-        # img axes are (axis0, axis1): show axis0 horizontally.
-        show = np.transpose(sl, (1, 0, 2)) if d >= 2 else sl
-        ax.imshow(show, origin="lower", extent=(grid.lower[0], grid.upper[0], *ext_y), interpolation="nearest")
-        y0 = z0[:, 1] if d >= 2 else np.full(len(z0), 0.3)
-        yT = zT[:, 1] if d >= 2 else np.full(len(zT), 0.7)
-        for lab, mk, name in ((1, "o", "success"), (0, "x", "failure")):
-            m0 = sel0 & (labels == lab)
-            ax.scatter(z0[m0, 0], y0[m0], marker=mk, s=14, c="k", linewidths=0.8, label=f"initial ({name})")
-            mT = selT & (labels == lab)
-            edge = {"edgecolors": "k"} if mk == "o" else {}
-            ax.scatter(zT[mT, 0], yT[mT], marker=mk, s=14, c="w", linewidths=0.8, label=f"final ({name})", **edge)
-        ax.set_xlabel("z1")
-        ax.set_ylabel("z2" if d >= 2 else "")
-    col = attractor_colours(attractors)
-    handles = [Patch(color=c, label=f"basin of M{a} ({'success' if success.get(a) else 'failure'})")
-               for a, c in col.items()]
-    handles += [Patch(color=AMBIGUOUS_COLOUR, label="ambiguous"), Patch(color=NONE_COLOUR, label="no attractor")]
-    h2, l2 = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles + h2, [h.get_label() for h in handles] + l2, loc="lower center", ncol=3, fontsize=8)
-    fig.suptitle("Regions of attraction (Morse sets darker)")
-    fig.tight_layout(rect=(0, 0.12, 1, 0.95))
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
-    plt.close(fig)
 
 
 def render_dot(dot_text: str, path: Path) -> bool:

@@ -1,0 +1,180 @@
+"""roa.png: the regions of attraction as a person can read them (no project I/O beyond the one PNG).
+
+- d = 1, 2: the whole line / plane of the grid, each valid cell in its basin's colour (Morse sets darker), the
+  initial latents of the training trajectories as black o (success) / x (failure), their final latents white.
+- d >= 3: top row, the basins in 3D from two viewpoints (every valid cell as a cube-sized point in its basin's
+  colour, light; Morse sets dark and opaque; initial latents coloured by their TRUE outcome, green success / red
+  failure); bottom row, the three projections onto (z1, z2), (z1, z3), (z2, z3): a pixel takes the colour of the
+  basin that most of the valid cells above it belong to (ties and mixtures: ambiguous grey), with the initial
+  latents on top. Axes beyond z3 are projected away.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .dot import AMBIGUOUS_COLOUR, NONE_COLOUR, attractor_colours
+from .fileio import atomic_path
+from .morse import morse as ms
+from .morse.grid import Grid
+
+__all__ = ["plot_roa"]
+
+SUCCESS_COLOUR, FAILURE_COLOUR = "#2ca02c", "#d62728"
+
+
+def _cell_rgb(basin: np.ndarray, attractors: list[int]) -> np.ndarray:
+    from matplotlib.colors import to_rgb
+
+    rgb = np.empty((basin.size, 3))
+    rgb[:] = to_rgb(AMBIGUOUS_COLOUR)
+    rgb[basin == ms.NO_BASIN] = to_rgb(NONE_COLOUR)
+    for a, c in attractor_colours(attractors).items():
+        rgb[basin == a] = to_rgb(c)
+    return rgb
+
+
+def _legend(fig, attractors: list[int], success: dict[int, bool], extra: list) -> None:
+    from matplotlib.patches import Patch
+
+    handles = [Patch(color=c, label=f"basin of M{a} ({'success' if success.get(a) else 'failure'})")
+               for a, c in attractor_colours(attractors).items()]
+    handles += [Patch(color=AMBIGUOUS_COLOUR, label="ambiguous"), Patch(color=NONE_COLOUR, label="no attractor")]
+    handles += extra
+    fig.legend(handles, [h.get_label() for h in handles], loc="lower center", ncol=4, fontsize=8)
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110, bbox_inches="tight")
+    plt.close(fig)
+
+
+def plot_roa(
+    path: Path,
+    grid: Grid,
+    cells: np.ndarray,
+    basin: np.ndarray,
+    morse_of_cell: np.ndarray,
+    attractors: list[int],
+    success: dict[int, bool],
+    z0: np.ndarray,
+    zT: np.ndarray,
+    labels: np.ndarray,
+) -> None:
+    """The ROA picture (module doc) of one labelled cell graph; ``attractors`` are the terminal sets."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    if grid.dim <= 2:
+        _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0, zT, labels)
+    else:
+        _plot_3d(path, grid, cells, basin, morse_of_cell, attractors, success, z0, labels)
+
+
+def _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0, zT, labels) -> None:
+    import matplotlib.pyplot as plt
+
+    d, n = grid.dim, grid.n
+    rgb = _cell_rgb(basin, attractors)
+    rgb[morse_of_cell >= 0] *= 0.45  # Morse sets drawn darker in their basin's colour
+    full = np.ones((grid.num_cells, 3))
+    full[cells] = rgb
+    img = np.transpose(full.reshape(n, n, 3), (1, 0, 2)) if d == 2 else full.reshape(1, n, 3)
+    ext_y = (grid.lower[1], grid.upper[1]) if d == 2 else (0, 1)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    ax.imshow(img, origin="lower", extent=(grid.lower[0], grid.upper[0], *ext_y), interpolation="nearest")
+    y0 = z0[:, 1] if d == 2 else np.full(len(z0), 0.3)
+    yT = zT[:, 1] if d == 2 else np.full(len(zT), 0.7)
+    for lab, mk, name in ((1, "o", "success"), (0, "x", "failure")):
+        m = labels == lab
+        ax.scatter(z0[m, 0], y0[m], marker=mk, s=14, c="k", linewidths=0.8, label=f"initial ({name})")
+        edge = {"edgecolors": "k"} if mk == "o" else {}
+        ax.scatter(zT[m, 0], yT[m], marker=mk, s=14, c="w", linewidths=0.8, label=f"final ({name})", **edge)
+    ax.set_xlabel("z1")
+    ax.set_ylabel("z2" if d == 2 else "")
+    h2, _ = ax.get_legend_handles_labels()
+    _legend(fig, attractors, success, h2)
+    fig.suptitle("Regions of attraction (Morse sets darker)")
+    fig.tight_layout(rect=(0, 0.12, 1, 0.95))
+    _save(fig, path)
+
+
+def _projection(grid: Grid, cells: np.ndarray, basin: np.ndarray, attractors: list[int], keep: tuple[int, int]):
+    """(n, n, 4) RGBA: per pixel of the (keep[0], keep[1]) plane, the basin most of the valid cells above it are
+    in (a tie or a mixture of basins with no majority: ambiguous grey); transparent where no valid cell is."""
+    from matplotlib.colors import to_rgba
+
+    n, d = grid.n, grid.dim
+    idx = np.stack(np.unravel_index(np.asarray(cells, dtype=np.int64), (n,) * d), axis=1)
+    pix = idx[:, keep[0]] * n + idx[:, keep[1]]
+    labels = np.asarray(basin, dtype=np.int64)
+    codes, inverse = np.unique(labels, return_inverse=True)
+    counts = np.zeros((n * n, codes.size), dtype=np.int64)
+    np.add.at(counts, (pix, inverse), 1)
+    total = counts.sum(axis=1)
+    top = counts.argmax(axis=1)
+    majority = counts[np.arange(n * n), top] * 2 > total
+    out = np.zeros((n * n, 4))
+    colours = {int(a): to_rgba(c) for a, c in attractor_colours(attractors).items()}
+    for j, code in enumerate(codes):
+        sel = (total > 0) & (top == j) & majority
+        out[sel] = colours.get(int(code), to_rgba(NONE_COLOUR if code == ms.NO_BASIN else AMBIGUOUS_COLOUR))
+    out[(total > 0) & ~majority] = to_rgba(AMBIGUOUS_COLOUR)
+    return np.transpose(out.reshape(n, n, 4), (1, 0, 2))
+
+
+def _plot_3d(path, grid, cells, basin, morse_of_cell, attractors, success, z0, labels) -> None:
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    d = grid.dim
+    centres = grid.cell_centers(cells)[:, :3]
+    rgb = _cell_rgb(basin, attractors)
+    in_morse = morse_of_cell >= 0
+    truth = np.where(labels == 1, SUCCESS_COLOUR, FAILURE_COLOUR)
+    fig = plt.figure(figsize=(15, 10))
+    # zoom to where the valid cells are (a few cells of margin), not the whole grid box
+    pts = np.vstack([centres, z0[:, :3]])
+    lo = np.maximum(grid.lower[:3], pts.min(axis=0) - 2 * grid.h[:3])
+    hi = np.minimum(grid.upper[:3], pts.max(axis=0) + 2 * grid.h[:3])
+    zoom = float(np.max((grid.upper[:3] - grid.lower[:3]) / (hi - lo)))
+    size = max(2.0, 4000.0 * zoom ** 2 / grid.n ** 1.5)
+    for k, (elev, azim) in enumerate(((25, -60), (25, 30))):
+        ax = fig.add_subplot(2, 3, k + 1, projection="3d")
+        ax.scatter(*centres[~in_morse].T, c=rgb[~in_morse], s=size, alpha=0.08, marker="s", linewidths=0)
+        ax.scatter(*centres[in_morse].T, c=rgb[in_morse] * 0.5, s=size, alpha=0.9, marker="s", linewidths=0)
+        ax.scatter(z0[:, 0], z0[:, 1], z0[:, 2], c=truth, s=10, depthshade=False, edgecolors="k", linewidths=0.3)
+        ax.view_init(elev=elev, azim=azim)
+        ax.set_xlabel("z1")
+        ax.set_ylabel("z2")
+        ax.set_zlabel("z3")
+        for setter, j in ((ax.set_xlim, 0), (ax.set_ylim, 1), (ax.set_zlim, 2)):
+            setter(lo[j], hi[j])
+        ax.set_title("basins (light), Morse sets (dark), initial latents by outcome", fontsize=9)
+    ax = fig.add_subplot(2, 3, 3)
+    ax.axis("off")
+    ax.text(0, 0.5, f"{cells.size} valid cells of a {grid.n}^{d} grid\n"
+                    f"{int(in_morse.sum())} cells in Morse sets\n"
+                    f"{len(z0)} training trajectories' initial latents:\n"
+                    f"  green = success, red = failure (true outcome)", fontsize=10, va="center")
+    for k, (a, b) in enumerate(((0, 1), (0, 2), (1, 2))):
+        ax = fig.add_subplot(2, 3, 4 + k)
+        ax.imshow(_projection(grid, cells, basin, attractors, (a, b)), origin="lower", interpolation="nearest",
+                  extent=(grid.lower[a], grid.upper[a], grid.lower[b], grid.upper[b]))
+        ax.scatter(z0[:, a], z0[:, b], c=truth, s=8, edgecolors="k", linewidths=0.3)
+        ax.set_xlim(lo[a], hi[a])
+        ax.set_ylim(lo[b], hi[b])
+        ax.set_xlabel(f"z{a + 1}")
+        ax.set_ylabel(f"z{b + 1}")
+        ax.set_title(f"projection onto (z{a + 1}, z{b + 1}): majority basin", fontsize=9)
+    extra = [Line2D([], [], marker="o", ls="", color=SUCCESS_COLOUR, label="initial latent (success)"),
+             Line2D([], [], marker="o", ls="", color=FAILURE_COLOUR, label="initial latent (failure)")]
+    _legend(fig, attractors, success, extra)
+    fig.suptitle("Regions of attraction" + (f" (axes z4..z{d} projected away)" if d > 3 else ""))
+    fig.tight_layout(rect=(0, 0.06, 1, 0.96))
+    _save(fig, path)

@@ -1,0 +1,47 @@
+"""roa.png: the plane for d = 2, 3D views plus majority-basin projections for d >= 3."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vmorals_cli.morse import morse as ms
+from vmorals_cli.morse.grid import unit_grid
+from vmorals_cli.roa_plots import _projection, plot_roa
+
+
+def _case(d: int, k: int = 3):
+    grid = unit_grid(d, k)
+    cells = np.arange(grid.num_cells, dtype=np.int64)
+    first = np.unravel_index(cells, (grid.n,) * d)[0]
+    basin = np.where(first < grid.n // 2, 0, 1).astype(np.int32)  # two basins split along z1
+    morse_of_cell = np.full(cells.size, -1, dtype=np.int32)
+    morse_of_cell[[0, cells.size - 1]] = [0, 1]
+    rng = np.random.default_rng(0)
+    z0 = rng.uniform(-0.9, 0.9, size=(20, d))
+    return grid, cells, basin, morse_of_cell, z0, (z0[:, 0] > 0).astype(int)
+
+
+@pytest.mark.parametrize("d", [2, 3, 4])
+def test_plot_roa_writes_a_png(tmp_path, d):
+    grid, cells, basin, moc, z0, y = _case(d)
+    out = tmp_path / "roa.png"
+    plot_roa(out, grid, cells, basin, moc, [0, 1], {0: False, 1: True}, z0, z0 * 0.5, y)
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
+
+
+def test_projection_takes_the_majority_basin_and_greys_mixtures():
+    from matplotlib.colors import to_rgba
+
+    from vmorals_cli.dot import AMBIGUOUS_COLOUR, attractor_colours
+
+    grid = unit_grid(3, 1)  # 2 x 2 x 2 cells
+    cells = np.arange(8, dtype=np.int64)
+    # column (0, 0): basins 0, 0 -> 0; column (0, 1): 0, 1 -> a tie, ambiguous; columns (1, *): no valid cell
+    basin = np.array([0, 0, 0, 1, ms.AMBIGUOUS, ms.AMBIGUOUS, 1, 1], dtype=np.int32)
+    keep = np.array([0, 1, 2, 3], dtype=np.int64)
+    img = _projection(grid, cells[keep], basin[keep], [0, 1], (0, 1))  # image rows = axis 1, columns = axis 0
+    colour = attractor_colours([0, 1])
+    assert np.allclose(img[0, 0], to_rgba(colour[0]))
+    assert np.allclose(img[1, 0], to_rgba(AMBIGUOUS_COLOUR))
+    assert img[0, 1, 3] == 0 and img[1, 1, 3] == 0  # nothing there: transparent
