@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# One-time set-up of a fresh machine: system packages (Graphviz's dot, EGL/OSMesa for headless MuJoCo rendering),
+# One-time set-up of a fresh machine: system packages (Graphviz's dot, EGL/OSMesa for headless MuJoCo rendering,
+# headless Chromium for the report test),
 # a virtual environment in $VENV, the pinned CPU build of torch first, then vmorals and its pinned dependencies.
 set -euo pipefail
 VENV=${VENV:-.venv}
@@ -7,6 +8,8 @@ PYTHON=${PYTHON:-python3}
 
 need_apt=()
 command -v dot >/dev/null 2>&1 || need_apt+=(graphviz)
+# headless Chromium: the report test renders models/<model>/report.html and checks that its images load
+command -v chromium-headless-shell >/dev/null 2>&1 || command -v chromium >/dev/null 2>&1 || need_apt+=(chromium-headless-shell)
 ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1' || need_apt+=(libegl1)
 ldconfig -p 2>/dev/null | grep -q 'libOSMesa' || need_apt+=(libosmesa6)
 ldconfig -p 2>/dev/null | grep -q 'libGL.so.1' || need_apt+=(libgl1)

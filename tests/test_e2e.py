@@ -28,7 +28,9 @@ def test_run_every_stage_then_resume_and_export(cli, tmp_path):
     assert set(manifest) >= {"data", "mask", "train:vmorals", "graph:vmorals", "roa:vmorals", "score:vmorals"}
     assert manifest["train:vmorals"]["params"]["latent_dim"] == 2
     assert manifest["data"]["params"]["n"] == 10
+    assert "report: models/vmorals/report.html" in res.output
     for rel in ("masks/preview.png", "models/vmorals/roa/roa.png", "models/vmorals/roa/morse_graph.png",
+                "models/vmorals/report.html",
                 "models/vmorals/recon_preview.png", "models/vmorals/score/score_val.json"):
         assert (proj / rel).is_file(), rel
     # the split is by trajectory and stored: no trajectory is in both parts

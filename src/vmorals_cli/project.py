@@ -66,7 +66,14 @@ FILES: dict[str, tuple[str, str]] = {
     "roa_plot": ("roa", "roa.png"),
     "morse_graph_dot": ("roa", "morse_graph.dot"),
     "morse_graph_png": ("roa", "morse_graph.png"),
+    "report": ("train", "report.html"),
 }
+
+#: Folders built beside the live one and swapped in when whole: live -> (the new set, the old set during the swap).
+STAGED: dict[str, tuple[str, str]] = {"masks": ("masks.new", "masks.old")}
+
+#: Files at the project root that stages write (their killed writes' temporaries are cleaned by every stage).
+ROOT_FILES = (MANIFEST_NAME, FILES["split"][1])
 
 def library_versions() -> dict[str, str]:
     """Versions of vmorals and the key libraries that are installed (without importing the heavy ones)."""

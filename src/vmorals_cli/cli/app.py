@@ -9,7 +9,7 @@ import typer
 
 from .. import __version__
 from ..project import Project
-from . import collect, export_dot, graph, importer, listing, mask, roa, run, score, status, train
+from . import collect, export_dot, graph, importer, listing, mask, report, roa, run, score, status, train
 from .common import AppState
 
 app = typer.Typer(
@@ -51,6 +51,7 @@ app.command("graph")(graph.graph)
 app.command("roa")(roa.roa)
 app.command("score")(score.score)
 app.command("export-dot")(export_dot.export_dot)
+app.command("report")(report.report)
 app.command("run")(run.run)
 app.command("status")(status.status)
 app.command("envs")(listing.envs)

@@ -59,6 +59,9 @@ def run(
         result = load_score(project, score_step.model, score_step.config.split)
         if result is not None:
             reporters["score"](project, {**rec, "result": result})
+    from ..report import write_report
+
+    console.print(f"report: {project.relpath(write_report(project, steps[-1].model))}", highlight=False)
 
 
 def _reporter(stage: str):
