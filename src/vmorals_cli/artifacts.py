@@ -52,10 +52,49 @@ def load_split(project: Project) -> dict[str, Any]:
     path = project.split_path
     if not path.exists():
         raise DataError(f"no split in {project.root}: run `vmorals train` first (it makes and stores the split)")
-    split = read_json(path, "split file")
-    if not isinstance(split, dict) or not {"train", "val", "labels"} <= set(split):
-        raise DataError(f"split file {path} is malformed: delete it and run `vmorals train --resplit`")
-    return split
+    return _checked_json(path, "split file", _split_problem, "delete it and run `vmorals train --resplit`")
+
+
+def _checked_json(path: Path, what: str, problem_of, fix: str) -> Any:
+    """A JSON file read back and checked by ``problem_of`` (what is wrong, or ""): a one-line DataError otherwise."""
+    obj = read_json(path, what)
+    problem = problem_of(obj)
+    if problem:
+        raise DataError(f"{what} {path} is malformed ({problem}): {fix}")
+    return obj
+
+
+def _split_problem(split: Any) -> str:
+    """What is wrong with a split read back (CONTRACTS.md "Split"), or ""."""
+    if not isinstance(split, dict):
+        return f"{type(split).__name__}, not an object"
+    missing = [k for k in ("train", "val", "labels") if k not in split]
+    if missing:
+        return f"no {', '.join(missing)}"
+    for part in ("train", "val"):
+        if not _ints(split[part], low=0):
+            return f"{part} is not a list of trajectory indices"
+    if set(split["train"]) & set(split["val"]):
+        return "a trajectory is in both train and val"
+    labels = split["labels"]
+    if not isinstance(labels, dict) or not all(isinstance(k, str) and k.isdigit() and v in (0, 1)
+                                               and not isinstance(v, float) for k, v in labels.items()):
+        return "labels is not an object of index: 0 | 1"
+    if "seed" in split and not _ints([split["seed"]]):
+        return "seed is not an integer"
+    if "val_fraction" in split and not _number(split["val_fraction"]):
+        return "val_fraction is not a number"
+    return ""
+
+
+def _ints(value: Any, low: int | None = None) -> bool:
+    """A list of integers (each >= low)."""
+    return isinstance(value, list) and all(
+        isinstance(v, int) and not isinstance(v, bool) and (low is None or v >= low) for v in value)
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and np.isfinite(value)
 
 
 # ----------------------------------------------------------------------------------------------------- latents
@@ -179,10 +218,44 @@ def save_graph(project: Project, model: str, arrays: dict[str, Any], morse_graph
 
 
 def load_morse_graph(project: Project, model: str, stage: str) -> dict[str, Any]:
+    """morse_graph.json, checked: the Morse sets, their edges and attractors refer to each other."""
     path = project.path("morse_graph", model)
     if not path.exists():
         raise DataError(f"{path} is missing: re-run `vmorals graph` (the {stage} stage reads it)")
-    return read_json(path, "Morse graph")
+    return _checked_json(path, "Morse graph", _morse_graph_problem, f"re-run `{_command('graph', model)}`")
+
+
+def _command(stage: str, model: str) -> str:
+    return f"vmorals {stage}" + (f" --model {model}" if model != "vmorals" else "")
+
+
+def _morse_graph_problem(mg: Any) -> str:
+    if not isinstance(mg, dict):
+        return f"{type(mg).__name__}, not an object"
+    sets = mg.get("morse_sets")
+    if not isinstance(sets, list) or not all(isinstance(m, dict) for m in sets):
+        return "morse_sets is not a list of objects"
+    for i, m in enumerate(sets):
+        if m.get("id") != i or not _ints([m.get("size")], low=0):
+            return f"Morse set {i} has no id {i} or no size"
+        if "betti" in m and m["betti"] is not None and not _ints(m["betti"], low=0):
+            return f"Morse set {i} has malformed betti numbers"
+    n = len(sets)
+    if not _ints(mg.get("attractors"), low=0) or any(a >= n for a in mg["attractors"]):
+        return "attractors is not a list of Morse set ids"
+    edges = mg.get("edges", [])
+    if not isinstance(edges, list) or not all(_ints(e, low=0) and len(e) == 2 and max(e) < n for e in edges):
+        return "edges is not a list of [from, to] Morse set ids"
+    for key in ("steps", "subdiv"):
+        if key in mg and not _ints([mg[key]], low=0):
+            return f"{key} is not an integer"
+    for key in ("delta", "lipschitz"):
+        if key in mg and not _number(mg[key]):
+            return f"{key} is not a number"
+    for key in ("selection", "figures", "timings_s"):
+        if mg.get(key) is not None and not isinstance(mg[key], dict):
+            return f"{key} is not an object"
+    return ""
 
 
 def load_graph(project: Project, model: str, stage: str) -> tuple[Any, dict[str, np.ndarray], dict[str, Any]]:
@@ -192,12 +265,39 @@ def load_graph(project: Project, model: str, stage: str) -> tuple[Any, dict[str,
     from .morse.grid import Grid
 
     project.require("graph", model)
-    arrs = load_npz(project.path("graph", model), GRAPH_KEYS, what="graph")
+    path = project.path("graph", model)
+    arrs = load_npz(path, GRAPH_KEYS, what="graph")
     mg = load_morse_graph(project, model, stage)
-    grid = Grid(arrs["lower"], arrs["upper"], int(arrs["subdiv"]))
-    c = arrs["cells"].size
-    arrs["adjacency"] = sp.csr_matrix((np.ones(arrs["indices"].size), arrs["indices"], arrs["indptr"]), shape=(c, c))
+    problem = _graph_arrays_problem(arrs, len(mg["morse_sets"]))
+    if problem:
+        raise DataError(f"graph {path} is malformed ({problem}): re-run `{_command('graph', model)}`")
+    try:
+        grid = Grid(arrs["lower"], arrs["upper"], int(arrs["subdiv"]))
+        c = arrs["cells"].size
+        arrs["adjacency"] = sp.csr_matrix((np.ones(arrs["indices"].size), arrs["indices"], arrs["indptr"]),
+                                          shape=(c, c))
+    except (ValueError, TypeError, OverflowError) as exc:
+        raise DataError(f"graph {path} is malformed ({exc}): re-run `{_command('graph', model)}`") from exc
     return grid, arrs, mg
+
+
+def _graph_arrays_problem(arrs: dict[str, np.ndarray], num_sets: int) -> str:
+    lower, upper, subdiv = arrs["lower"], arrs["upper"], arrs["subdiv"]
+    if lower.ndim != 1 or lower.shape != upper.shape or lower.size == 0 or not np.issubdtype(lower.dtype, np.floating):
+        return "lower/upper are not two bounds of the same dimension"
+    if subdiv.size != 1 or not np.issubdtype(subdiv.dtype, np.integer) or not 0 <= int(subdiv) <= 20:
+        return "subdiv is not an integer in 0..20"
+    cells, indptr, indices, moc = arrs["cells"], arrs["indptr"], arrs["indices"], arrs["morse_of_cell"]
+    if any(a.ndim != 1 or not np.issubdtype(a.dtype, np.integer) for a in (cells, indptr, indices, moc)):
+        return "cells, indptr, indices and morse_of_cell must be integer vectors"
+    c = cells.size
+    if indptr.size != c + 1 or moc.size != c or (indices.size and (indices.min() < 0 or indices.max() >= c)):
+        return "the cell graph does not match its cells"
+    if indptr[0] != 0 or indptr[-1] != indices.size or np.any(np.diff(indptr) < 0):
+        return "indptr is not a CSR row pointer"
+    if moc.size and (moc.min() < -1 or moc.max() >= num_sets):
+        return "morse_of_cell names Morse sets that morse_graph.json lacks"
+    return ""
 
 
 # --------------------------------------------------------------------------------------------------------- roa
@@ -210,14 +310,36 @@ def load_roa(project: Project, model: str) -> tuple[dict[str, np.ndarray], dict[
     """(roa.npz arrays, roa.json) of a finished roa stage."""
     project.require("roa", model)
     arrs = load_npz(project.path("roa", model), ("basin", "reach", "attractors"), what="regions of attraction")
-    info = read_json(project.path("roa_info", model), "regions of attraction")
-    return arrs, info
+    path = project.path("roa_info", model)
+    if not path.exists():
+        raise DataError(f"{path} is missing: re-run `{_command('roa', model)}`")
+    return arrs, _read_roa_info(path, model)
 
 
 def load_roa_info(project: Project, model: str) -> dict[str, Any] | None:
     """roa.json when the roa stage has written one, else None (export-dot colours by it when present)."""
     path = project.path("roa_info", model)
-    return read_json(path, "regions of attraction") if path.exists() else None
+    return _read_roa_info(path, model) if path.exists() else None
+
+
+def _read_roa_info(path: Path, model: str) -> dict[str, Any]:
+    return _checked_json(path, "regions of attraction", _roa_info_problem, f"re-run `{_command('roa', model)}`")
+
+
+def _roa_info_problem(info: Any) -> str:
+    if not isinstance(info, dict):
+        return f"{type(info).__name__}, not an object"
+    for key in ("attractors", "success_attractors", "terminals", "success_terminals"):
+        if (key in info or key in ("attractors", "success_attractors")) and not _ints(info.get(key), low=0):
+            return f"{key} is not a list of Morse set ids"
+    counts = info.get("final_latent_counts", {})
+    if not isinstance(counts, dict) or not all(
+            isinstance(c, dict) and all(_ints([v], low=0) for v in c.values()) for c in counts.values()):
+        return "final_latent_counts is not an object of {success, failure} counts"
+    for key in ("terminal_rule", "labels_from", "rule"):
+        if key in info and not isinstance(info[key], str):
+            return f"{key} is not a string"
+    return ""
 
 
 # ------------------------------------------------------------------------------------------------------- score

@@ -27,7 +27,7 @@ from . import callbacks as _callbacks
 from . import registry
 from .callbacks import Callbacks
 from .data import Trajectory, load_label, load_trajectory, save_trajectory
-from .config import option, parse_value
+from .config import check_range, option, parse_value
 from .errors import DataError, PluginError, UsageError, VmoralsError
 from .executors import make_executor
 from .fileio import atomic_write_json, read_json
@@ -40,6 +40,8 @@ __all__ = [
 
 #: What makes a dataset: a collect that differs in one of these is another dataset (refused without --force).
 IDENTITY_KEYS = ("env", "controller", "controller_options", "steps", "size", "seed")
+#: The smallest frame size: the built-in systems are 1-2 px wide below it and the masks come out empty.
+MIN_SIZE = 8
 
 
 @dataclass
@@ -72,10 +74,13 @@ class CollectConfig:
             raise UsageError(f"--steps must be positive, got {self.steps}")
         if self.size <= 0:
             raise UsageError(f"--size must be positive, got {self.size}")
-        if self.size > 1024:
-            raise UsageError(f"--size {self.size} is too large (at most 1024)")
+        check_range(self, "size", MIN_SIZE, 1024, f"below {MIN_SIZE} px the masks of the system are mostly empty")
         if self.workers <= 0:
             raise UsageError(f"--workers must be positive, got {self.workers}")
+        check_range(self, "n", 1, 1_000_000)
+        check_range(self, "steps", 1, 100_000)
+        check_range(self, "workers", 1, 256)
+        check_range(self, "seed", 0, None)
         if not isinstance(self.controller_options, dict) or not all(isinstance(k, str) for k in self.controller_options):
             raise UsageError(f"controller_options must be a table of named options, got {self.controller_options!r}")
         if self.resolved().controller is None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 from dataclasses import MISSING, field
 from typing import Any, Callable
 
-__all__ = ["option", "help_of", "parse_value"]
+__all__ = ["option", "help_of", "parse_value", "flag_of", "check_finite", "check_range"]
 
 
 def option(
@@ -58,3 +58,47 @@ def parse_value(text: str) -> Any:
         return tomllib.loads(f"v = {text.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         return text.strip()
+
+
+def flag_of(cfg: Any, name: str) -> str:
+    """The option name of a config field as the user types it (``--latent-dim``; ``-n`` for collect's n)."""
+    from dataclasses import fields
+
+    for f in fields(cfg):
+        if f.name == name:
+            flags = [fl.split("/")[0] for fl in f.metadata.get("flags", ()) if fl.startswith("-")]
+            return (flags or ["--" + name.replace("_", "-")])[0]
+    return "--" + name.replace("_", "-")
+
+
+def check_finite(cfg: Any) -> None:
+    """A one-line UsageError for a float field of ``cfg`` that is NaN or infinite (each config's ``check()`` calls
+    it first: ``--delta nan`` is refused, never stored)."""
+    import math
+    from dataclasses import fields
+
+    from .errors import UsageError
+
+    for f in fields(cfg):
+        value = getattr(cfg, f.name)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise UsageError(f"{flag_of(cfg, f.name)} must be a finite number, got {value}")
+
+
+def check_range(cfg: Any, name: str, low: float | None = None, high: float | None = None, why: str = "") -> None:
+    """A one-line UsageError when field ``name`` of ``cfg`` is outside [low, high] (None = unbounded), naming the
+    option and the allowed range (and ``why`` the bound is there, when given)."""
+    from .errors import UsageError
+
+    value = getattr(cfg, name)
+    if value is None or (low is None or value >= low) and (high is None or value <= high):
+        return
+    def num(x: float) -> str:
+        if not float(x).is_integer():
+            return f"{x:g}"
+        return f"{int(x):,}" if abs(x) >= 10_000 else str(int(x))
+
+    side = f"at least {num(low)}" if low is not None and value < low else f"at most {num(high)}"
+    notes = [f"allowed: {num(low)} to {num(high)}"] if low is not None and high is not None else []
+    notes += [why] if why else []
+    raise UsageError(f"{flag_of(cfg, name)} must be {side}, got {value}" + (f" ({'; '.join(notes)})" if notes else ""))

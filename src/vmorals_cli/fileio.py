@@ -78,7 +78,14 @@ def atomic_write_text(target: str | os.PathLike, text: str) -> Path:
 
 
 def atomic_write_json(target: str | os.PathLike, obj: Any) -> Path:
-    return atomic_write_text(target, json.dumps(obj, indent=2, sort_keys=False, default=_json_default) + "\n")
+    """Strict JSON (``allow_nan=False``): a NaN or infinity is refused before anything is written (the configs'
+    ``check()`` refuse them first), so no project file holds what strict readers reject."""
+    try:
+        text = json.dumps(obj, indent=2, sort_keys=False, default=_json_default, allow_nan=False)
+    except ValueError as exc:
+        raise DataError(f"refusing to write {target}: it would hold NaN or infinity (nothing was written); "
+                        "a finite value is needed where one came from") from exc
+    return atomic_write_text(target, text + "\n")
 
 
 def _json_default(obj: Any) -> Any:
@@ -96,6 +103,12 @@ def read_json(path: str | os.PathLike, what: str = "file") -> Any:
     path = Path(path)
     try:
         return json.loads(path.read_text(encoding="utf-8"))
+    except IsADirectoryError as exc:
+        raise DataError(f"{what} {path} is a directory, not a file: move it away (or restore the file)") from exc
+    except FileNotFoundError as exc:
+        raise DataError(f"{what} {path} does not exist") from exc
+    except PermissionError as exc:
+        raise DataError(f"{what} {path} cannot be read: permission denied") from exc
     except json.JSONDecodeError as exc:
         raise DataError(f"{what} {path} is not valid JSON (line {exc.lineno}): restore or delete it") from exc
     except UnicodeDecodeError as exc:

@@ -18,7 +18,7 @@ import numpy as np
 
 from . import callbacks as cbs
 from .artifacts import load_latent_dynamics, load_latents, save_graph
-from .config import option
+from .config import check_finite, check_range, option
 from .errors import DataError, ResourceError, UsageError
 from .morse import cellgraph as cg
 from .morse import morse as ms
@@ -27,7 +27,12 @@ from .morse.grid import DENSE_LIMIT, Grid, bounding_grid, cell_vertices, unit_gr
 from .project import Project
 from .stages import upstream_keys
 
-__all__ = ["GraphConfig", "GraphResult", "run", "build", "estimate_bytes", "latent_map"]
+__all__ = ["GraphConfig", "GraphResult", "run", "build", "estimate_bytes", "latent_map", "check_grid", "MAX_STEPS"]
+
+#: The most steps R of g = LD^R (the presets use at most 48).
+MAX_STEPS = 1000
+#: Flat cell and lattice-vertex ids are int64: a grid may have at most this many of each.
+MAX_FLAT_IDS = 1 << 62
 
 
 @dataclass
@@ -56,14 +61,25 @@ class GraphConfig:
                               "sets, then the finest grid) or score (the training score alone).")
 
     def check(self) -> None:
+        """A one-line UsageError for a bad value, naming the allowed range (NaN and inf refused for every number);
+        the grid's size against the latent dimension is checked by :func:`check_grid` once d is known."""
+        check_finite(self)
         if self.steps < 1:
             raise UsageError(f"--steps must be >= 1 (got {self.steps}): g = LD^steps needs at least one step")
+        check_range(self, "steps", 1, MAX_STEPS, "g = LD^steps; longer maps are slow and contract the latent space "
+                    "to a point")
         if not 0 <= self.subdiv <= 20:
             raise UsageError(f"--subdiv must be between 0 and 20 (got {self.subdiv})")
         if self.delta is not None and self.delta < 0:
             raise UsageError(f"--delta must be >= 0 (got {self.delta})")
+        check_range(self, "delta", 0, 10, "δ pads the images in latent units; the latent space is [-1, 1]^d")
         if self.lipschitz_factor < 0:
             raise UsageError(f"--lipschitz-factor must be >= 0 (got {self.lipschitz_factor})")
+        check_range(self, "lipschitz_factor", 0, 1000)
+        check_range(self, "margin", 0, 10, "a fraction of the data's extent")
+        check_range(self, "batch_size", 1, 1 << 24)
+        if self.max_memory_gb is not None and self.max_memory_gb <= 0:
+            raise UsageError(f"--max-memory-gb must be positive, got {self.max_memory_gb}")
         if not 0.0 < self.lipschitz_quantile <= 1.0:
             raise UsageError(f"--lipschitz-quantile must be in (0, 1] (got {self.lipschitz_quantile})")
         if self.domain not in ("unit", "data"):
@@ -84,6 +100,22 @@ class GraphConfig:
             if self.select_rank not in SELECT_RANKS:
                 raise UsageError(f"--select-rank must be one of {', '.join(SELECT_RANKS)} (got {self.select_rank!r})")
             candidate_settings(self)  # a bad candidate list fails here, before the stage starts
+
+
+def check_grid(subdiv: int, dim: int) -> None:
+    """A one-line UsageError when a 2^subdiv-per-axis grid over a ``dim``-dimensional latent has more cells (or
+    lattice vertices, (2^subdiv + 1)^dim) than int64 flat ids can number (2^62), naming the largest --subdiv that
+    fits."""
+    def fits(k: int) -> bool:
+        return ((1 << k) + 1) ** dim <= MAX_FLAT_IDS
+
+    if fits(subdiv):
+        return
+    fit = next((k for k in range(subdiv - 1, -1, -1) if fits(k)), None)
+    hint = (f"use --subdiv {fit} or less" if fit is not None
+            else "no --subdiv fits: train with a smaller --latent-dim")
+    raise UsageError(f"--subdiv {subdiv} on a {dim}-dimensional latent is a {1 << subdiv}^{dim} grid, more cells than "
+                     f"64-bit cell ids can number (subdiv x d must stay below about 62): {hint}")
 
 
 @dataclass
@@ -148,6 +180,7 @@ def make_grid(cfg: GraphConfig, z_train: np.ndarray, subdiv: int | None = None) 
 
 def check_memory(cfg: GraphConfig, z_train: np.ndarray) -> tuple[Grid, np.ndarray]:
     """The grid and its valid cells, or a ResourceError with the estimate and the largest --subdiv that fits."""
+    check_grid(cfg.subdiv, z_train.shape[1])
     limit = cfg.max_memory_gb * 1e9 if cfg.max_memory_gb is not None else 0.8 * _available_bytes()
     grid = make_grid(cfg, z_train)
     cells = valid_cells(grid, z_train)

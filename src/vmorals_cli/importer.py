@@ -31,7 +31,7 @@ import numpy as np
 
 from . import callbacks as _callbacks
 from .callbacks import Callbacks
-from .config import option
+from .config import check_range, option
 from .data import Trajectory, save_trajectory
 from .errors import DataError, PluginError, UsageError
 from .fileio import atomic_write_json, file_hash, read_json
@@ -74,6 +74,8 @@ class ImportConfig:
             raise UsageError(f"--max-trajectories must be >= 1, got {self.max_trajectories}")
         if self.size < 8:
             raise UsageError(f"--size must be >= 8 pixels, got {self.size}")
+        check_range(self, "size", 8, 1024)
+        check_range(self, "subsample", 1, 100_000)
         if self.format not in FORMATS:
             raise UsageError(f"--format {self.format!r} is not one of {', '.join(FORMATS)}")
 
@@ -277,9 +279,24 @@ def discover(cfg: ImportConfig) -> tuple[str, Path, Path, list[Item]]:
 
 
 # ------------------------------------------------------------------------------------------------- readers
+def _quiet_cv2() -> Any:
+    """cv2 with OpenCV's and FFmpeg's own logging off (a user's setting of OPENCV_LOG_LEVEL or
+    OPENCV_FFMPEG_LOGLEVEL is kept): a file it cannot read is reported by our one error line, not by `[ WARN ]` or
+    FFmpeg lines before it."""
+    import os
+
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")  # read when cv2 is first imported
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # read when a capture opens (AV_LOG_QUIET)
+    import cv2
+
+    if "OPENCV_LOG_LEVEL" not in os.environ or os.environ["OPENCV_LOG_LEVEL"] == "OFF":
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)  # cv2 was imported before
+    return cv2
+
+
 def _decode_image(path: Path) -> np.ndarray:
     """One frame file -> uint8 (H, W) grey or (H, W, 3) RGB."""
-    import cv2
+    cv2 = _quiet_cv2()
 
     try:
         raw = path.read_bytes()
@@ -341,7 +358,7 @@ def read_frames(item: Item, subsample: int) -> np.ndarray:
 
 
 def read_video(item: Item, subsample: int) -> np.ndarray:
-    import cv2
+    cv2 = _quiet_cv2()
 
     path = item.files[0]
     if path.stat().st_size == 0:

@@ -23,13 +23,16 @@ import numpy as np
 
 from . import callbacks as _callbacks
 from .callbacks import Callbacks
-from .config import option
+from .config import check_finite, check_range, option
 from .data import load_trajectory, save_masks, load_masks
 from .errors import DataError, UsageError
 from .fileio import atomic_write_bytes, atomic_write_json, read_json
 from .project import Project
 
-__all__ = ["MaskConfig", "run", "mask_frames", "preview_image"]
+__all__ = ["MaskConfig", "run", "mask_frames", "preview_image", "MAX_EMPTY_FRACTION"]
+
+#: A mask set with more empty masks than this (a share of all frames) is refused: nothing can be learnt from it.
+MAX_EMPTY_FRACTION = 0.5
 
 
 def _ints(n: int, flag: str) -> Callable[[str], tuple[int, ...]]:
@@ -68,11 +71,20 @@ class MaskConfig:
     seed: int = option(0, "Seed of the image noise (trajectory i uses a seed derived from (seed, i)).", "--seed")
 
     def check(self) -> None:
-        """Raise a one-line UsageError for a bad value; changes nothing."""
+        """Raise a one-line UsageError for a bad value, naming the allowed range (NaN refused); changes nothing."""
+        check_finite(self)
         if self.size <= 0:
             raise UsageError(f"--size must be positive, got {self.size}")
+        check_range(self, "size", 8, 1024, "masks below 8 px lose the system")
         if self.noise < 0:
             raise UsageError(f"--noise must be >= 0, got {self.noise}")
+        check_range(self, "noise", 0, 255, "a standard deviation in 0-255 intensity units")
+        check_range(self, "seed", 0, None)
+        for flag, values, highs, what in (("--background", self.background, (255,) * 3, "R, G, B 0-255"),
+                                          ("--hsv-range", self.hsv_range, (179, 255, 255) * 2,
+                                           "H 0-179, S and V 0-255, OpenCV units")):
+            if values is not None and not all(0 <= v <= h for v, h in zip(values, highs)):
+                raise UsageError(f"{flag} {','.join(map(str, values))} is out of range ({what})")
         if self.threshold is not None and not 0 <= self.threshold < 255:
             raise UsageError(f"--threshold must be in [0, 255), got {self.threshold}")
         if self.crop is not None:
@@ -227,6 +239,12 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
             if i in preview_ids:
                 preview_rows.append((seen, masks))
             task.advance()
+    if frames_total and empty > MAX_EMPTY_FRACTION * frames_total:
+        raise DataError(
+            f"{empty} of {frames_total} masks are empty (no pixel of the system): the frames are too small or "
+            "--threshold / --background / --hsv-range / --crop do not separate the system from the background; "
+            "change them (or collect larger frames, collect --size) and run `vmorals mask` again"
+        )
     preview = project.path("mask_preview")
     ok, png = cv2.imencode(".png", preview_image(preview_rows))
     if not ok:

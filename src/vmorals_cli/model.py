@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .errors import PluginError, UsageError
+from .errors import PluginError, ResourceError, UsageError
 
 __all__ = [
     "ModelSpec",
@@ -46,6 +46,9 @@ __all__ = [
     "encoder_classes",
     "build_model",
     "spec_from_dict",
+    "parameter_count",
+    "check_size",
+    "MAX_PARAMETERS",
     "contrastive_loss",
     "pair_losses",
     "LOSS_TERMS",
@@ -256,11 +259,41 @@ def spec_from_dict(d: dict) -> ModelSpec:
     return ModelSpec(**{**d, "encoder": encoder_or_default(d.get("encoder"), d.get("observations", ""))})
 
 
+#: The most parameters a model may have (weights, gradients and Adam's two moments: 16 bytes each, 1.6 GB).
+MAX_PARAMETERS = 100_000_000
+
+
+def parameter_count(spec: ModelSpec) -> int:
+    """The parameters of the networks ``spec`` builds, counted on torch's meta device (nothing is allocated)."""
+    enc_cls, dec_cls = encoder_classes(spec.encoder)
+    with torch.device("meta"):
+        nets = (enc_cls(spec), dec_cls(spec), LatentDynamics(spec.latent_dim, spec.hidden, spec.dyn_layers))
+    return sum(p.numel() for net in nets for p in net.parameters())
+
+
+def check_size(spec: ModelSpec) -> None:
+    """A one-line ResourceError, before anything is allocated, when the model would exceed :data:`MAX_PARAMETERS`."""
+    try:
+        n = parameter_count(spec)
+    except UsageError:
+        raise
+    except Exception:  # a plugin encoder that cannot be built on the meta device: no estimate
+        return
+    if n > MAX_PARAMETERS:
+        where = f" at {spec.size} px" if spec.observations == "image" else ""
+        raise ResourceError(
+            f"a model of {n:,} parameters (--width {spec.width}, --hidden {spec.hidden}{where}) needs about "
+            f"{16 * n / 1e9:,.1f} GB to train, more than the {MAX_PARAMETERS:,} parameters allowed: lower --width "
+            "or --hidden"
+        )
+
+
 def build_model(spec: ModelSpec) -> LatentModel:
     if spec.latent_dim < 1:
         raise ValueError("latent dimension must be >= 1")
     if spec.observations not in DEFAULT_ENCODERS:
         raise ValueError(f"unknown observations {spec.observations!r}")
+    check_size(spec)
     enc_cls, dec_cls = encoder_classes(spec.encoder)
     enc, dec = enc_cls(spec), dec_cls(spec)
     dyn = LatentDynamics(spec.latent_dim, spec.hidden, spec.dyn_layers)

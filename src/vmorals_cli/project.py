@@ -35,7 +35,7 @@ from typing import Any
 
 from . import __version__
 from . import stages as _stages
-from .errors import ManifestError, MissingStageError, ResourceError, UsageError
+from .errors import DataError, ManifestError, MissingStageError, ResourceError, UsageError
 from .fileio import atomic_write_json, file_hash, hash_files, read_json
 
 __all__ = ["Project", "StageRun", "FILES", "DEFAULT_MODEL", "library_versions"]
@@ -101,6 +101,45 @@ def _check_model_name(model: str) -> str:
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}", model):
         raise UsageError(f"model name {model!r} is not valid: use letters, digits, '_', '-', '.'")
     return model
+
+
+#: Record fields and their JSON types (a record may lack any of them but run_id).
+RECORD_FIELDS: dict[str, type | tuple[type, ...]] = {
+    "run_id": str, "command": str, "params": dict, "inputs": dict, "outputs": dict, "upstream": dict,
+    "versions": dict, "device": str, "host": str, "started": str, "ended": str, "duration_s": (int, float),
+    "timings_s": dict, "figures": dict, "split": dict, "state_names": list, "angles": list,
+}
+_JSON_TYPE = {str: "a string", dict: "an object", list: "a list", (int, float): "a number"}
+
+
+def _check_manifest(path: Path, data: dict[str, Any]) -> None:
+    """A hand-edited manifest is refused in one line naming the first wrong entry (no traceback later)."""
+    def bad(where: str, what: str) -> ManifestError:
+        return ManifestError(f"manifest {path}: {where} {what}: restore the manifest (or delete it and re-run the "
+                             "stages)")
+
+    fmt = data.get("format", MANIFEST_FORMAT)
+    if not isinstance(fmt, int) or isinstance(fmt, bool) or fmt > MANIFEST_FORMAT:
+        raise bad("format", f"is {fmt!r}, this version reads format {MANIFEST_FORMAT}")
+    for key, rec in data["stages"].items():
+        base, colon, model = key.partition(":")
+        try:
+            st = _stages.by_key(base)
+        except KeyError:
+            raise bad(f"stages.{key}", "is not a stage of this version") from None
+        if st.per_model != bool(colon) or (colon and not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}", model)):
+            raise bad(f"stages.{key}", "is not a valid stage key")
+        if not isinstance(rec, dict):
+            raise bad(f"stages.{key}", f"is {type(rec).__name__} {rec!r:.40}, not a stage record")
+        if "run_id" not in rec:
+            raise bad(f"stages.{key}", "has no run_id")
+        for name, kind in RECORD_FIELDS.items():
+            value = rec.get(name)
+            if name in rec and (not isinstance(value, kind) or isinstance(value, bool)):
+                raise bad(f"stages.{key}.{name}", f"is {value!r:.40}, not {_JSON_TYPE[kind]}")
+        for up, run in (rec.get("upstream") or {}).items():
+            if not isinstance(run, str):
+                raise bad(f"stages.{key}.upstream.{up}", f"is {run!r:.40}, not a run id")
 
 
 class Project:
@@ -198,6 +237,10 @@ class Project:
             raise ResourceError(f"cannot create project directory {self.root}: {exc.strerror}") from exc
         if not os.access(self.root, os.W_OK | os.X_OK):
             raise ResourceError(f"project directory {self.root} is not writable: choose another --project")
+        for folder in (self.data_dir, self.masks_dir, self.root / "models"):
+            if folder.exists() and not folder.is_dir():
+                raise DataError(f"{folder} is a file, not a folder: move it away (vmorals keeps its "
+                                f"{folder.name} there)")
         return self
 
     # ------------------------------------------------------------- manifest
@@ -207,13 +250,12 @@ class Project:
             return {"format": MANIFEST_FORMAT, "stages": {}}
         try:
             data = read_json(self.manifest_path, "manifest")
-        except Exception as exc:
-            raise ManifestError(
-                f"manifest {self.manifest_path} is not valid JSON: restore it (or delete it and re-run the stages)"
-            ) from exc
+        except DataError as exc:  # not JSON, not UTF-8, a directory, unreadable
+            raise ManifestError(f"{exc} (deleting it means re-running the stages)") from exc
         if not isinstance(data, dict) or not isinstance(data.get("stages", {}), dict):
             raise ManifestError(f"manifest {self.manifest_path} has no 'stages' object: restore or delete it")
         data.setdefault("stages", {})
+        _check_manifest(self.manifest_path, data)
         return data
 
     def save_manifest(self, manifest: dict[str, Any]) -> None:

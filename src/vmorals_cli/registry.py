@@ -105,7 +105,7 @@ def load(group: str, name: str, env: str | None = None) -> Any:
 
 
 def check_recorded_name(name: Any, what: str, source: str) -> str:
-    """``name`` as read from a project file (``source``, e.g. "manifest.json"): a plain registered-style name, or a
+    """``name`` as read from a project file (``source``, e.g. the manifest path): a plain registered-style name, or a
     one-line PluginError. A ``module:attr`` spec is refused: data files never name code to import."""
     if not isinstance(name, str) or not name:
         raise PluginError(f"the {what} name {name!r} recorded in {source} is not a name: restore the file or re-run "

@@ -27,7 +27,7 @@ import numpy as np
 
 from .artifacts import load_graph, load_latents, load_roa, save_score
 from .callbacks import Callbacks
-from .config import option
+from .config import check_range, option
 from .errors import DataError, UsageError
 from .labelling import AMBIGUOUS_RULES, chosen_rule, label_graph, morse_predict
 from .morse.grid import cell_positions
@@ -59,6 +59,7 @@ class ScoreConfig:
             raise UsageError(f"--outside must be nearest or failure (got {self.outside!r})")
         if self.knn_k < 1:
             raise UsageError("--knn-k must be >= 1")
+        check_range(self, "knn_k", 1, 10_000)
 
 
 def _split_ids(split: dict[str, Any], name: str) -> np.ndarray:

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from .artifacts import load_split, save_split
-from .errors import UsageError
+from .errors import DataError, UsageError, VmoralsError
 from .project import Project
 
 __all__ = ["DEFAULT_VAL_FRACTION", "make_split", "resolve_split"]
@@ -78,11 +78,32 @@ def resolve_split(
             )
         stored = {int(i) for i in split["train"]} | {int(i) for i in split["val"]}
         if stored != set(labels):
-            raise UsageError(
-                f"the stored split covers {len(stored)} trajectories but the data has {len(labels)} "
-                "(the data changed): pass --resplit"
-            )
+            raise _split_mismatch(project, stored, set(labels))
         return split, False
     split = make_split(labels, frac, new_seed)
     save_split(project, split)
     return split, True
+
+
+def _split_mismatch(project: Project, stored: set[int], present: set[int]) -> VmoralsError:
+    """Why the stored split does not cover the trajectories at hand, and what to run: masks missing for some
+    trajectories (an unfinished `vmorals mask`) or trajectory files missing (DataError), or a dataset that changed
+    (UsageError: --resplit)."""
+    missing, extra = sorted(stored - present), sorted(present - stored)
+    shown = ", ".join(str(i) for i in missing[:5]) + (" ..." if len(missing) > 5 else "")
+    if missing and not extra:
+        if set(missing) <= set(project.trajectory_indices()):
+            return DataError(
+                f"the masks are incomplete: {len(missing)} of the {len(stored)} trajectories of the stored split "
+                f"have no mask file (trajectories {shown}): run `vmorals mask` to complete them"
+            )
+        return DataError(
+            f"{len(missing)} of the {len(stored)} trajectories of the stored split are missing from "
+            f"{project.data_dir} (trajectories {shown}): run `vmorals collect` (or `vmorals import`) again to "
+            "complete them, or pass --resplit to train on what is there"
+        )
+    return UsageError(
+        f"the stored split covers {len(stored)} trajectories but the data has {len(present)} other ones "
+        f"({len(extra)} new, {len(missing)} gone): the data changed since the split was made; pass --resplit "
+        "(other models must then be retrained)"
+    )

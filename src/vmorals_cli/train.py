@@ -30,7 +30,7 @@ import numpy as np
 
 from . import callbacks as cbs
 from .artifacts import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint, save_latents
-from .config import option
+from .config import check_finite, check_range, option
 from .dataset import PairData, balanced_batches, load_pair_data, spaced
 from .errors import TrainingError, UsageError
 from .project import Project, library_versions
@@ -42,6 +42,8 @@ __all__ = ["TrainConfig", "Trainer", "run", "encode_all", "ARCH_FIELDS"]
 ARCH_FIELDS = ("observations", "latent_dim", "history", "tau", "width", "hidden", "dyn_layers", "encoder")
 OBSERVATIONS = ("image", "state")
 DEVICES = ("auto", "cpu", "cuda")
+#: The largest latent dimension: the grid of `vmorals graph` has 2^(subdiv*d) cells (and 3^d neighbours per cell).
+MAX_LATENT_DIM = 16
 
 
 @dataclass
@@ -103,23 +105,35 @@ class TrainConfig:
         )
 
     def check(self) -> None:
-        """Raise a one-line UsageError for a bad value (of the resolved config); changes nothing."""
+        """Raise a one-line UsageError for a bad value (of the resolved config), naming the allowed range; changes
+        nothing. The size of the networks is checked when they are built (model.check_size)."""
+        check_finite(self)
         if self.observations not in OBSERVATIONS:
             raise UsageError(f"--observations must be image or state, got {self.observations!r}")
         c = self.resolved()
+        for name, low, high, why in (
+            ("latent_dim", 1, MAX_LATENT_DIM, "the Morse graph's grid has 2^(subdiv*d) cells"),
+            ("history", 1, 64, ""),
+            ("tau", 1, 10_000, ""),
+            ("rollout", 1, 64, ""),
+            ("epochs", 1, 100_000, ""),
+            ("batch_size", 2, 65_536, "half success, half failure"),
+            ("width", 1, 1024, ""),
+            ("hidden", 1, 65_536, ""),
+            ("dyn_layers", 0, 64, ""),
+            ("threads", 0, 1024, "0 = all cores up to 8"),
+            ("val_pairs", 1, None, ""),
+            ("preview", 0, 64, ""),
+            ("seed", 0, None, ""),
+            ("split_seed", 0, None, ""),
+            ("max_minutes", 0, None, "0 = no limit"),
+            ("margin", 0, None, ""),
+        ):
+            check_range(c, name, low, high, why)
+        for name in ("w_recon", "w_dynamics", "w_recon_pred", "w_contrast"):
+            check_range(c, name, 0, None, "a loss weight")
         checks = [
-            (c.latent_dim >= 1, f"--latent-dim must be at least 1, got {c.latent_dim}"),
-            (c.history >= 1, f"--history must be at least 1, got {c.history}"),
-            (c.tau >= 1, f"--tau must be at least 1, got {c.tau}"),
-            (c.rollout >= 1, f"--rollout must be at least 1, got {c.rollout}"),
-            (c.epochs >= 1, f"--epochs must be at least 1, got {c.epochs}"),
-            (c.batch_size >= 2, f"--batch-size must be at least 2 (half success, half failure), got {c.batch_size}"),
-            (c.lr > 0 and math.isfinite(c.lr), f"--lr must be a positive number, got {c.lr}"),
-            (c.width >= 1 and c.hidden >= 1, "--width and --hidden must be at least 1"),
-            (c.dyn_layers >= 0, "--dyn-layers must be >= 0"),
-            (all(w >= 0 and math.isfinite(w) for w in c.weights), "loss weights must be finite and >= 0"),
-            (c.margin >= 0 and math.isfinite(c.margin), f"--margin must be >= 0, got {c.margin}"),
-            (c.max_minutes >= 0, "--max-minutes must be >= 0"),
+            (c.lr > 0, f"--lr must be a positive number, got {c.lr}"),
             (c.val_fraction is None or 0 <= c.val_fraction < 1,
              f"--val-fraction must be in [0, 1), got {c.val_fraction}"),
             (c.device in DEVICES, f"--device must be auto, cpu or cuda, got {c.device!r}"),

@@ -1,0 +1,285 @@
+"""Bad input never costs a traceback or a file (issue 13, "bad inputs" half of the reliability suite).
+
+A table of bad inputs across collect, import, mask, train, graph, roa, score, export-dot, run and status, each run
+against a copy of one small real project (built once for the module by tests/tiny_project.py). For every case:
+the exit code is not 0, exactly one ``error:`` line names the problem (the expected text), there is no
+traceback and no OpenCV/FFmpeg log line, and every file of the project is byte-for-byte what it was before the
+command (hashed before and after; a case that edits a file first hashes after its edit). docs/reliability.md
+("Bad input") describes the guarantee.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+
+import tiny_project
+
+# --------------------------------------------------------------------------------------------- the project
+@pytest.fixture(scope="module")
+def built(tmp_path_factory) -> Path:
+    """The tiny project up to score, plus a 4-dimensional model "d4" (for the grid-size cases)."""
+    from vmorals_cli import train
+    from vmorals_cli.project import Project
+
+    root = tiny_project.build(tmp_path_factory.mktemp("inputs") / "proj")
+    train.run(Project(root), train.TrainConfig(**{**tiny_project.TRAIN, "model": "d4", "latent_dim": 4}))
+    return root
+
+
+# --------------------------------------------------------------------------------------- edits of a copy
+def _json(rel: str, edit, rehash: bool = False):
+    """Edit the JSON file ``rel`` of the project (``edit(obj)`` returns the new object); ``rehash``: record the
+    new content in the manifest (a folder handed over whole), so what follows the hash check is tested."""
+    def setup(root: Path, tmp: Path) -> None:
+        path = root / rel
+        path.write_text(json.dumps(edit(json.loads(path.read_text()))))
+        if rehash:
+            tiny_project.rehash(root)
+    return setup
+
+
+def _manifest_stage(key: str, value):
+    def edit(m):
+        m["stages"][key] = value(m["stages"][key]) if callable(value) else value
+        return m
+    return _json("manifest.json", edit)
+
+
+def _dir_instead(rel: str):
+    """Replace the file ``rel`` by an (empty) directory of the same name."""
+    def setup(root: Path, tmp: Path) -> None:
+        path = root / rel
+        path.unlink()
+        path.mkdir()
+    return setup
+
+
+def _write(rel: str, data: bytes, rehash: bool = False):
+    def setup(root: Path, tmp: Path) -> None:
+        path = root / rel
+        if path.is_dir():
+            shutil.rmtree(path)
+        path.write_bytes(data)
+        if rehash:
+            tiny_project.rehash(root)
+    return setup
+
+
+def _truncate(rel: str):
+    def setup(root: Path, tmp: Path) -> None:
+        path = root / rel
+        path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    return setup
+
+
+def _evil_checkpoint(root: Path, tmp: Path) -> None:
+    """A checkpoint whose unpickling would create tmp/MARKER (the test checks it does not), recorded as its own."""
+    class Payload:
+        def __reduce__(self):
+            return (exec, (f"open({str(tmp / 'MARKER')!r}, 'w').close()",))
+
+    path = root / "models" / "vmorals" / "checkpoint.pt"
+    ck = torch.load(path, weights_only=True)
+    ck["extra"] = Payload()
+    torch.save(ck, path)
+    tiny_project.rehash(root)
+
+
+def _source(kind: str, new_project: bool = False):
+    """A source folder for `vmorals import` outside the project: tmp/src (``new_project``: import into the new
+    project tmp/new instead of the copy)."""
+    def setup(root: Path, tmp: Path) -> Path | None:
+        src = tmp / "src"
+        src.mkdir()
+        if kind == "videos":
+            (src / "a.mp4").write_bytes(b"garbage, not a video")
+            (src / "b.mp4").write_bytes(b"\x00" * 64)
+            (src / "labels.csv").write_text("a,1\nb,0\n")
+        elif kind == "bad_label":
+            for name in ("a", "b"):
+                (src / f"{name}.csv").write_text("0.1,0.2\n0.3,0.4\n")
+            (src / "labels.csv").write_text("a,1\nb,2\n")
+        return tmp / "new" if new_project else None
+    return setup
+
+
+#: Cases that pass once `vmorals mask` checks its inputs before it touches the masks (issue 13 item 3, in progress
+#: beside this file): remove the mark when it has landed.
+MASK_CHECKS_FIRST = pytest.mark.xfail(strict=False, reason="mask checks its inputs first: issue 13 item 3")
+
+TINY_COLLECT = ["-n", "8", "--steps", "10", "--size", "16"]
+TINY_TRAIN = ["--history", "2", "--latent-dim", "2", "--width", "4", "--hidden", "16", "--batch-size", "16",
+              "--epochs", "1", "--threads", "1"]
+
+# (id, command line, expected text of the error line, setup(root, tmp) or None, expected exit code or None)
+CASES = [
+    # collect
+    ("collect-size-3", ["collect", "--size", "3"], "--size must be at least 8", None, 2),
+    ("collect-size-huge", ["collect", "--size", "100000"], "--size must be at most 1024", None, 2),
+    ("collect-n-0", ["collect", "-n", "0"], "-n must be positive", None, 2),
+    ("collect-seed-negative", ["collect", "--seed", "-1"], "--seed must be at least 0", None, 2),
+    ("collect-steps-0", ["collect", "--steps", "0"], "--steps must be positive", None, 2),
+    ("collect-workers-0", ["collect", "--workers", "0"], "--workers must be positive", None, 2),
+    ("collect-unknown-env", ["collect", "--env", "pendulm"], "unknown environment 'pendulm'", None, 1),
+    ("collect-unknown-controller", ["collect", "--controller", "lqq"],
+     "unknown controller 'lqq' for env 'pendulum'", None, 1),
+    ("collect-unknown-option", ["collect", "--controller-option", "bogus=1"], "has no option 'bogus'", None, 1),
+    ("collect-malformed-option", ["collect", "--controller-option", "cutoff"], "must look like KEY=VALUE", None, 2),
+    ("collect-other-dataset", ["collect", *TINY_COLLECT, "--seed", "5"], "--force to replace them", None, 2),
+    ("collect-data-is-a-file", ["collect", *TINY_COLLECT], "is a file, not a folder",
+     _write("data", b"x"), 1),
+    # import
+    ("import-no-folder", ["import", "/nonexistent/vmorals/source"], "does not exist or is not a folder", None, 1),
+    ("import-bad-format", ["import", "--format", "bogus", "."], "--format 'bogus' is not one of", None, 2),
+    ("import-subsample-0", ["import", "--subsample", "0", "."], "--subsample must be >= 1", None, 2),
+    ("import-size-4", ["import", "--size", "4", "."], "--size must be >= 8", None, 2),
+    ("import-unreadable-videos", ["import", "{tmp}/src"], "cannot be opened", _source("videos", new_project=True),
+     1),
+    pytest.param("import-force-unreadable-videos", ["import", "{tmp}/src", "--force"], "cannot be opened",
+                 _source("videos"), 1, id="import-force-unreadable-videos", marks=pytest.mark.xfail(strict=False,
+                     reason="import --force removed the existing dataset before it had read the new one; fixed "
+                     "beside this file (issue 13): remove the mark when it has landed")),
+    ("import-other-dataset", ["import", "{tmp}/src"], "--force", _source("videos"), 2),
+    ("import-bad-label", ["import", "{tmp}/src", "--env", "pendulum"], "is not 0 or 1",
+     _source("bad_label", new_project=True), 1),
+    # mask
+    ("mask-noise-nan", ["mask", "--noise", "nan"], "--noise must be a finite number", None, 2),
+    ("mask-noise-huge", ["mask", "--noise", "1000"], "--noise must be at most 255", None, 2),
+    ("mask-size-3", ["mask", "--size", "3"], "--size must be at least 8", None, 2),
+    ("mask-size-huge", ["mask", "--size", "100000"], "--size must be at most 1024", None, 2),
+    pytest.param("mask-crop-outside", ["mask", "--crop", "0,0,1000,1000"], "lies outside", None, 2,
+                 id="mask-crop-outside", marks=MASK_CHECKS_FIRST),
+    ("mask-crop-3-values", ["mask", "--crop", "1,2,3"], "--crop takes 4 comma-separated integers", None, 2),
+    ("mask-threshold-300", ["mask", "--threshold", "300"], "--threshold must be in [0, 255)", None, 2),
+    ("mask-hsv-out-of-range", ["mask", "--hsv-range", "0,0,0,200,255,255"], "--hsv-range 0,0,0,200,255,255 is out",
+     None, 2),
+    ("mask-background-300", ["mask", "--background", "0,0,300"], "--background 0,0,300 is out of range", None, 2),
+    pytest.param("mask-truncated-data", ["mask", "--size", "12"], "traj_00003", _truncate("data/traj_00003.npz"), 1,
+                 id="mask-truncated-data", marks=MASK_CHECKS_FIRST),
+    # train
+    ("train-width-100000", ["train", "--width", "100000"], "--width must be at most 1024", None, 2),
+    ("train-latent-dim-100000", ["train", "--latent-dim", "100000"], "--latent-dim must be at most 16", None, 2),
+    ("train-threads-negative", ["train", "--threads", "-3"], "--threads must be at least 0", None, 2),
+    ("train-lr-nan", ["train", "--lr", "nan"], "--lr must be a finite number", None, 2),
+    ("train-epochs-0", ["train", "--epochs", "0"], "--epochs must be at least 1", None, 2),
+    ("train-seed-negative", ["train", "--seed", "-1"], "--seed must be at least 0", None, 2),
+    ("train-model-too-large", ["train", *TINY_TRAIN[:2], "--width", "1024", "--hidden", "60000", "--fresh"],
+     "parameters allowed: lower --width or --hidden", None, 1),
+    ("train-unknown-encoder", ["train", "--encoder", "nope"], "unknown encoder 'nope'", None, 2),
+    ("train-device-tpu", ["train", "--device", "tpu"], "--device must be auto, cpu or cuda", None, 2),
+    ("train-changed-architecture", ["train", *TINY_TRAIN[:2], "--latent-dim", "3", *TINY_TRAIN[4:]],
+     "latent_dim 2 -> 3", None, 2),
+    ("train-checkpoint-runs-code", ["train", *TINY_TRAIN[:-4], "--epochs", "2"], "objects other than tensors",
+     _evil_checkpoint, 1),
+    ("train-split-is-a-directory", ["train", *TINY_TRAIN], "is a directory, not a file", _dir_instead("split.json"),
+     1),
+    ("train-mask-file-missing", ["train", *TINY_TRAIN], "vmorals mask",
+     lambda root, tmp: (root / "masks" / "traj_00003.npz").unlink(), 1),
+    ("train-manifest-params-not-object", ["train", *TINY_TRAIN], "stages.mask.params is 3, not an object",
+     _manifest_stage("mask", lambda r: {**r, "params": 3}), 1),
+    # graph
+    ("graph-delta-nan", ["graph", "--delta", "nan"], "--delta must be a finite number", None, 2),
+    ("graph-steps-huge", ["graph", "--steps", "100000000"], "--steps must be at most 1000", None, 2),
+    ("graph-subdiv-21", ["graph", "--subdiv", "21"], "--subdiv must be between 0 and 20", None, 2),
+    ("graph-subdiv-times-d", ["graph", "--model", "d4", "--subdiv", "20"],
+     "more cells than 64-bit cell ids can number", None, 2),
+    ("graph-max-memory-0", ["graph", "--max-memory-gb", "0"], "--max-memory-gb must be positive", None, 2),
+    ("graph-quantile-2", ["graph", "--lipschitz-quantile", "2"], "--lipschitz-quantile must be in (0, 1]", None, 2),
+    ("graph-engine-foo", ["graph", "--engine", "foo"], "--engine must be 'vmorals' or 'cmgdb'", None, 2),
+    ("graph-unknown-model", ["graph", "--model", "nosuch"], "run `vmorals train", None, 1),
+    ("graph-checkpoint-runs-code", ["graph"], "objects other than tensors", _evil_checkpoint, 1),
+    ("graph-checkpoint-garbage", ["graph"], "retrain with `vmorals train --model vmorals --fresh`",
+     _write("models/vmorals/checkpoint.pt", b"not a checkpoint", rehash=True), 1),
+    ("graph-split-wrong-types", ["graph"], "split file", _json("split.json", lambda s: {**s, "train": "abc"},
+                                                                rehash=True), 1),
+    ("graph-manifest-no-run-id", ["graph"], "stages.train:vmorals has no run_id",
+     _manifest_stage("train:vmorals", lambda r: {k: v for k, v in r.items() if k != "run_id"}), 1),
+    # roa
+    ("roa-labels-from-test", ["roa", "--labels-from", "test"], "--labels-from must be 'train' or 'val'", None, 2),
+    ("roa-terminals-foo", ["roa", "--terminals", "foo"], "--terminals must be attractors, data or auto", None, 2),
+    ("roa-morse-graph-wrong-types", ["roa"], "Morse graph",
+     _json("models/vmorals/graph/morse_graph.json", lambda m: {**m, "morse_sets": "x"}, rehash=True), 1),
+    ("roa-morse-graph-is-a-directory", ["roa"], "morse_graph.json",
+     _dir_instead("models/vmorals/graph/morse_graph.json"), 1),
+    # score
+    ("score-split-test", ["score", "--split", "test"], "--split must be val, train or all", None, 2),
+    ("score-knn-k-0", ["score", "--knn-k", "0"], "--knn-k must be >= 1", None, 2),
+    ("score-unknown-model", ["score", "--model", "nosuch"], "nosuch", None, 1),
+    ("score-roa-wrong-types", ["score"], "regions of attraction",
+     _json("models/vmorals/roa/roa.json", lambda r: {**r, "success_attractors": "all"}, rehash=True), 1),
+    # export-dot
+    ("export-dot-unknown-model", ["export-dot", "--model", "nosuch"], "nosuch", None, 1),
+    ("export-dot-roa-is-a-directory", ["export-dot"], "roa.json", _dir_instead("models/vmorals/roa/roa.json"), 1),
+    # run (validated before any stage runs)
+    ("run-set-not-a-number", ["run", "--set", "train.epochs=abc"], "epochs must be an integer, got 'abc'", None, 2),
+    ("run-set-unknown-stage", ["run", "--set", "nostage.x=1"], "there is no stage 'nostage' (stages: collect",
+     None, 2),
+    ("run-set-unknown-field", ["run", "--set", "train.nofield=1"], "preset table [train] has unknown key(s)", None, 2),
+    ("run-set-nan", ["run", "--set", "graph.delta=nan"], "--delta must be a finite number", None, 2),
+    ("run-set-size-3", ["run", "--set", "collect.size=3"], "preset table [collect]: --size must be at least 8",
+     None, 2),
+    ("run-set-malformed", ["run", "--set", "trainepochs"], "must look like stage.field=value", None, 2),
+    ("run-unknown-preset", ["run", "--preset", "pendulm"], "Did you mean 'pendulum'", None, 2),
+    ("run-observations-pixels", ["run", "--observations", "pixels"], "--observations must be image or state", None,
+     2),
+    ("run-dry-run-validates", ["run", "--dry-run", "--set", "train.lr=-1"], "--lr must be a positive number", None,
+     2),
+    # status (a hand-edited manifest)
+    ("status-stage-is-a-string", ["status"], "stages.data is str 'hello', not a stage record",
+     _manifest_stage("data", "hello"), 1),
+    ("status-record-is-a-list", ["status"], "stages.mask is list", _manifest_stage("mask", [1, 2]), 1),
+    ("status-upstream-wrong-type", ["status"], "stages.graph:vmorals.upstream",
+     _manifest_stage("graph:vmorals", lambda r: {**r, "upstream": {"train:vmorals": 5}}), 1),
+    ("status-unknown-stage-key", ["status"], "stages.nostage is not a stage of this version",
+     _json("manifest.json", lambda m: {**m, "stages": {**m["stages"], "nostage": {"run_id": "x"}}}), 1),
+    ("status-manifest-not-json", ["status"], "is not valid JSON", _write("manifest.json", b"{ not json"), 1),
+    ("status-manifest-is-a-directory", ["status"], "is a directory, not a file", _dir_instead("manifest.json"), 1),
+]
+
+
+def _lines(output: str) -> list[str]:
+    return [line for line in output.splitlines() if line.strip()]
+
+
+PARAMS = [c if hasattr(c, "marks") else pytest.param(*c, id=c[0]) for c in CASES]
+
+
+@pytest.mark.parametrize("name, args, expected, setup, code", PARAMS)
+def test_bad_input_is_one_line_and_changes_no_file(built, tmp_path, cli, name, args, expected, setup, code):
+    root = tiny_project.copy(built, tmp_path / "proj")
+    if setup is not None:
+        root = setup(root, tmp_path) or root
+    before = tiny_project.tree_hash(root)
+    res = cli(*[a.replace("{tmp}", str(tmp_path)) for a in args], project_dir=root)
+    out = res.output
+    errors = [line for line in _lines(out) if line.startswith("error:")]
+    assert res.exit_code != 0, out
+    assert code is None or res.exit_code == code, out
+    assert "Traceback" not in out and not isinstance(res.exception, Exception) or isinstance(res.exception, SystemExit)
+    assert len(errors) == 1, out
+    assert expected in errors[0], out
+    assert "[ WARN" not in out and "[ERROR" not in out and " @ 0x" not in out, out  # no OpenCV / FFmpeg log lines
+    assert len(_lines(out)) <= 2, out  # the error line, at most after the stage's opening note
+    assert tiny_project.tree_hash(root) == before, f"{name} changed the project's files"
+    assert not (tmp_path / "MARKER").exists(), f"{name} ran code from a file"
+
+
+def test_a_mask_set_mostly_empty_stops_with_the_reason(built, tmp_path, cli):
+    """`mask` whose masks come out empty (a threshold nothing passes) stops before it records anything."""
+    root = tiny_project.copy(built, tmp_path / "proj")
+    manifest = (root / "manifest.json").read_bytes()
+    res = cli("mask", "--threshold", "254", project_dir=root)
+    errors = [line for line in _lines(res.output) if line.startswith("error:")]
+    assert res.exit_code == 1 and len(errors) == 1 and "masks are empty" in errors[0], res.output
+    assert (root / "manifest.json").read_bytes() == manifest
+
+
+def test_the_table_is_large_enough():
+    commands = {p.values[1][0] for p in PARAMS}
+    assert len(CASES) >= 40
+    assert commands >= {"collect", "import", "mask", "train", "graph", "roa", "score", "export-dot", "run", "status"}
