@@ -14,6 +14,7 @@ from vmorals_cli.callbacks import Callbacks
 from vmorals_cli.data import Trajectory, save_masks, save_trajectory
 from vmorals_cli.dataset import balanced_batches
 from vmorals_cli.errors import UsageError
+from vmorals_cli.fileio import file_hash
 from vmorals_cli.project import Project
 from vmorals_cli.split import make_split
 from vmorals_cli.train import TrainConfig, run
@@ -222,6 +223,9 @@ def test_a_checkpoint_from_before_the_encoder_name_resumes_another_encoder_does_
     assert ck["config"]["encoder"] == ck["spec"]["encoder"] == "conv3d"
     del ck["config"]["encoder"], ck["spec"]["encoder"]  # as an older version wrote it
     torch.save(ck, path)
+    manifest = proj.load_manifest()  # ... and recorded it (a stage refuses a file changed since its record)
+    manifest["stages"]["train:vmorals"]["outputs"][proj.relpath(path)] = file_hash(path)
+    proj.save_manifest(manifest)
     net, meta = load_model(proj, "vmorals")
     assert net.spec.encoder == "conv3d"
     rec = run(proj, _cfg(epochs=2))

@@ -30,7 +30,7 @@ from .data import Trajectory, load_label, load_trajectory, save_trajectory
 from .config import check_range, option, parse_value
 from .errors import DataError, PluginError, UsageError, VmoralsError
 from .executors import make_executor
-from .fileio import atomic_write_json, read_json
+from .fileio import atomic_write_json, kill_point, read_json
 from .project import Project
 
 __all__ = [
@@ -335,6 +335,7 @@ def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None
             for i, label, t in executor.map_unordered(_worker_init, init_args, _collect_one, todo, _worker_close):
                 labels[i], frames_new = label, frames_new + t
                 task.advance()
+                kill_point("collect")
     elapsed = time.perf_counter() - t0
     rec.timings["rollout"] = elapsed
 

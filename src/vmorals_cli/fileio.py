@@ -11,6 +11,8 @@ import hashlib
 import io
 import json
 import os
+import re
+import signal
 import tempfile
 from pathlib import Path
 from typing import Any, Iterator
@@ -29,7 +31,14 @@ __all__ = [
     "file_hash",
     "hash_files",
     "read_json",
+    "TEMP_RE",
+    "remove_temp_files",
+    "kill_point",
 ]
+
+#: The name of a temporary file of :func:`atomic_path`: ".<target name>.<8 random characters>.tmp"
+#: (``tempfile.mkstemp``'s random part). Only files with such names are ever removed by :func:`remove_temp_files`.
+TEMP_RE = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp$")
 
 
 def _current_umask() -> int:
@@ -57,6 +66,7 @@ def atomic_path(target: str | os.PathLike) -> Iterator[Path]:
     os.chmod(tmp_path, 0o666 & ~_UMASK)  # mkstemp makes 0600 files; give them the usual permissions
     try:
         yield tmp_path
+        kill_point("write")
         os.replace(tmp_path, target)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -159,3 +169,48 @@ def hash_files(paths: list[Path]) -> str:
         h.update(p.name.encode())
         h.update(file_hash(p).encode())
     return "sha256:" + h.hexdigest()
+
+
+def remove_temp_files(folder: str | os.PathLike, targets: tuple[str, ...] | None = None) -> list[Path]:
+    """Remove what a killed writer left in ``folder`` (not its sub-folders): the files whose names match
+    :data:`TEMP_RE`, the temporaries of :func:`atomic_path` (only those of the files named ``targets`` when given).
+    A stage calls it (through ``Project.start``) on its own folders before it writes, so a run after a kill leaves
+    no temporary behind. Returns the removed paths."""
+    folder = Path(folder)
+    removed = []
+    try:
+        names = os.listdir(folder)
+    except (FileNotFoundError, NotADirectoryError):
+        return removed
+    for name in names:
+        p = folder / name
+        if targets is not None and not any(name.startswith(f".{t}.") for t in targets):
+            continue
+        if TEMP_RE.match(name) and p.is_file() and not p.is_symlink():
+            with contextlib.suppress(FileNotFoundError):
+                p.unlink()
+                removed.append(p)
+    return removed
+
+
+#: calls of kill_point per point name in this process (the test hook below)
+_KILL_COUNTS: dict[str, int] = {}
+
+
+def kill_point(name: str) -> None:
+    """A test hook, inert unless the environment variable ``VMORALS_KILL_AT`` is set: with
+    ``VMORALS_KILL_AT=<name>:<k>`` the k-th call of ``kill_point(name)`` in this process kills it with SIGKILL
+    (as ``kill -9`` would), so that tests/test_reliability_kills.py can stop a stage at a known moment. Points:
+    ``write`` (every atomic write, after the temporary file is written and before it is renamed), ``collect``,
+    ``import``, ``mask`` (after each trajectory), ``swap`` (between the two renames of Project.swap_in),
+    ``train.batch``, ``train.epoch`` (after each batch, each epoch's checkpoint), ``stage`` (`vmorals run`, after
+    each stage). See docs/reliability.md."""
+    spec = os.environ.get("VMORALS_KILL_AT")
+    if not spec:
+        return
+    point, _, k = spec.rpartition(":")
+    if point != name:
+        return
+    _KILL_COUNTS[name] = _KILL_COUNTS.get(name, 0) + 1
+    if str(_KILL_COUNTS[name]) == k.strip():
+        os.kill(os.getpid(), signal.SIGKILL)

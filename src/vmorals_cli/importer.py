@@ -15,7 +15,8 @@ Resuming: ``data/import.json`` (the import log, written after each trajectory) r
 and a hash of what was read for it (its files' contents, its label) and the settings used. A re-run with the same
 source and settings skips every trajectory whose hash is unchanged, so an interrupted or failed import continues
 where it stopped. A project that holds another dataset (collected, imported from another folder or with other
-settings) is refused unless ``force``.
+settings) is refused unless ``force``; with ``force`` the new dataset is built in ``data.new/`` (resumed there)
+and swapped in for ``data/`` only when whole, so a failed or killed import leaves the old dataset as it was.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -34,7 +36,7 @@ from .callbacks import Callbacks
 from .config import check_range, option
 from .data import Trajectory, save_trajectory
 from .errors import DataError, PluginError, UsageError
-from .fileio import atomic_write_json, file_hash, read_json
+from .fileio import atomic_write_json, file_hash, kill_point, read_json
 from .project import Project
 
 __all__ = ["ImportConfig", "run", "read_labels", "read_state_file", "natural_key", "discover", "FORMATS"]
@@ -506,8 +508,8 @@ def _describe_existing(project: Project, log: dict[str, Any] | None, settings: d
     return "of unknown origin"
 
 
-def _load_log(project: Project) -> dict[str, Any] | None:
-    path = project.import_log_path
+def _load_log(project: Project, staged: bool = False) -> dict[str, Any] | None:
+    path = project.staged(project.import_log_path, "data") if staged else project.import_log_path
     if not path.exists():
         return None
     try:
@@ -517,8 +519,11 @@ def _load_log(project: Project) -> dict[str, Any] | None:
     return log if isinstance(log, dict) and log.get("format") == LOG_FORMAT else None
 
 
-def _check_target(project: Project, settings: dict, planned: dict[int, str], force: bool) -> dict[str, dict]:
-    """-> the log's {index: {"hash", "frames"}} of trajectories that can be kept; refuses another dataset unless force."""
+def _check_target(project: Project, settings: dict, planned: dict[int, str], force: bool
+                  ) -> tuple[dict[str, dict], bool]:
+    """-> (the log's {index: {"hash", "frames"}} of trajectories that can be kept, whether the new dataset is built
+    in data.new/ to replace the one in data/); refuses another dataset unless force. Nothing is removed here: a
+    replaced dataset goes only when the new one is whole (Project.swap_in)."""
     existing = project.trajectory_indices()
     log = _load_log(project)
     same = log is not None and log.get("settings") == settings
@@ -532,18 +537,28 @@ def _check_target(project: Project, settings: dict, planned: dict[int, str], for
                 f"project {project.root} already holds a different dataset of {len(existing)} trajectories{why}: "
                 "use a new --project or --force to replace it"
             )
-        for i in existing:
-            project.traj_path(i).unlink(missing_ok=True)
-        project.import_log_path.unlink(missing_ok=True)
-        return {}
+        return _kept(project, settings, staged=True), True
     if not same:
+        return {}, False
+    return _kept(project, settings), False
+
+
+def _kept(project: Project, settings: dict, staged: bool = False) -> dict[str, dict]:
+    """The log's items whose trajectory files are there (in data.new/ when ``staged``: a set of other settings
+    there is an unfinished replacement, removed)."""
+    log = _load_log(project, staged)
+    if log is None or log.get("settings") != settings:
+        if staged:
+            shutil.rmtree(project.staging_dir("data"), ignore_errors=True)
         return {}
-    kept = {int(k): v for k, v in (log.get("items") or {}).items() if isinstance(v, dict)}
+    existing = project.trajectory_indices(staged=staged)
+    kept = {int(k): v for k, v in (log.get("items") or {}).items() if isinstance(v, dict) and str(k).isdigit()}
     return {str(i): kept[i] for i in existing if i in kept}
 
 
-def _write_log(project: Project, settings: dict, items: dict[str, dict]) -> None:
-    atomic_write_json(project.import_log_path, {"format": LOG_FORMAT, "settings": settings, "items": items})
+def _write_log(project: Project, settings: dict, items: dict[str, dict], staged: bool = False) -> None:
+    path = project.staged(project.import_log_path, "data") if staged else project.import_log_path
+    atomic_write_json(path, {"format": LOG_FORMAT, "settings": settings, "items": items})
 
 
 # ---------------------------------------------------------------------------------------------------- run
@@ -585,7 +600,9 @@ def _import(
     settings = _settings(cfg, fmt, source)
     hashes = {i: _item_hash(it, fmt) for i, it in enumerate(items)}
     rec = project.start("data", params=asdict(cfg))
-    done = _check_target(project, settings, dict(hashes), cfg.force)
+    project.recover_swap("data")
+    done, staged = _check_target(project, settings, dict(hashes), cfg.force)
+    where = (lambda p: project.staged(p, "data")) if staged else (lambda p: p)  # noqa: E731
     reader: Callable[[Item], tuple[np.ndarray, np.ndarray]]
     if fmt == "frames":
         reader = lambda it: _no_states(read_frames(it, cfg.subsample))  # noqa: E731
@@ -602,7 +619,7 @@ def _import(
     log_items = dict(done)
     with cb.task(f"importing {fmt}", len(items)) as task:
         for i, it in enumerate(items):
-            path = project.traj_path(i)
+            path = where(project.traj_path(i))
             if done.get(str(i), {}).get("hash") == hashes[i] and path.exists():
                 skipped += 1
                 frames_total += int(done[str(i)].get("frames", 0))
@@ -612,9 +629,12 @@ def _import(
                 save_trajectory(path, traj)
                 log_items[str(i)] = {"hash": hashes[i], "frames": len(frames), "name": it.name}
                 frames_total += len(frames)
-                _write_log(project, settings, log_items)
+                _write_log(project, settings, log_items, staged)
                 imported += 1
             task.advance()
+            kill_point("import")
+    if staged:
+        project.swap_in("data")  # the whole new dataset replaces the old one; the record follows
     outputs = [project.traj_path(i) for i in range(len(items))]
     source_hash = "sha256:" + hashlib.sha256(
         json.dumps({"settings": settings, "items": [hashes[i] for i in range(len(items))]}).encode()

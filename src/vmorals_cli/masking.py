@@ -9,13 +9,16 @@ INTER_AREA to ``size`` x ``size`` and binarise again at 0.5. Frames stored alrea
 0/255) skip the segmentation: they are cropped, resized and binarised.
 
 Masks are ``uint8`` {0, 1}. Resuming: the parameters of the masks on disk are kept in ``masks/.mask.json`` with
-the run id of the data they came from; when both match, existing whole mask files are kept, otherwise every mask
-is made again.
+the run id of the data they came from; when both match, existing whole mask files are kept. A set of other
+parameters is built in ``masks.new/`` (resumed there after a kill) and swapped in for ``masks/`` when whole, so the
+previous masks and their record stay as they were until then.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
+import shutil
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -26,7 +29,7 @@ from .callbacks import Callbacks
 from .config import check_finite, check_range, option
 from .data import load_trajectory, save_masks, load_masks
 from .errors import DataError, UsageError
-from .fileio import atomic_write_bytes, atomic_write_json, read_json
+from .fileio import atomic_write_bytes, atomic_write_json, kill_point, read_json
 from .project import Project
 
 __all__ = ["MaskConfig", "run", "mask_frames", "preview_image", "MAX_EMPTY_FRACTION"]
@@ -187,30 +190,75 @@ def preview_image(rows: list[tuple[np.ndarray, np.ndarray]], cols: int = 5, cell
     return np.concatenate(tiles, axis=0)
 
 
+def _frames_shape(path) -> tuple[int, ...]:
+    """The shape of a trajectory file's frames, read from the header of its frames member (nothing decompressed
+    beyond it); a file that cannot be read so raises a one-line DataError."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf, zf.open("frames.npy") as fh:
+            fmt = np.lib.format
+            major, _ = fmt.read_magic(fh)
+            shape, _, _ = (fmt.read_array_header_1_0 if major == 1 else fmt.read_array_header_2_0)(fh)
+        return tuple(int(v) for v in shape)
+    except Exception as exc:  # BadZipFile, KeyError (no frames), ValueError, OSError, EOFError
+        raise DataError(
+            f"trajectory file {path} is corrupt or truncated ({type(exc).__name__}): re-run `vmorals collect` or "
+            "`vmorals import`"
+        ) from exc
+
+
+def _check_frames(project: Project, indices: list[int], cfg: MaskConfig) -> None:
+    """Before anything is written: every trajectory file has readable frames, and the crop box lies inside them."""
+    for i in indices:
+        path = project.traj_path(i)
+        shape = _frames_shape(path)
+        if len(shape) not in (3, 4) or shape[0] == 0:
+            raise DataError(f"trajectory file {path} has malformed frames {shape}: re-run `vmorals collect`")
+        if cfg.crop is not None and (cfg.crop[2] > shape[2] or cfg.crop[3] > shape[1]):
+            raise UsageError(f"--crop {cfg.crop} lies outside the {shape[2]}x{shape[1]} frames of {path.name}")
+
+
+def _read_ident(path) -> Any:
+    if not path.exists():
+        return None
+    try:
+        return read_json(path, "mask parameters")
+    except DataError:
+        return None
+
+
 def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
-    """Mask every trajectory of ``data/`` into ``masks/``, write the preview, record stage ``mask``."""
+    """Mask every trajectory of ``data/`` into ``masks/``, write the preview, record stage ``mask``.
+
+    Nothing of the existing masks is touched before everything is checked, and a set made with other parameters
+    (or from other data) is built in ``masks.new/`` and swapped in for ``masks/`` only when whole: a failed or
+    killed mask leaves the previous masks and their record as they were, and its next run resumes in masks.new/.
+    A run with the parameters of the masks already there (masks/.mask.json) completes them in place."""
     import cv2
 
     cb = _callbacks.of(callbacks)
     cfg.check()
-    data_rec = project.require("data")
+    data_rec = project.require("data")  # the data files are whole and those of the data record (hashes)
     indices = project.trajectory_indices()
     if not indices:
         raise DataError(f"no trajectory files in {project.data_dir}: run `vmorals collect` or `vmorals import` again")
+    _check_frames(project, indices, cfg)
+    project.recover_swap("masks")
     rec = project.start("mask", params=dataclasses.asdict(cfg))
-    marker = project.path("mask_params")
     ident = {"params": dataclasses.asdict(cfg), "data_run_id": data_rec.get("run_id")}
-    keep_existing = False
-    if marker.exists():
-        try:
-            keep_existing = read_json(marker, "mask parameters") == ident
-        except DataError:
-            keep_existing = False
-    if not keep_existing:
-        for i in project.mask_indices():
-            project.mask_path(i).unlink(missing_ok=True)
-    atomic_write_json(marker, ident)
-    existing = set(project.mask_indices()) if keep_existing else set()
+    ident = json.loads(json.dumps(ident))  # as read back (tuples are lists)
+    marker = project.path("mask_params")
+    in_place = _read_ident(marker) == ident
+    if in_place:
+        where = lambda p: p  # noqa: E731
+        existing = set(project.mask_indices())
+    else:
+        where = project.staged
+        if _read_ident(where(marker)) != ident:  # an unfinished set of other parameters: not the live masks
+            shutil.rmtree(project.staging_dir("masks"), ignore_errors=True)
+        atomic_write_json(where(marker), ident)
+        existing = set(project.mask_indices(staged=True))
 
     n_preview = min(6, len(indices))
     preview_ids = set(indices[:: max(1, len(indices) // n_preview)][:n_preview])
@@ -218,7 +266,7 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
     fg_fraction, empty, frames_total, skipped = [], 0, 0, 0
     with cb.task("mask", len(indices)) as task:
         for i in indices:
-            mpath = project.mask_path(i)
+            mpath = where(project.mask_path(i))
             masks = None
             if i in existing:
                 try:
@@ -239,6 +287,7 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
             if i in preview_ids:
                 preview_rows.append((seen, masks))
             task.advance()
+            kill_point("mask")
     if frames_total and empty > MAX_EMPTY_FRACTION * frames_total:
         raise DataError(
             f"{empty} of {frames_total} masks are empty (no pixel of the system): the frames are too small or "
@@ -249,7 +298,9 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
     ok, png = cv2.imencode(".png", preview_image(preview_rows))
     if not ok:
         raise DataError("could not encode the preview PNG")
-    atomic_write_bytes(preview, png.tobytes())
+    atomic_write_bytes(where(preview), png.tobytes())
+    if not in_place:
+        project.swap_in("masks")  # the whole new set replaces the old one; the record follows
     if skipped:
         cb.note(f"resumed: kept {skipped} masks already made with these parameters")
     figures = {

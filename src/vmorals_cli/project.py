@@ -7,6 +7,7 @@ Layout of a project folder::
     data/import.json              what `vmorals import` read per trajectory (source hashes, for resuming)
     masks/traj_00000.npz ...      one file per trajectory: binary masks (mask)
     masks/preview.png
+    masks.new/, data.new/         a new mask set / imported dataset being built (swapped in only when whole)
     split.json                    the train/validation split by trajectory (made once, by the first train)
     models/<model>/...            one folder per trained model: "vmorals" (images) or "morals" (states)
         checkpoint.pt, losses.csv, loss_curve.png, recon_preview.png, latents.npz
@@ -28,6 +29,7 @@ import json
 import os
 import platform
 import re
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +38,7 @@ from typing import Any
 from . import __version__
 from . import stages as _stages
 from .errors import DataError, ManifestError, MissingStageError, ResourceError, UsageError
-from .fileio import atomic_write_json, file_hash, hash_files, read_json
+from .fileio import atomic_write_json, file_hash, hash_files, kill_point, read_json, remove_temp_files
 
 __all__ = ["Project", "StageRun", "FILES", "DEFAULT_MODEL", "library_versions"]
 
@@ -70,7 +72,7 @@ FILES: dict[str, tuple[str, str]] = {
 }
 
 #: Folders built beside the live one and swapped in when whole: live -> (the new set, the old set during the swap).
-STAGED: dict[str, tuple[str, str]] = {"masks": ("masks.new", "masks.old")}
+STAGED: dict[str, tuple[str, str]] = {"masks": ("masks.new", "masks.old"), "data": ("data.new", "data.old")}
 
 #: Files at the project root that stages write (their killed writes' temporaries are cleaned by every stage).
 ROOT_FILES = (MANIFEST_NAME, FILES["split"][1])
@@ -95,6 +97,52 @@ def _now() -> str:
 def stage_key(stage: str, model: str | None = None) -> str:
     """The manifest key of a stage: "data", "mask", or "<stage>:<model>" for the per-model stages (stages.py)."""
     return _stages.manifest_key(stage, model)
+
+
+def _ranges(indices: list[int]) -> str:
+    """Sorted indices as ranges: [0, 1, 2, 5, 7, 8] -> "0-2,5,7-8" ("" for none)."""
+    parts: list[str] = []
+    idx = sorted(set(int(i) for i in indices))
+    start = prev = None
+    for i in idx + [None]:
+        if start is not None and (i is None or i != prev + 1):
+            parts.append(f"{start}" if start == prev else f"{start}-{prev}")
+            start = None
+        if i is not None and start is None:
+            start = i
+        prev = i
+    return ",".join(parts)
+
+
+def _parse_ranges(text: str) -> list[int] | None:
+    """The inverse of :func:`_ranges` (None for a malformed one)."""
+    out: list[int] = []
+    try:
+        for part in filter(None, text.split(",")):
+            a, _, b = part.partition("-")
+            out.extend(range(int(a), int(b or a) + 1))
+    except ValueError:
+        return None
+    return out
+
+
+def _first_names(indices: list[int | None], n: int = 3) -> str:
+    known = [i for i in indices if i is not None]
+    if not known:
+        return ""
+    shown = ", ".join(f"traj_{i:05d}.npz" for i in known[:n])
+    return f" ({shown}{', ...' if len(known) > n else ''})"
+
+
+def _zip_ok(path: Path) -> bool:
+    """Whether a .npz file reads back whole (every member's CRC checked)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return zf.testzip() is None
+    except (OSError, zipfile.BadZipFile, EOFError, ValueError):
+        return False
 
 
 def _check_model_name(model: str) -> str:
@@ -195,6 +243,35 @@ class Project:
     def mask_path(self, index: int) -> Path:
         return self.masks_dir / f"traj_{index:05d}.npz"
 
+    def staging_dir(self, folder: str = "masks") -> Path:
+        """Where a new set of ``folder`` (a key of :data:`STAGED`) is built before :meth:`swap_in` (masks.new/)."""
+        return self.root / STAGED[folder][0]
+
+    def staged(self, path: str | os.PathLike, folder: str = "masks") -> Path:
+        """The place of a ``folder`` file (e.g. ``mask_path(i)``) in the set being built: masks/x -> masks.new/x."""
+        return self.staging_dir(folder) / Path(path).resolve().relative_to(self.root / folder)
+
+    def swap_in(self, folder: str = "masks") -> None:
+        """Make the whole new set (masks.new/) the live one (masks/): two renames, the old set removed after.
+        A kill between them is repaired by :meth:`recover_swap` (the next run of the stage calls it)."""
+        self.recover_swap(folder)
+        live, new, old = self.root / folder, self.staging_dir(folder), self.root / STAGED[folder][1]
+        if live.exists():
+            os.replace(live, old)
+        kill_point("swap")
+        os.replace(new, live)
+        shutil.rmtree(old, ignore_errors=True)
+
+    def recover_swap(self, folder: str = "masks") -> None:
+        """Finish or undo a swap a kill interrupted: the old set goes back when the live folder is missing (the new
+        set is still whole in masks.new/), and is removed when the swap had finished."""
+        live, old = self.root / folder, self.root / STAGED[folder][1]
+        if old.exists():
+            if live.exists():
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                os.replace(old, live)
+
     def model_dir(self, model: str = DEFAULT_MODEL) -> Path:
         return self.root / "models" / _check_model_name(model)
 
@@ -219,12 +296,14 @@ class Project:
             return []
         return sorted(int(m.group(1)) for f in os.listdir(folder) if (m := TRAJ_RE.match(f)))
 
-    def trajectory_indices(self) -> list[int]:
-        """Indices of the complete trajectory files in data/ (partial writes are temporary files, never listed)."""
-        return self._indices(self.data_dir)
+    def trajectory_indices(self, staged: bool = False) -> list[int]:
+        """Indices of the complete trajectory files in data/ (partial writes are temporary files, never listed);
+        ``staged``: in a dataset being built to replace it, data.new/."""
+        return self._indices(self.staging_dir("data") if staged else self.data_dir)
 
-    def mask_indices(self) -> list[int]:
-        return self._indices(self.masks_dir)
+    def mask_indices(self, staged: bool = False) -> list[int]:
+        """Indices of the mask files in masks/ (``staged``: in the set being built, masks.new/)."""
+        return self._indices(self.staging_dir("masks") if staged else self.masks_dir)
 
     # ------------------------------------------------------------- creation
     def ensure(self) -> "Project":
@@ -265,16 +344,92 @@ class Project:
     def record(self, key: str) -> dict[str, Any] | None:
         return self.load_manifest()["stages"].get(key)
 
-    def require(self, stage: str, model: str | None = None, detail: str = "") -> dict[str, Any]:
-        """The record of a finished stage, or a MissingStageError naming the command to run first."""
+    def require(self, stage: str, model: str | None = None, detail: str = "", check_files: bool = True) -> dict[str, Any]:
+        """The record of a finished stage, or a MissingStageError naming the command to run first. With
+        ``check_files`` (what a stage reading the outputs wants) the files the record lists must be there, whole and
+        with the recorded content (hashed: about 25 ms per 1000 trajectory files), else a one-line DataError names
+        what differs and the command to run again."""
         st = _stages.by_key(stage)
-        rec = self.record(st.manifest_key(model))
+        key = st.manifest_key(model)
+        rec = self.record(key)
         if rec is None:
             cmd = st.command
             if st.per_model and model and model != DEFAULT_MODEL and stage != "train":
                 cmd += f" --model {model}"
             raise MissingStageError(st.makes.format(model=model or DEFAULT_MODEL), cmd, self.root, detail)
+        if check_files:
+            stages = self.load_manifest()["stages"]
+            for up_key, up_run in (rec.get("upstream") or {}).items():
+                if (stages.get(up_key) or {}).get("run_id") != up_run:
+                    cmd = self.rerun_command(key, rec)
+                    raise DataError(f"the {up_key} stage was re-run since `{cmd}` made what this command reads "
+                                    f"(its record names another {up_key} run): run `{cmd}` again first")
+            problems = self.output_problems(key, rec, verify=True)
+            if problems:
+                more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+                cmd = self.rerun_command(key, rec)
+                raise DataError(f"{problems[0]}{more} since `{cmd}` finished: run `{cmd}` again (it resumes), "
+                                "then this command")
         return rec
+
+    def rerun_command(self, key: str, rec: dict[str, Any] | None = None) -> str:
+        """The command that remakes the outputs of stage ``key`` (the one its record names)."""
+        st = _stages.by_key(key)
+        rec = rec if rec is not None else self.record(key) or {}
+        name = rec.get("command") if isinstance(rec.get("command"), str) else None
+        cmd = f"vmorals {name}" if name else st.command.split("`")[0]
+        model = key.split(":", 1)[1] if ":" in key else None
+        if model and model != DEFAULT_MODEL:
+            cmd += f" --model {model}"
+        return cmd
+
+    def output_problems(self, key: str, rec: dict[str, Any] | None = None, verify: bool = False) -> list[str]:
+        """What is wrong with the files stage ``key``'s record lists as outputs: a missing file, a folder of
+        trajectory files with other files than recorded, and (``verify``) content that differs from the recorded
+        hash. [] when they are as recorded (or there is no record)."""
+        rec = rec if rec is not None else self.record(key)
+        outputs = (rec or {}).get("outputs")
+        if not isinstance(outputs, dict):
+            return []
+        problems: list[str] = []
+        for rel, desc in outputs.items():
+            if isinstance(desc, dict):
+                problems += self._folder_problems(rel, desc, verify)
+                continue
+            path = self.root / rel
+            if not path.is_file():
+                problems.append(f"{rel} is missing")
+            elif verify and file_hash(path) != desc:
+                problems.append(f"{rel} changed")
+        return problems
+
+    def _folder_problems(self, rel: str, desc: dict[str, Any], verify: bool) -> list[str]:
+        folder_rel = rel.rsplit("/", 1)[0]
+        folder = self.root / folder_rel
+        have = self._indices(folder)
+        recorded = _parse_ranges(desc["indices"]) if isinstance(desc.get("indices"), str) else None
+        if recorded is not None:
+            missing = sorted(set(recorded) - set(have))
+            extra = sorted(set(have) - set(recorded))
+        else:  # a record made before "indices": the count only
+            n = int(desc.get("files", 0))
+            missing = [None] * max(0, n - len(have))
+            extra = [None] * max(0, len(have) - n)
+        out = []
+        n_rec = len(recorded) if recorded is not None else int(desc.get("files", 0))
+        if missing:
+            names = _first_names(missing)
+            out.append(f"{folder_rel}/ lost {len(missing)} of its {n_rec} files{names}")
+        if extra:
+            out.append(f"{folder_rel}/ holds {len(extra)} files more than the {n_rec} recorded{_first_names(extra)}")
+        if not out and verify and hash_files([folder / f"traj_{i:05d}.npz" for i in have]) != desc.get("hash"):
+            bad = [i for i in have if not _zip_ok(folder / f"traj_{i:05d}.npz")]
+            if bad:
+                out.append(f"{folder_rel}/traj_{bad[0]:05d}.npz is corrupt or truncated"
+                           + (f" ({len(bad)} files)" if len(bad) > 1 else ""))
+            else:
+                out.append(f"the files of {folder_rel}/ changed")
+        return out
 
     def describe_files(self, paths: list[Path]) -> dict[str, Any]:
         """Files -> {relative path: hash}; a folder of many same-kind files collapses to one entry with a count."""
@@ -287,26 +442,64 @@ class Project:
             elif p.exists():
                 out[self.relpath(p)] = file_hash(p)
         for folder, files in by_dir.items():
-            out[self.relpath(folder) + "/traj_*.npz"] = {"files": len(files), "hash": hash_files(files)}
+            idx = [int(m.group(1)) for f in files if (m := TRAJ_RE.match(f.name))]
+            out[self.relpath(folder) + "/traj_*.npz"] = {"files": len(files), "hash": hash_files(files),
+                                                         "indices": _ranges(idx)}
         return out
 
     def start(self, stage: str, model: str | None = None, params: dict[str, Any] | None = None) -> "StageRun":
         """Begin a stage run; call ``.finish(...)`` on the result when its outputs are whole."""
         self.ensure()
         self.load_manifest()  # fail early on an invalid manifest
-        return StageRun(self, stage_key(stage, model), dict(params or {}))
+        key = stage_key(stage, model)
+        self.remove_temp_files(key)
+        return StageRun(self, key, dict(params or {}))
+
+    def stage_folders(self, key: str) -> list[Path]:
+        """The folders stage ``key`` writes in (not the project root, which every stage shares)."""
+        base, _, model = key.partition(":")
+        if base == "data":
+            return [self.data_dir, self.staging_dir("data")]
+        if base == "mask":
+            return [self.masks_dir, self.staging_dir("masks")]
+        return [self.stage_dir(base, model or DEFAULT_MODEL)]
+
+    def remove_temp_files(self, key: str) -> list[Path]:
+        """Remove the temporaries killed writes of stage ``key`` left (fileio.TEMP_RE names only) in its folders
+        and, for the manifest and split.json, in the project root."""
+        removed = [p for folder in self.stage_folders(key) for p in remove_temp_files(folder)]
+        return removed + remove_temp_files(self.root, ROOT_FILES)
 
     # --------------------------------------------------------------- status
-    def status(self) -> list[dict[str, Any]]:
-        """One row per known stage key: {'stage', 'state' ('done'|'stale'|'missing'), 'record'}."""
+    def status(self, verify: bool = False) -> list[dict[str, Any]]:
+        """One row per known stage key: {'stage', 'state', 'record', 'problems', 'command'}. The state is 'done',
+        'stale' (an upstream stage changed), 'missing' (no record), 'stopped' (cut short: train's time budget, a
+        callback; the same command continues it), or, for a recorded stage whose outputs are not
+        as recorded, 'missing files' (a recorded file is gone; the presence of each is checked) or, with ``verify``
+        (every recorded hash checked), 'changed files'. ``problems`` says what differs, ``command`` what remakes it."""
         stages = self.load_manifest()["stages"]
         models = sorted({k.split(":", 1)[1] for k in stages if ":" in k}) or [DEFAULT_MODEL]
         keys = _stages.keys_for(models)
         rows = []
         for key in keys:
             rec = stages.get(key)
-            rows.append({"stage": key, "state": self.state_of(key, stages), "record": rec})
+            state = self.state_of(key, stages)
+            problems = self.output_problems(key, rec, verify=verify) if isinstance(rec, dict) else []
+            if problems:
+                changed_only = all(p.endswith("changed") or "corrupt" in p for p in problems)
+                state = "changed files" if changed_only else "missing files"
+            rows.append({"stage": key, "state": state, "record": rec, "problems": problems,
+                         "command": self.rerun_command(key, rec if isinstance(rec, dict) else None)})
         return rows
+
+    def interrupted(self) -> list[str]:
+        """Folders an interrupted stage left: a new set still being built (masks.new/) or an unfinished swap."""
+        out = []
+        for folder, (new, old) in STAGED.items():
+            for name in (new, old):
+                if (self.root / name).exists():
+                    out.append(name + "/")
+        return out
 
     def state_of(self, key: str, stages: dict[str, Any] | None = None, _seen: frozenset = frozenset()) -> str:
         stages = self.load_manifest()["stages"] if stages is None else stages
@@ -321,6 +514,8 @@ class Project:
                 return "stale"
             if self.state_of(up_key, stages, _seen | {key}) == "stale":
                 return "stale"
+        if isinstance(rec, dict) and isinstance(rec.get("figures"), dict) and rec["figures"].get("stopped"):
+            return "stopped"  # cut short (train's time budget, a callback): the same command continues it
         return "done"
 
     def is_fresh(self, key: str) -> bool:

@@ -1,4 +1,5 @@
-"""`vmorals status`: which stages are done, stale or missing, and the stored split."""
+"""`vmorals status`: which stages are done, stale or missing, whether their recorded files are there (with
+``--verify``: with the recorded content), and the stored split."""
 
 from __future__ import annotations
 
@@ -12,14 +13,20 @@ from .common import command_errors, console, project_of
 
 
 @command_errors
-def status(ctx: typer.Context) -> None:
-    """Show which stages of the project are done, stale (an upstream stage changed) or missing."""
+def status(
+    ctx: typer.Context,
+    verify: bool = typer.Option(False, "--verify", help="Also hash every recorded output and compare it with the "
+                                "manifest (exit 1 when one differs)."),
+) -> None:
+    """Show which stages of the project are done, stale (an upstream stage changed) or missing, and whether the
+    files they recorded are still there (missing files: the command to run again)."""
     project = project_of(ctx)
-    rows = project.status()
+    rows = project.status(verify=verify)
     table = Table(title=f"vmorals project {project.root}", title_justify="left")
     for col in ("stage", "state", "finished", "duration", "headline"):
         table.add_column(col)
-    colours = {"done": "green", "stale": "yellow", "missing": "red"}
+    colours = {"done": "green", "stale": "yellow", "missing": "red", "missing files": "red", "changed files": "red",
+               "stopped": "yellow"}
     for row in rows:
         rec = row["record"] or {}
         figures = rec.get("figures", {})
@@ -27,6 +34,11 @@ def status(ctx: typer.Context) -> None:
         state = row["state"]
         if state == "missing":
             headline = f"run `{stages.by_key(row['stage']).command}`"
+        elif state == "stopped":
+            headline = f"{figures.get('stopped')}: run `{row['command']}` again to continue"
+        elif row["problems"]:
+            more = f" (+{len(row['problems']) - 1} more)" if len(row["problems"]) > 1 else ""
+            headline = f"{row['problems'][0]}{more}: run `{row['command']}` again"
         table.add_row(
             row["stage"],
             f"[{colours[state]}]{state}[/]",
@@ -35,6 +47,21 @@ def status(ctx: typer.Context) -> None:
             headline,
         )
     console.print(table)
+    for folder in project.interrupted():
+        console.print(f"{folder} was left by an interrupted run (`vmorals mask`, `vmorals import --force`): run the "
+                      "same command again to finish it", highlight=False)
+    for row in rows:
+        for problem in row["problems"]:
+            console.print(f"{row['stage']}: {problem}: run `{row['command']}` again", highlight=False, soft_wrap=True)
+    bad = any(row["problems"] for row in rows)
+    if verify and not bad:
+        console.print("verified: every recorded output has its recorded content", highlight=False)
+    _print_split(project)
+    if verify and bad:
+        raise typer.Exit(1)
+
+
+def _print_split(project) -> None:
     if project.split_path.exists():
         try:
             split = load_split(project)
