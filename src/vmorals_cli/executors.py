@@ -13,9 +13,13 @@ seeded from the item itself (collect seeds trajectory ``i`` from ``(seed, i)``).
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
+import signal
+import sys
+import threading
 from typing import Any, Callable, Iterable, Iterator
 
-__all__ = ["Executor", "SerialExecutor", "ProcessPoolExecutor", "make_executor"]
+__all__ = ["Executor", "SerialExecutor", "ProcessPoolExecutor", "make_executor", "die_with", "alive"]
 
 
 class Executor:
@@ -79,9 +83,67 @@ class ProcessPoolExecutor(Executor):
 
     def _map(self, fn_init, init_args, fn, items, fn_close):
         ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-        # the pool's exit terminates the workers (on an error or Ctrl-C too); they end without fn_close
-        with ctx.Pool(self.workers, initializer=fn_init, initargs=init_args) as pool:
+        # the pool's exit terminates the workers (on an error or Ctrl-C too); they end without fn_close. A parent
+        # killed outright (kill -9) cannot do that: each worker then dies with its parent (_worker_start).
+        main = _process_id(os.getpid())
+        with ctx.Pool(self.workers, initializer=_worker_start, initargs=(main, fn_init, init_args)) as pool:
             yield from pool.imap_unordered(fn, items, chunksize=1)
+
+
+def _worker_start(main: tuple[int, str | None], fn_init: Callable[..., None] | None, init_args: tuple[Any, ...]) -> None:
+    """A pool worker's first step: make it die with the process that made the pool, then ``fn_init(*init_args)``."""
+    die_with(main)
+    if fn_init is not None:
+        fn_init(*init_args)
+
+
+def _process_id(pid: int) -> tuple[int, str | None]:
+    """(pid, its start time) -- the start time tells a reused pid apart (Linux /proc; None elsewhere)."""
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            return pid, fh.read().rsplit(b")", 1)[1].split()[19].decode()
+    except (OSError, IndexError):
+        return pid, None
+
+
+def alive(process: tuple[int, str | None]) -> bool:
+    """Whether the process (from :func:`_process_id`) still runs: not ended, not a zombie, not a reused pid."""
+    pid, started = process
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as fh:
+            fields = fh.read().rsplit(b")", 1)[1].split()
+        return fields[0] not in (b"Z", b"X") and (started is None or fields[19].decode() == started)
+    except FileNotFoundError:
+        return False
+    except (OSError, IndexError):
+        try:
+            os.kill(pid, 0)
+            return True
+        except OSError:
+            return False
+
+
+def die_with(main: tuple[int, str | None], poll_s: float = 0.05) -> None:
+    """End this worker as soon as ``main`` (the stage's process) ends, so that no worker goes on writing after a
+    ``kill -9`` of the stage: on Linux the kernel sends it SIGKILL when its parent exits
+    (``prctl(PR_SET_PDEATHSIG)``; a forkserver worker's parent is the forkserver, which can take a second to exit
+    after the main process), and a daemon thread checks every ``poll_s`` seconds that ``main`` still runs."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if not alive(main):
+        os._exit(1)
+
+    def watch() -> None:
+        while alive(main):
+            threading.Event().wait(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="die-with-main", daemon=True).start()
 
 
 def make_executor(workers: int) -> Executor:
