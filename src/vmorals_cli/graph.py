@@ -23,7 +23,8 @@ from .errors import DataError, ResourceError, UsageError
 from .morse import cellgraph as cg
 from .morse import morse as ms
 from .morse.conley import exit_cells, is_trivial, morse_set_betti
-from .morse.grid import DENSE_LIMIT, Grid, bounding_grid, cell_vertices, unit_grid, valid_cells
+from .morse.grid import (DENSE_LIMIT, Grid, bounding_grid, cell_vertices, count_valid_cells, occupied_cells,
+                         unit_grid, valid_cells)
 from .project import Project
 from .stages import upstream_keys
 
@@ -179,25 +180,41 @@ def make_grid(cfg: GraphConfig, z_train: np.ndarray, subdiv: int | None = None) 
 
 
 def check_memory(cfg: GraphConfig, z_train: np.ndarray) -> tuple[Grid, np.ndarray]:
-    """The grid and its valid cells, or a ResourceError with the estimate and the largest --subdiv that fits."""
+    """The grid and its valid cells, or a ResourceError with the estimate and the largest --subdiv that fits.
+    The estimate comes first, from counts (``_estimate``): nothing over the whole grid is allocated before it."""
     check_grid(cfg.subdiv, z_train.shape[1])
     limit = cfg.max_memory_gb * 1e9 if cfg.max_memory_gb is not None else 0.8 * _available_bytes()
     grid = make_grid(cfg, z_train)
-    cells = valid_cells(grid, z_train)
-    need = estimate_bytes(grid, cells.size)
+    need, count, exact = _estimate(grid, z_train, limit)
     if need <= limit:
-        return grid, cells
+        return grid, valid_cells(grid, z_train)
     fit = None
     for k in range(cfg.subdiv - 1, -1, -1):
-        gk = make_grid(cfg, z_train, k)
-        if estimate_bytes(gk, valid_cells(gk, z_train).size) <= limit:
+        if _estimate(make_grid(cfg, z_train, k), z_train, limit)[0] <= limit:
             fit = k
             break
     hint = f"use --subdiv {fit} or less" if fit is not None else "no --subdiv fits"
+    cells = f"{count}" if exact else f"at least {count}"
     raise ResourceError(
-        f"a {grid.n}^{grid.dim} grid with {cells.size} valid cells needs about {need / 1e9:.2f} GB, "
+        f"a {grid.n}^{grid.dim} grid with {cells} valid cells needs about {need / 1e9:.2f} GB, "
         f"more than the {limit / 1e9:.2f} GB allowed: {hint}"
     )
+
+
+def _estimate(grid: Grid, z_train: np.ndarray, limit: float) -> tuple[int, int, bool]:
+    """(estimated bytes of `build`, the valid cells it is estimated for, whether that count is exact), computed
+    with memory in the number of points and valid cells only. The occupied cells (a lower bound) are counted
+    first: when they alone exceed ``limit`` that is the answer; when the upper bound (each with all 3^d
+    neighbours) fits, so does the grid; otherwise the valid cells are counted exactly (count_valid_cells)."""
+    occupied = occupied_cells(grid, z_train)
+    low = int(occupied.size)
+    if estimate_bytes(grid, low) > limit:
+        return estimate_bytes(grid, low), low, False
+    high = min(grid.num_cells, low * 3**grid.dim)
+    if estimate_bytes(grid, high) <= limit:
+        return estimate_bytes(grid, high), high, False
+    n = count_valid_cells(grid, z_train, occupied)
+    return estimate_bytes(grid, n), n, True
 
 
 def latent_map(dynamics: Any, steps: int, device: str = "cpu") -> Callable[[np.ndarray], np.ndarray]:

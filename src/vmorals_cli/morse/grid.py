@@ -18,6 +18,8 @@ __all__ = [
     "bounding_grid",
     "neighbour_offsets",
     "valid_cells",
+    "occupied_cells",
+    "count_valid_cells",
     "cell_vertices",
     "compact_ids",
     "cell_positions",
@@ -159,6 +161,33 @@ def valid_cells(grid: Grid, points: np.ndarray, neighbours: bool = True) -> np.n
         parts.append(grid.ravel(m[ok]))
     uniq, _ = compact_ids(np.concatenate(parts), grid.num_cells)
     return uniq
+
+
+def occupied_cells(grid: Grid, points: np.ndarray) -> np.ndarray:
+    """Sorted flat ids of the cells holding a point (points outside the grid ignored): ``valid_cells`` without
+    the neighbours, with memory in the number of points only (never a table over all cells)."""
+    idx, inside = grid.cell_multi_index(points)
+    idx = idx[inside]
+    return np.unique(grid.ravel(idx)) if idx.size else np.zeros(0, dtype=np.int64)
+
+
+def count_valid_cells(grid: Grid, points: np.ndarray, occupied: np.ndarray | None = None,
+                      chunk: int = 1 << 20) -> int:
+    """``valid_cells(grid, points).size`` without materialising anything over the whole grid (valid_cells may
+    build a dense table of all cells): the neighbours of ``chunk`` / 3^d occupied cells at a time, merged sorted.
+    Memory: about 8 bytes per valid cell plus ``chunk`` * d * 8 bytes."""
+    occ = occupied_cells(grid, points) if occupied is None else np.asarray(occupied, dtype=np.int64)
+    if occ.size == 0:
+        return 0
+    offsets = neighbour_offsets(grid.dim)
+    step = max(1, chunk // len(offsets))
+    acc = np.zeros(0, dtype=np.int64)
+    for s in range(0, occ.size, step):
+        m = grid.unravel(occ[s : s + step])[:, None, :] + offsets[None, :, :]
+        m = m.reshape(-1, grid.dim)
+        m = m[np.all((m >= 0) & (m < grid.n), axis=1)]
+        acc = np.union1d(acc, grid.ravel(m))
+    return int(acc.size)
 
 
 def cell_vertices(grid: Grid, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
