@@ -17,7 +17,8 @@ from typing import Any, Callable
 from . import stages as stage_table
 from .callbacks import Callbacks
 from .config import parse_value
-from .errors import UsageError, VmoralsError
+from .errors import TrainingError, UsageError, VmoralsError
+from .fileio import kill_point
 from .project import Project
 
 __all__ = ["available_presets", "load_preset", "resolve_preset", "plan", "run_pipeline", "apply_override",
@@ -300,4 +301,15 @@ def run_pipeline(
         done[step.stage] = stage_table.get(step.stage).run(project, step.config, callbacks)
         if on_stage:
             on_stage(step, "end", done[step.stage])
+        _stop_if_unfinished(step, done[step.stage])
+        kill_point("stage")
     return done
+
+
+def _stop_if_unfinished(step: StagePlan, rec: dict[str, Any]) -> None:
+    """A stage that stopped before its planned work was done (train cut short by its time budget) ends the run:
+    the later stages would work on an unfinished model. Its record keeps figures["stopped"], and the project's
+    state of that stage is 'stopped', so the next `vmorals run` runs it again (train resumes its checkpoint)."""
+    stopped = (rec.get("figures") or {}).get("stopped")
+    if stopped:
+        raise TrainingError(f"{step.stage} stopped before its last epoch: run the same `vmorals run` again to go on")

@@ -33,6 +33,7 @@ from .artifacts import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint, save
 from .config import check_finite, check_range, option
 from .dataset import PairData, balanced_batches, load_pair_data, spaced
 from .errors import TrainingError, UsageError
+from .fileio import kill_point
 from .project import Project, library_versions
 from .split import resolve_split
 
@@ -173,14 +174,33 @@ class Trainer:
         self._deadline = self._t_train0 + budget_s
         for epoch in range(self.epoch_done + 1, cfg.epochs + 1):
             row = self._train_epoch(epoch)
+            if row is None:  # the time budget ran out inside the epoch: it is not kept (a rerun redoes it whole)
+                self._back_to_last_epoch(epoch)
+                break
             self.history.append(row)
             self._save_checkpoint(epoch)
             self.epoch_done = epoch
-            if self.callbacks.on_epoch_end(epoch, row) is False and not self.stop_reason:
-                self.stop_reason = f"stopped by a callback after epoch {epoch}"
+            kill_point("train.epoch")
+            if self.callbacks.on_epoch_end(epoch, row) is False:
+                self.stop_reason = f"{epoch} of {cfg.epochs} epochs done: stopped by a callback"
+            elif time.perf_counter() > self._deadline and epoch < cfg.epochs:
+                self.stop_reason = f"{epoch} of {cfg.epochs} epochs done: the {cfg.max_minutes:g} min time budget ran out"
             if self.stop_reason:
                 break
         return self._outputs()
+
+    def _back_to_last_epoch(self, epoch: int) -> None:
+        """After a time stop inside ``epoch``: the networks, optimiser and history of the last whole epoch (its
+        checkpoint), so that the outputs are those of the checkpoint and a rerun continues exactly."""
+        cfg = self.cfg
+        if self.epoch_done == 0:
+            raise TrainingError(
+                f"the time budget of {cfg.max_minutes:g} min ran out during epoch 1, before a first epoch finished: "
+                "raise --max-minutes (0 = no limit)"
+            )
+        self._restore(load_checkpoint(self.ck_path))
+        self.stop_reason = (f"{self.epoch_done} of {cfg.epochs} epochs done: the {cfg.max_minutes:g} min time budget "
+                            f"ran out in epoch {epoch} (not kept)")
 
     # ----------------------------------------------------------------------------------------------- steps
     def _setup(self) -> None:
@@ -231,12 +251,16 @@ class Trainer:
 
     def _resume(self) -> None:
         """Continue from the checkpoint when there is one to resume (else normalise the states afresh)."""
-        import torch
-
         ck = self._checkpoint_to_resume()
         self.data.normalise(self.train_ids, *(ck["norm"] if ck and ck.get("norm") else (None, None)))
         if ck is None:
             return
+        self._restore(ck)
+
+    def _restore(self, ck: dict[str, Any]) -> None:
+        """The networks, optimiser, history, epoch and torch RNG of a checkpoint."""
+        import torch
+
         self.model.load_state_dict(ck["state"]["model"])
         self.opt.load_state_dict(ck["state"]["optimizer"])
         for group in self.opt.param_groups:
@@ -274,8 +298,9 @@ class Trainer:
             )
         return ck
 
-    def _train_epoch(self, epoch: int) -> dict[str, Any]:
-        """One epoch of class-balanced batches; returns its row of the loss history."""
+    def _train_epoch(self, epoch: int) -> dict[str, Any] | None:
+        """One epoch of class-balanced batches; returns its row of the loss history, or None when the time budget
+        ran out before its last batch."""
         import torch
 
         from .model import LOSS_TERMS, pair_losses
@@ -310,9 +335,9 @@ class Trainer:
                 n_pairs += g.size
                 task.advance(status=" ".join(f"{k}={sums[k] / n_pairs:.4f}"
                                              for k in ("total", "recon", "dynamics", "contrast")))
-                if time.perf_counter() > self._deadline:
-                    self.stop_reason = f"time budget of {cfg.max_minutes:g} min reached"
-                    break
+                kill_point("train.batch")
+                if time.perf_counter() > self._deadline and n_pairs < len(batches) * cfg.batch_size:
+                    return None  # the epoch is cut short: learn() goes back to the last whole one
         seconds = time.perf_counter() - t0
         row: dict[str, Any] = {"epoch": epoch, "seconds": round(seconds, 3), "pairs": n_pairs}
         row["pairs_per_s"] = round(n_pairs / seconds, 1) if seconds > 0 else 0.0
@@ -323,8 +348,6 @@ class Trainer:
                 f"the losses of epoch {epoch} are not finite: the last good checkpoint (epoch {epoch - 1}) is "
                 "kept; lower --lr or the loss weights and run again"
             )
-        if self.stop_reason:
-            row["partial"] = n_pairs / max(1, len(batches) * cfg.batch_size)
         return row
 
     def _evaluate(self) -> dict[str, float]:

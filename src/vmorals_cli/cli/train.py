@@ -24,7 +24,9 @@ def report(project, rec: dict) -> None:
     fig = rec["figures"]
     model = rec["params"]["model"]
     if "stopped" in fig:
-        err_console.print(f"note: {fig['stopped']}; run the same command to continue training")
+        # two short lines, word-wrapped by rich when the terminal is narrower (never cut inside a word)
+        err_console.print(f"note: {fig['stopped']}", highlight=False, markup=False)
+        err_console.print("note: run the same command to continue training", highlight=False, markup=False)
     rows = [("model", model), ("epochs", fig.get("epochs")), ("device", rec["device"])]
     rows += [(k, v) for k, v in fig.items() if k.startswith(("train_", "val_"))]
     rows += [("pairs/s", fig.get("pairs_per_s")), ("split", f"{rec['split']['train']} train / {rec['split']['val']} val")]
