@@ -67,8 +67,10 @@ def test_collapsed_edges_keep_reachability_through_hidden_sets():
     dot = morse_graph_dot(mg)
     assert "2 trivial Morse sets hidden" in dot and "  1 [" not in dot and "0 -> 3" in dot
     assert "  1 [" in morse_graph_dot(mg, full=True)
-    # a terminal set stays shown even when trivial
-    assert 2 in shown_morse_sets(mg, terminals=[2])[0]
+    # a data-held terminal set stays shown even when trivial; a trivial attractor (a leaf whose paths leave) does not
+    assert 2 in shown_morse_sets(mg, terminals=[2, 3, 4])[0]
+    mg["morse_sets"][4]["trivial"] = True
+    assert shown_morse_sets(mg, terminals=[3, 4]) == ([0, 3], [(0, 3)])
 
 
 def test_graph_stage_records_the_index_of_the_bistable_map(cli, patched):

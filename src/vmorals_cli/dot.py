@@ -22,13 +22,16 @@ def attractor_colours(attractors: list[int]) -> dict[int, str]:
 def shown_morse_sets(morse_graph: dict[str, Any], terminals: list[int] | None = None,
                      full: bool = False) -> tuple[list[int], list[tuple[int, int]]]:
     """(the Morse sets to draw, the edges between them): all of them with ``full``, else the non-trivial ones and
-    the terminal sets (a trivial Morse set, vmorals_cli.morse.conley, isolates nothing), with i -> j wherever j was
-    reachable from i through the hidden ones. A Morse graph without the index (older files) is drawn whole."""
+    the data-held terminal sets (a trivial Morse set, vmorals_cli.morse.conley, isolates nothing), with i -> j
+    wherever j was reachable from i through the hidden ones. A Morse graph without the index (older files) is drawn
+    whole."""
     from .morse.morse import collapsed_edges
 
     sets = morse_graph.get("morse_sets", [])
     edges = [(int(a), int(b)) for a, b in morse_graph.get("edges", [])]
-    keep_always = {int(a) for a in morse_graph.get("attractors", [])} | {int(t) for t in terminals or []}
+    # a data-held terminal set (not an attractor) stays drawn: the chosen rule ends paths there; a trivial
+    # attractor is a leaf whose paths all leave the model, not an attractor of the map: hidden like the others
+    keep_always = {int(t) for t in terminals or []} - {int(a) for a in morse_graph.get("attractors", [])}
     keep = [int(m["id"]) for m in sets if full or not m.get("trivial", False) or int(m["id"]) in keep_always]
     if len(keep) == len(sets):
         return keep, edges
