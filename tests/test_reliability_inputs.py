@@ -108,10 +108,6 @@ def _source(kind: str, new_project: bool = False):
     return setup
 
 
-#: Cases that pass once `vmorals mask` checks its inputs before it touches the masks (issue 13 item 3, in progress
-#: beside this file): remove the mark when it has landed.
-MASK_CHECKS_FIRST = pytest.mark.xfail(strict=False, reason="mask checks its inputs first: issue 13 item 3")
-
 TINY_COLLECT = ["-n", "8", "--steps", "10", "--size", "16"]
 TINY_TRAIN = ["--history", "2", "--latent-dim", "2", "--width", "4", "--hidden", "16", "--batch-size", "16",
               "--epochs", "1", "--threads", "1"]
@@ -140,10 +136,7 @@ CASES = [
     ("import-size-4", ["import", "--size", "4", "."], "--size must be >= 8", None, 2),
     ("import-unreadable-videos", ["import", "{tmp}/src"], "cannot be opened", _source("videos", new_project=True),
      1),
-    pytest.param("import-force-unreadable-videos", ["import", "{tmp}/src", "--force"], "cannot be opened",
-                 _source("videos"), 1, id="import-force-unreadable-videos", marks=pytest.mark.xfail(strict=False,
-                     reason="import --force removed the existing dataset before it had read the new one; fixed "
-                     "beside this file (issue 13): remove the mark when it has landed")),
+    ("import-force-unreadable-videos", ["import", "{tmp}/src", "--force"], "cannot be opened", _source("videos"), 1),
     ("import-other-dataset", ["import", "{tmp}/src"], "--force", _source("videos"), 2),
     ("import-bad-label", ["import", "{tmp}/src", "--env", "pendulum"], "is not 0 or 1",
      _source("bad_label", new_project=True), 1),
@@ -152,15 +145,13 @@ CASES = [
     ("mask-noise-huge", ["mask", "--noise", "1000"], "--noise must be at most 255", None, 2),
     ("mask-size-3", ["mask", "--size", "3"], "--size must be at least 8", None, 2),
     ("mask-size-huge", ["mask", "--size", "100000"], "--size must be at most 1024", None, 2),
-    pytest.param("mask-crop-outside", ["mask", "--crop", "0,0,1000,1000"], "lies outside", None, 2,
-                 id="mask-crop-outside", marks=MASK_CHECKS_FIRST),
+    ("mask-crop-outside", ["mask", "--crop", "0,0,1000,1000"], "lies outside", None, 2),
     ("mask-crop-3-values", ["mask", "--crop", "1,2,3"], "--crop takes 4 comma-separated integers", None, 2),
     ("mask-threshold-300", ["mask", "--threshold", "300"], "--threshold must be in [0, 255)", None, 2),
     ("mask-hsv-out-of-range", ["mask", "--hsv-range", "0,0,0,200,255,255"], "--hsv-range 0,0,0,200,255,255 is out",
      None, 2),
     ("mask-background-300", ["mask", "--background", "0,0,300"], "--background 0,0,300 is out of range", None, 2),
-    pytest.param("mask-truncated-data", ["mask", "--size", "12"], "traj_00003", _truncate("data/traj_00003.npz"), 1,
-                 id="mask-truncated-data", marks=MASK_CHECKS_FIRST),
+    ("mask-truncated-data", ["mask", "--size", "12"], "traj_00003", _truncate("data/traj_00003.npz"), 1),
     # train
     ("train-width-100000", ["train", "--width", "100000"], "--width must be at most 1024", None, 2),
     ("train-latent-dim-100000", ["train", "--latent-dim", "100000"], "--latent-dim must be at most 16", None, 2),
@@ -246,7 +237,7 @@ def _lines(output: str) -> list[str]:
     return [line for line in output.splitlines() if line.strip()]
 
 
-PARAMS = [c if hasattr(c, "marks") else pytest.param(*c, id=c[0]) for c in CASES]
+PARAMS = [pytest.param(*c, id=c[0]) for c in CASES]
 
 
 @pytest.mark.parametrize("name, args, expected, setup, code", PARAMS)
