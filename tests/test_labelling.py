@@ -127,3 +127,10 @@ def test_default_candidates_and_a_grid_too_big_is_skipped(cli, patched, monkeypa
     sel = json.loads((cli.project / "models/vmorals/graph/morse_graph.json").read_text())["selection"]
     assert {c["subdiv"] for c in sel["candidates"]} == {3}
     assert {s["subdiv"] for s in sel["skipped"]} == {4} and "GB" in sel["skipped"][0]["reason"]
+
+
+def test_morse_sets_of_groups_cells_by_their_set():
+    from vmorals_cli.labelling import morse_sets_of
+
+    sets = morse_sets_of(np.array([-1, 2, 0, 0, -1, 1, 2, 2]), 4)
+    assert [x.tolist() for x in sets] == [[2, 3], [5], [1, 6, 7], []]

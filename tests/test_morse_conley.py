@@ -93,7 +93,7 @@ def test_graph_stage_records_the_index_of_the_bistable_map(cli, patched):
     full = cli("export-dot", "--full")
     short = cli("export-dot")
     assert full.exit_code == short.exit_code == 0
-    assert full.stdout.count("cell") >= short.stdout.count("cell")
+    assert full.stdout == short.stdout and "hidden" not in short.stdout  # no trivial set: nothing to hide
 
 
 from test_graph_stage import patched  # noqa: E402,F401  (the bistable dynamics fixture)

@@ -22,6 +22,7 @@ import numpy as np
 from .errors import DataError, ResourceError
 
 __all__ = [
+    "read_text",
     "atomic_path",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -108,21 +109,32 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def read_json(path: str | os.PathLike, what: str = "file") -> Any:
-    """Read a JSON file; a corrupt one raises DataError naming the file."""
+def read_text(path: str | os.PathLike, what: str = "file", encoding: str = "utf-8", fix: str = "") -> str:
+    """A text file's content; a missing, unreadable or undecodable one raises a one-line DataError naming it
+    (``fix`` is appended to the message of a file whose content is wrong, e.g. "restore or delete it")."""
     path = Path(path)
+    hint = f": {fix}" if fix else ""
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        return path.read_text(encoding=encoding)
     except IsADirectoryError as exc:
         raise DataError(f"{what} {path} is a directory, not a file: move it away (or restore the file)") from exc
     except FileNotFoundError as exc:
         raise DataError(f"{what} {path} does not exist") from exc
     except PermissionError as exc:
         raise DataError(f"{what} {path} cannot be read: permission denied") from exc
+    except UnicodeDecodeError as exc:
+        raise DataError(f"{what} {path} is not UTF-8 text{hint}") from exc
+    except OSError as exc:
+        raise DataError(f"{what} {path} cannot be read: {exc.strerror}") from exc
+
+
+def read_json(path: str | os.PathLike, what: str = "file") -> Any:
+    """Read a JSON file; a corrupt one raises DataError naming the file."""
+    text = read_text(path, what, fix="restore or delete it")
+    try:
+        return json.loads(text)
     except json.JSONDecodeError as exc:
         raise DataError(f"{what} {path} is not valid JSON (line {exc.lineno}): restore or delete it") from exc
-    except UnicodeDecodeError as exc:
-        raise DataError(f"{what} {path} is not UTF-8 text: restore or delete it") from exc
 
 
 def atomic_save_npz(target: str | os.PathLike, compress: bool = True, **arrays: Any) -> Path:

@@ -36,7 +36,7 @@ from .callbacks import Callbacks
 from .config import check_range, option
 from .data import Trajectory, save_trajectory
 from .errors import DataError, PluginError, UsageError
-from .fileio import atomic_write_json, file_hash, kill_point, read_json
+from .fileio import atomic_write_json, file_hash, kill_point, read_json, read_text
 from .project import Project
 
 __all__ = ["ImportConfig", "run", "read_labels", "read_state_file", "natural_key", "discover", "FORMATS"]
@@ -102,21 +102,10 @@ def _split_fields(line: str) -> list[str]:
     return [p.strip().strip('"').strip("'").strip() for p in parts]
 
 
-def _read_text(path: Path, what: str) -> list[str]:
-    try:
-        return path.read_text(encoding="utf-8-sig").splitlines()
-    except FileNotFoundError as exc:
-        raise DataError(f"{what} {path} does not exist") from exc
-    except UnicodeDecodeError as exc:
-        raise DataError(f"{what} {path} is not UTF-8 text") from exc
-    except OSError as exc:
-        raise DataError(f"{what} {path} cannot be read: {exc.strerror}") from exc
-
-
 def _content_lines(path: Path, what: str) -> Iterator[tuple[int, str, list[str], bool]]:
     """(line number, line, fields, whether it may be a header) for each non-blank, non-'#' line."""
     first = True
-    for lineno, raw in enumerate(_read_text(path, what), 1):
+    for lineno, raw in enumerate(read_text(path, what, "utf-8-sig").splitlines(), 1):
         line = raw.strip()
         if line and not line.startswith("#"):
             yield lineno, line, _split_fields(line), first

@@ -28,12 +28,21 @@ import numpy as np
 
 from .morse.grid import Grid, cell_positions
 
-__all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "terminal_sets", "label_terminals", "label_graph", "cell_success",
-           "morse_predict", "chosen_rule"]
+__all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "morse_sets_of", "terminal_sets", "label_terminals", "label_graph",
+           "cell_success", "morse_predict", "chosen_rule"]
 
 TERMINAL_RULES = ("attractors", "data")
 AMBIGUOUS_RULES = ("strict", "lenient", "weighted")
 MIN_SHARE = 0.05
+
+
+def morse_sets_of(morse_of_cell: np.ndarray, num_sets: int) -> list[np.ndarray]:
+    """The sorted cell positions of each Morse set, from the per-cell Morse set ids (-1 = in none) of graph.npz."""
+    moc = np.asarray(morse_of_cell)
+    inside = np.flatnonzero(moc >= 0)
+    order = inside[np.argsort(moc[inside], kind="stable")]
+    bounds = np.searchsorted(moc[order], np.arange(num_sets + 1))
+    return [order[bounds[i]:bounds[i + 1]] for i in range(num_sets)]
 
 
 def terminal_sets(

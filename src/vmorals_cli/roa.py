@@ -27,7 +27,7 @@ from .callbacks import Callbacks
 from .config import option
 from .errors import DataError, UsageError
 from .fileio import atomic_write_bytes, atomic_write_text
-from .labelling import TERMINAL_RULES, chosen_rule, label_graph
+from .labelling import TERMINAL_RULES, chosen_rule, label_graph, morse_sets_of
 from .roa_plots import plot_roa
 from .morse.grid import cell_positions
 from .project import Project
@@ -86,7 +86,7 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
     zT, yT = lat["zT"][sel].astype(np.float64), lat["traj_label"][sel]
     final_pos = cell_positions(grid, cells, zT)
     rule = chosen_rule(mg, "terminals", cfg.terminals, "attractors")
-    sets_pos = [np.flatnonzero(morse_of_cell == i) for i in range(len(mg["morse_sets"]))]
+    sets_pos = morse_sets_of(morse_of_cell, len(mg["morse_sets"]))
     terminals, b, lab = label_graph(adj, sets_pos, attractors, morse_of_cell, final_pos, yT, rule)
     success = lab["success"]
     counts_arr = np.array([lab["counts"][t] for t in terminals], dtype=np.int64).reshape(len(terminals), 2)

@@ -29,7 +29,7 @@ from .artifacts import load_graph, load_latents, load_roa, save_score
 from .callbacks import Callbacks
 from .config import check_range, option
 from .errors import DataError, UsageError
-from .labelling import AMBIGUOUS_RULES, chosen_rule, label_graph, morse_predict
+from .labelling import AMBIGUOUS_RULES, chosen_rule, label_graph, morse_predict, morse_sets_of
 from .morse.grid import cell_positions
 from .metrics import binary_metrics, knn_baseline, logistic_baseline, majority_baseline
 from .project import Project, stage_key
@@ -100,7 +100,7 @@ def _paper_rules(grid: Any, arrs: dict[str, Any], mg: dict[str, Any], lat: dict[
     cells, moc, adj = arrs["cells"], arrs["morse_of_cell"], arrs["adjacency"]
     tr = np.isin(lat["traj_index"], np.asarray(split["train"], dtype=np.int64))
     final_pos = cell_positions(grid, cells, lat["zT"][tr].astype(np.float64))
-    sets_pos = [np.flatnonzero(moc == i) for i in range(len(mg["morse_sets"]))]
+    sets_pos = morse_sets_of(moc, len(mg["morse_sets"]))
     attractors = [int(a) for a in mg["attractors"]]
     terms, b, lab = label_graph(adj, sets_pos, attractors, moc, final_pos, lat["traj_label"][tr], "attractors")
     good = {t for t, ok in lab["success"].items() if ok}
