@@ -125,6 +125,10 @@ def model_row(project: Path, model: str) -> dict | None:
         "epochs": stages[f"train:{model}"]["figures"].get("epochs"),
         "morse_sets": g["morse_sets"],
         "attractors": g["attractors"],
+        "graph": res.get("graph", {}),
+        "basin_only": res["methods"].get("morse_graph_basin_only", {}),
+        "paper_rules": res["methods"].get("morse_graph_paper_rules", {}),
+        "cells_per_axis": 2 ** int(g["selected_subdiv"]) if "selected_subdiv" in g else None,
         "times": times,
         "host": stages[f"score:{model}"].get("host", "?"),
         "device": stages[f"train:{model}"].get("device", "?"),
@@ -226,6 +230,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
             "|---|---|---|---|---|---|---|---|---|---|",
             *chosen_lines,
         ]
+    lines += truth_section(root, systems, dims, seeds)
     noise_lines = []
     for sigma in NOISE_LEVELS:
         for denoise in (False, True):
@@ -275,6 +280,77 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
     return text
 
 
+#: Issue 12's targets of a true Morse graph: cells per axis by d, non-trivial Morse sets, coverage, basin-only F1.
+TRUTH_TARGETS = {"cells": {2: 256, 3: 64}, "nontrivial": 6, "coverage": 0.9,
+                 "basin_only": {"pendulum": 0.95, "cartpole": 0.88}}
+
+
+def truth_section(root: Path, systems: list[str], dims: list[int], seeds: list[int]) -> list[str]:
+    """What the Morse graph itself says, per run, and the targets of a true graph (median over the seeds)."""
+    rows, targets = [], []
+    for system in systems:
+        for d in dims:
+            done = []
+            for s_ in seeds:
+                r = model_row(root / f"{system}-s{s_}", f"vmorals-d{d}")
+                if not r or not r["graph"]:
+                    continue
+                done.append(r)
+                gr = r["graph"]
+                att = ", ".join(f"{a['outcome']} ({a['size']} cells{', trivial' if a.get('trivial') else ''}"
+                                f"{', closed' if a.get('closed') else ''})" for a in gr.get("attractors", []))
+                rows.append(
+                    f"| {system} | {d} | {s_} | {r['cells_per_axis'] or '–'} | {gr.get('morse_sets')} "
+                    f"| {gr.get('nontrivial_morse_sets')} | {att} | {'yes' if gr.get('outcomes_as_attractors') else '**no**'} "
+                    f"| {gr.get('data_terminal_sets')} | {r['coverage']:.3f} | {r['basin_only'].get('f1') or 0:.3f} "
+                    f"| {r['paper_rules'].get('f1') or 0:.3f} | {r['mg']['f1'] or 0:.3f} | {r['logistic']['f1'] or 0:.3f} "
+                    f"| {r['knn']['f1'] or 0:.3f} |")
+            if not done or system not in TRUTH_TARGETS["basin_only"]:
+                continue
+            med = lambda xs: statistics.median(xs)  # noqa: E731
+            both = all(r["graph"].get("outcomes_as_attractors") and not r["graph"].get("data_terminal_sets")
+                       for r in done)
+            cells = min(r["cells_per_axis"] or 0 for r in done)
+            nontriv = med([r["graph"].get("nontrivial_morse_sets") or 0 for r in done])
+            cov = med([r["coverage"] for r in done])
+            basin = med([r["basin_only"].get("f1") or 0 for r in done])
+            goal = TRUTH_TARGETS["basin_only"][system]
+            vs = all((r["mg"]["f1"] or 0) >= (r["logistic"]["f1"] or 0) - 1e-12
+                     and (r["mg"]["f1"] or 0) >= (r["knn"]["f1"] or 0) - 0.02 for r in done)
+            yes = lambda ok: "yes" if ok else "**no**"  # noqa: E731
+            name = f"{system.capitalize()} d={d} ({len(done)} seeds)"
+            targets += [
+                f"| {name} | both outcomes attractors on every seed, no data-held set | "
+                f"{sum(bool(r['graph'].get('outcomes_as_attractors')) for r in done)}/{len(done)} | {yes(both)} |",
+                f"| {name} | ≥ {TRUTH_TARGETS['cells'][d]} cells per axis | min {cells} | "
+                f"{yes(cells >= TRUTH_TARGETS['cells'][d])} |",
+                f"| {name} | ≤ {TRUTH_TARGETS['nontrivial']} non-trivial Morse sets (median) | {nontriv:g} | "
+                f"{yes(nontriv <= TRUTH_TARGETS['nontrivial'])} |",
+                f"| {name} | coverage ≥ {TRUTH_TARGETS['coverage']} (median) | {cov:.3f} | "
+                f"{yes(cov >= TRUTH_TARGETS['coverage'])} |",
+                f"| {name} | basin-only F1 ≥ {goal} (median) | {basin:.3f} | {yes(basin >= goal)} |",
+                f"| {name} | F1 ≥ logistic and within 0.02 of k-NN (every seed) | "
+                + "; ".join(f"{r['mg']['f1'] or 0:.3f} vs {r['logistic']['f1'] or 0:.3f} / {r['knn']['f1'] or 0:.3f}"
+                            for r in done) + f" | {yes(vs)} |",
+            ]
+    if not rows:
+        return []
+    return [
+        "", "## What the Morse graph itself says (per run)", "",
+        "Morse sets all / non-trivial (Conley index test, docs/graph.md), the attractors with the outcome the "
+        "training final latents give them (*closed* = F maps it into itself), whether both outcomes are held by "
+        "non-trivial attractors, how many data-held terminal sets the chosen rule added, coverage (validation "
+        "starts in a unique basin), **basin-only F1** (ambiguous and outside starts count as wrong), F1 under the "
+        "paper's fixed rules on the chosen graph, and the F1 with fallbacks beside the baselines.", "",
+        "| system | d | seed | cells/axis | Morse sets | non-trivial | attractors | both outcomes | data-held sets "
+        "| coverage | basin-only F1 | paper-rules F1 | F1 | logistic F1 | k-NN F1 |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "", "### Targets of a true Morse graph (issue 12)", "",
+        "| run | target | measured | met? |", "|---|---|---|---|", *targets,
+    ]
+
+
 def copy_figures(root: Path, systems: list[str], seed: int) -> None:
     figs = ROOT / "docs" / "figures"
     figs.mkdir(parents=True, exist_ok=True)
@@ -299,12 +375,16 @@ def main() -> None:
     ap.add_argument("--report-only", action="store_true")
     ap.add_argument("--threads", type=int, default=0, help="torch threads per training (0 = auto)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results.md"))
+    ap.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=VALUE",
+                    help="passed on to every `vmorals run` (e.g. train.max_minutes=0)")
     a = ap.parse_args()
     systems = a.systems.split(",")
     dims = [int(x) for x in a.dims.split(",")]
     seeds = [int(x) for x in a.seeds.split(",")]
     root = Path(a.root).resolve()
     extra = ["--set", f"train.threads={a.threads}"] if a.threads else []
+    for assignment in a.set:
+        extra += ["--set", assignment]
     if not a.report_only:
         for system in systems:
             for seed in seeds:

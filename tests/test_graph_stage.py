@@ -187,3 +187,79 @@ def test_render_dot_writes_a_png_through_graphviz_and_says_when_dot_is_missing(t
     monkeypatch.setenv("PATH", str(tmp_path))  # no `dot` on PATH: nothing written, no error
     assert render_dot("digraph { 0 -> 1; }", tmp_path / "none.png") is False
     assert not (tmp_path / "none.png").exists()
+
+
+def test_start_radius_is_the_leave_one_trajectory_out_distance():
+    from vmorals_cli.graph import radius_cells, start_radius
+    from vmorals_cli.morse.grid import unit_grid, valid_cells
+
+    # three trajectories on a line; their starts are 0.2 / 0.1 / 0.3 from the nearest latent of another one
+    z = np.array([[0.0, 0], [0.05, 0], [0.1, 0],      # traj 0: starts at 0.0
+                  [0.2, 0], [0.25, 0],                # traj 1: starts at 0.2, 0.1 from traj 0's last latent
+                  [0.55, 0], [0.6, 0]])               # traj 2: starts at 0.55, 0.3 from traj 1's last
+    lat = {"z": z, "traj": np.array([0, 0, 0, 1, 1, 2, 2]), "z0": z[[0, 3, 5]], "traj_index": np.arange(3)}
+    # traj 0's start is 0.2 from traj 1's start (its own latents at 0.05 and 0.1 do not count)
+    assert start_radius(lat, np.arange(3), quantile=1.0) == pytest.approx(0.3)
+    assert start_radius(lat, np.arange(3), quantile=0.0) == pytest.approx(0.1)
+    assert start_radius(lat, np.array([0, 1]), quantile=1.0) == pytest.approx(0.2)  # traj 2 is not training
+    grid = unit_grid(2, 4)  # cells 0.125 wide
+    assert radius_cells(grid, 0.0) == 1 and radius_cells(grid, 0.125) == 1 and radius_cells(grid, 0.13) == 2
+    one, two = valid_cells(grid, np.array([[0.01, 0.01]])), valid_cells(grid, np.array([[0.01, 0.01]]), radius=2)
+    assert one.size == 9 and two.size == 25 and set(one) <= set(two)
+
+
+def test_valid_radius_widens_the_valid_cells_and_is_recorded(tmp_path):
+    from vmorals_cli import graph
+
+    proj = make_project(tmp_path / "p")
+    narrow = graph.run(proj, graph.GraphConfig(subdiv=5, steps=2, delta=0.0, valid_radius="0"), dynamics=Bistable())
+    wide = graph.run(proj, graph.GraphConfig(subdiv=5, steps=2, delta=0.0, valid_radius="0.2"), dynamics=Bistable())
+    assert narrow["figures"]["valid_radius_cells"] == 1 and wide["figures"]["valid_radius_cells"] == 4
+    assert wide["figures"]["valid_cells"] > narrow["figures"]["valid_cells"]
+    auto = graph.run(proj, graph.GraphConfig(subdiv=5, steps=2, delta=0.0, valid_radius="auto"), dynamics=Bistable())
+    assert auto["figures"]["valid_radius"] > 0
+    with pytest.raises(Exception, match="--valid-radius"):
+        graph.GraphConfig(valid_radius="wide").check()
+
+
+def test_select_candidates_share_ld_evaluations_and_get_the_same_images():
+    from vmorals_cli.graph import VertexImages, latent_map, vertex_images
+    from vmorals_cli.morse.grid import unit_grid, valid_cells
+
+    grid = unit_grid(2, 4)
+    cells = valid_cells(grid, np.array([[0.3, 0.1], [-0.5, 0.2]]))
+    shared = VertexImages(Bistable())
+    for r in (1, 2, 3, 6, 12):  # 12 applications in all: each R continues from the last
+        verts, corners, images, _ = shared.get(grid, cells, r)
+        ref_verts, ref_corners, ref = vertex_images(grid, cells, latent_map(Bistable(), r))
+        assert np.array_equal(verts, ref_verts) and np.array_equal(corners, ref_corners)
+        assert np.array_equal(images, ref)
+    assert shared.applications == 12
+    shared.get(grid, cells, 6)  # cached: nothing more is evaluated
+    assert shared.applications == 12
+
+
+def test_select_records_the_shared_evaluations(tmp_path):
+    from vmorals_cli import graph
+
+    proj = make_project(tmp_path / "p")
+    rec = graph.run(proj, graph.GraphConfig(subdiv=4, steps=4, select=True, select_subdiv="4,3",
+                                            select_steps="1,2,4"), dynamics=Bistable())
+    mg = json.loads((proj.model_dir("vmorals") / "graph" / "morse_graph.json").read_text())
+    # per grid: LD^4 for the configured candidate first (4), then steps 1, 2 (cached 4): 4 + 1 + 1 on grid 4,
+    # 1 + 1 + 2 on grid 3; without sharing it would be (4 + 1 + 2 + 4) x 2 deltas per grid
+    assert mg["selection"]["ld_applications_per_vertex"] == 10
+    assert rec["figures"]["selected_subdiv"] in (3, 4)
+
+
+def test_a_preset_graph_table_per_latent_dimension():
+    from vmorals_cli.pipeline import resolve_preset
+
+    d3, _, _ = resolve_preset("pendulum")
+    d2, _, _ = resolve_preset("pendulum", latent_dim=2)
+    assert d3["graph"]["subdiv"] == 7 and d3["graph"]["select_subdiv"] == "7,6"
+    assert d2["graph"]["subdiv"] == 9 and d2["graph"]["select_subdiv"] == "9,8"
+    by_set, _, _ = resolve_preset("pendulum", overrides=["train.latent_dim=2"])
+    assert by_set["graph"]["subdiv"] == 9
+    by_hand, _, _ = resolve_preset("pendulum", latent_dim=2, overrides=["graph.subdiv=5"])
+    assert by_hand["graph"]["subdiv"] == 5 and by_hand["graph"]["select_subdiv"] == "9,8"

@@ -178,3 +178,28 @@ def test_rollout_dynamics_term_is_the_mean_over_the_rollout():
     # without the extra stacks it is the paper's one-step term
     one = pair_losses(model, stacks[0], stacks[1], y, (1.0, 1.0, 1.0, 1.0), 1.0)
     assert float(one["dynamics"]) == pytest.approx(errs[0], rel=1e-4)
+
+
+def test_denoise_term_fits_ld_from_perturbed_latents_and_leaves_the_encoder_alone():
+    torch.manual_seed(3)
+    model = build_model(_spec())
+    x = (torch.rand(4, 1, 4, 16, 16) > 0.8).float()
+    xn = (torch.rand(4, 1, 4, 16, 16) > 0.8).float()
+    y = torch.tensor([1, 0, 1, 0])
+    w = (1.0, 2.0, 1.0, 0.1)
+    off = pair_losses(model, x, xn, y, w, 1.0)
+    assert float(off["denoise"]) == 0.0
+    state = torch.get_rng_state()
+    t = pair_losses(model, x, xn, y, w, 1.0, noise=0.05)
+    torch.set_rng_state(state)
+    z, zn = model.encode(x), model.encode(xn)  # the encoder draws no random numbers (no dropout)
+    torch.set_rng_state(state)
+    eps = torch.randn_like(z)
+    expected = F.mse_loss(model.dynamics(z + 0.05 * eps), zn)
+    assert float(t["denoise"]) == pytest.approx(float(expected), rel=1e-4)
+    assert float(t["total"]) == pytest.approx(float(off["total"] + 2.0 * t["denoise"]), rel=1e-5)
+    # the term trains LD only: its gradient reaches no encoder weight
+    model.zero_grad()
+    t["denoise"].backward()
+    assert all(p.grad is None or float(p.grad.abs().max()) == 0.0 for p in model.encoder.parameters())
+    assert any(p.grad is not None and float(p.grad.abs().max()) > 0 for p in model.dynamics.parameters())

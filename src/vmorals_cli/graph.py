@@ -28,7 +28,8 @@ from .morse.grid import (DENSE_LIMIT, Grid, bounding_grid, cell_vertices, count_
 from .project import Project
 from .stages import upstream_keys
 
-__all__ = ["GraphConfig", "GraphResult", "run", "build", "estimate_bytes", "latent_map", "check_grid", "MAX_STEPS"]
+__all__ = ["GraphConfig", "GraphResult", "run", "build", "build_from_images", "vertex_images", "VertexImages",
+           "estimate_bytes", "latent_map", "check_grid", "MAX_STEPS"]
 
 #: The most steps R of g = LD^R (the presets use at most 48).
 MAX_STEPS = 1000
@@ -47,6 +48,11 @@ class GraphConfig:
     lipschitz_quantile: float = option(0.5, "L = this quantile of the adjacent-vertex ratios (1 = max, conservative).")
     domain: str = option("unit", "'unit' = [-1,1]^d (the tanh range), 'data' = the training latents' box + margin.")
     margin: float = option(0.1, "Margin of the 'data' domain, as a fraction of its extent on each side.")
+    valid_radius: str = option("auto", "Valid cells: the cells within ρ of a cell holding a training latent (ρ in "
+                               "latent units, rounded up to whole cells per axis; at least the 3^d neighbours). "
+                               "'auto' = the 0.95 quantile of each training start's distance to the latents of the "
+                               "other training trajectories (held-out starts then land in a valid cell about 95 % "
+                               "of the time); 0 = the occupied cells and their neighbours.")
     batch_size: int = option(65536, "Vertices per call of LD.")
     device: str = option("cpu", "Torch device for LD (cpu, cuda).")
     engine: str = option("vmorals", "'vmorals' (numpy + scipy) or 'cmgdb' (Morse sets and graph through CMGDB).")
@@ -83,6 +89,7 @@ class GraphConfig:
             raise UsageError(f"--max-memory-gb must be positive, got {self.max_memory_gb}")
         if not 0.0 < self.lipschitz_quantile <= 1.0:
             raise UsageError(f"--lipschitz-quantile must be in (0, 1] (got {self.lipschitz_quantile})")
+        valid_radius_value(self.valid_radius)
         if self.domain not in ("unit", "data"):
             raise UsageError(f"--domain must be 'unit' or 'data' (got {self.domain!r})")
         if self.engine not in ("vmorals", "cmgdb"):
@@ -101,6 +108,50 @@ class GraphConfig:
             if self.select_rank not in SELECT_RANKS:
                 raise UsageError(f"--select-rank must be one of {', '.join(SELECT_RANKS)} (got {self.select_rank!r})")
             candidate_settings(self)  # a bad candidate list fails here, before the stage starts
+
+
+def valid_radius_value(text: str) -> float | None:
+    """--valid-radius as a number (latent units), None for 'auto'; a one-line UsageError otherwise."""
+    if str(text).strip().lower() == "auto":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not np.isfinite(value) or not 0 <= value <= 2:
+        raise UsageError(f"--valid-radius must be 'auto' or a latent distance in [0, 2] (got {text!r})")
+    return value
+
+
+#: --valid-radius auto: this quantile of the training starts' leave-one-trajectory-out distances.
+VALID_QUANTILE = 0.95
+
+
+def start_radius(lat: dict[str, np.ndarray], train_ids: np.ndarray, quantile: float = VALID_QUANTILE) -> float:
+    """ρ of ``--valid-radius auto``: for every training trajectory, the distance from its initial latent to the
+    nearest latent of ANOTHER training trajectory; their ``quantile``. A held-out start is, like these, a start
+    the training latents of its own trajectory do not cover, so it lies within ρ of them about that often."""
+    from scipy.spatial import cKDTree
+
+    keep = np.isin(lat["traj"], train_ids)
+    z, traj = np.asarray(lat["z"][keep], dtype=np.float64), np.asarray(lat["traj"][keep])
+    starts = np.isin(lat["traj_index"], train_ids)
+    z0, own = np.asarray(lat["z0"][starts], dtype=np.float64), np.asarray(lat["traj_index"][starts])
+    if z0.shape[0] < 2:
+        return 0.0
+    # k = the longest trajectory + 1 guarantees a neighbour from another trajectory among the k nearest
+    k = min(z.shape[0], int(np.bincount(np.unique(traj, return_inverse=True)[1]).max()) + 1)
+    dist, idx = cKDTree(z).query(z0, k=k)
+    dist, idx = dist.reshape(len(z0), -1), idx.reshape(len(z0), -1)
+    other = traj[idx] != own[:, None]
+    nearest = np.where(other, dist, np.inf).min(axis=1)
+    return float(np.quantile(nearest[np.isfinite(nearest)], quantile))
+
+
+def radius_cells(grid: Grid, rho: float) -> int:
+    """ρ in whole cells per axis (at least 1: the neighbours)."""
+    width = float(np.min((grid.upper - grid.lower) / grid.n))
+    return max(1, int(np.ceil(rho / width - 1e-9)))
 
 
 def check_grid(subdiv: int, dim: int) -> None:
@@ -179,18 +230,20 @@ def make_grid(cfg: GraphConfig, z_train: np.ndarray, subdiv: int | None = None) 
     return bounding_grid(z_train, k, cfg.margin)
 
 
-def check_memory(cfg: GraphConfig, z_train: np.ndarray) -> tuple[Grid, np.ndarray]:
-    """The grid and its valid cells, or a ResourceError with the estimate and the largest --subdiv that fits.
-    The estimate comes first, from counts (``_estimate``): nothing over the whole grid is allocated before it."""
+def check_memory(cfg: GraphConfig, z_train: np.ndarray, rho: float = 0.0) -> tuple[Grid, np.ndarray]:
+    """The grid and its valid cells (within ``rho`` of a training latent, :func:`radius_cells`), or a
+    ResourceError with the estimate and the largest --subdiv that fits. The estimate comes first, from counts
+    (``_estimate``): nothing over the whole grid is allocated before it."""
     check_grid(cfg.subdiv, z_train.shape[1])
     limit = cfg.max_memory_gb * 1e9 if cfg.max_memory_gb is not None else 0.8 * _available_bytes()
     grid = make_grid(cfg, z_train)
-    need, count, exact = _estimate(grid, z_train, limit)
+    need, count, exact = _estimate(grid, z_train, limit, radius_cells(grid, rho))
     if need <= limit:
-        return grid, valid_cells(grid, z_train)
+        return grid, valid_cells(grid, z_train, radius=radius_cells(grid, rho))
     fit = None
     for k in range(cfg.subdiv - 1, -1, -1):
-        if _estimate(make_grid(cfg, z_train, k), z_train, limit)[0] <= limit:
+        coarse = make_grid(cfg, z_train, k)
+        if _estimate(coarse, z_train, limit, radius_cells(coarse, rho))[0] <= limit:
             fit = k
             break
     hint = f"use --subdiv {fit} or less" if fit is not None else "no --subdiv fits"
@@ -201,19 +254,19 @@ def check_memory(cfg: GraphConfig, z_train: np.ndarray) -> tuple[Grid, np.ndarra
     )
 
 
-def _estimate(grid: Grid, z_train: np.ndarray, limit: float) -> tuple[int, int, bool]:
+def _estimate(grid: Grid, z_train: np.ndarray, limit: float, radius: int = 1) -> tuple[int, int, bool]:
     """(estimated bytes of `build`, the valid cells it is estimated for, whether that count is exact), computed
     with memory in the number of points and valid cells only. The occupied cells (a lower bound) are counted
-    first: when they alone exceed ``limit`` that is the answer; when the upper bound (each with all 3^d
-    neighbours) fits, so does the grid; otherwise the valid cells are counted exactly (count_valid_cells)."""
+    first: when they alone exceed ``limit`` that is the answer; when the upper bound (each with all (2r+1)^d
+    cells around it) fits, so does the grid; otherwise the valid cells are counted exactly (count_valid_cells)."""
     occupied = occupied_cells(grid, z_train)
     low = int(occupied.size)
     if estimate_bytes(grid, low) > limit:
         return estimate_bytes(grid, low), low, False
-    high = min(grid.num_cells, low * 3**grid.dim)
+    high = min(grid.num_cells, low * (2 * radius + 1) ** grid.dim)
     if estimate_bytes(grid, high) <= limit:
         return estimate_bytes(grid, high), high, False
-    n = count_valid_cells(grid, z_train, occupied)
+    n = count_valid_cells(grid, z_train, occupied, radius=radius)
     return estimate_bytes(grid, n), n, True
 
 
@@ -242,6 +295,55 @@ def latent_map(dynamics: Any, steps: int, device: str = "cpu") -> Callable[[np.n
     return g_np
 
 
+def vertex_images(
+    grid: Grid, cells: np.ndarray, g: Callable[[np.ndarray], np.ndarray], batch_size: int = 65536,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(vertex lattice ids, corners, g at every vertex): the one LD^R evaluation of a cell graph."""
+    verts, corners = cell_vertices(grid, cells)
+    try:
+        images = cg.evaluate_vertices(g, grid.vertex_coords(verts), batch_size)
+    except ValueError as exc:
+        raise DataError(f"the latent dynamics cannot be evaluated on the grid: {exc}") from exc
+    return verts, corners, images
+
+
+class VertexImages:
+    """LD^R at the vertices of each grid, shared by the ``--select`` candidates: R is reached from the largest R'
+    <= R already evaluated on that grid by R - R' more steps (LD^R = LD^(R-R') o LD^R'), so a list of steps
+    1, 2, 3, 6, 12, 24, 48 costs 48 applications of LD per vertex instead of 96, and every δ of a setting and the
+    rebuild of the chosen candidate reuse its images. The float32 torch map gives the same images as one LD^R
+    call (its intermediate values are float32 either way). Memory: the images of every evaluated R are kept
+    (vertices x d x 8 bytes each)."""
+
+    def __init__(self, dynamics: Any, device: str = "cpu", batch_size: int = 65536):
+        self.dynamics, self.device, self.batch_size = dynamics, device, batch_size
+        self._grids: dict[tuple, tuple[np.ndarray, np.ndarray, dict[int, np.ndarray]]] = {}
+        self.applications = 0  # LD applications per vertex, summed over the evaluations (benchmarks, tests)
+        self.seconds = 0.0  # spent evaluating LD, summed
+
+    def get(self, grid: Grid, cells: np.ndarray, steps: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """(vertices, corners, LD^steps at the vertices, seconds spent evaluating LD for this call)."""
+        key = (grid.subdiv, tuple(grid.lower.tolist()), tuple(grid.upper.tolist()), int(cells.size))
+        if key not in self._grids:
+            verts, corners = cell_vertices(grid, cells)
+            self._grids[key] = (verts, corners, {0: grid.vertex_coords(verts)})
+        verts, corners, done = self._grids[key]
+        if steps in done:
+            return verts, corners, done[steps], 0.0
+        start = max(r for r in done if r <= steps)
+        t0 = time.perf_counter()
+        try:
+            images = cg.evaluate_vertices(latent_map(self.dynamics, steps - start, self.device), done[start],
+                                          self.batch_size)
+        except ValueError as exc:
+            raise DataError(f"the latent dynamics cannot be evaluated on the grid: {exc}") from exc
+        self.applications += steps - start
+        done[steps] = images
+        seconds = time.perf_counter() - t0
+        self.seconds += seconds
+        return verts, corners, images, seconds
+
+
 def build(
     grid: Grid,
     cells: np.ndarray,
@@ -254,29 +356,44 @@ def build(
     engine: str = "vmorals",
 ) -> GraphResult:
     """Vertices -> g once per vertex -> L, δ -> F -> Morse decomposition (no file I/O)."""
-    t: dict[str, float] = {}
     t0 = time.perf_counter()
-    verts, corners = cell_vertices(grid, cells)
-    points = grid.vertex_coords(verts)
-    t["vertices"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    try:
-        images = cg.evaluate_vertices(g, points, batch_size)
-    except ValueError as exc:
-        raise DataError(f"the latent dynamics cannot be evaluated on the grid: {exc}") from exc
-    t["evaluate"] = time.perf_counter() - t0
+    verts, corners, images = vertex_images(grid, cells, g, batch_size)
+    seconds = time.perf_counter() - t0
+    return build_from_images(grid, cells, verts, corners, images, seconds, delta=delta,
+                             lipschitz_factor=lipschitz_factor, lipschitz_quantile=lipschitz_quantile, engine=engine,
+                             g=g)
+
+
+def build_from_images(
+    grid: Grid,
+    cells: np.ndarray,
+    verts: np.ndarray,
+    corners: np.ndarray,
+    images: np.ndarray,
+    evaluate_s: float,
+    *,
+    delta: float | None = None,
+    lipschitz_factor: float = 1.0,
+    lipschitz_quantile: float = 0.5,
+    engine: str = "vmorals",
+    g: Callable[[np.ndarray], np.ndarray] | None = None,
+) -> GraphResult:
+    """`build` from the vertex images (``vertex_images`` or ``VertexImages.get``): L, δ -> F -> Morse
+    decomposition. ``evaluate_s`` is recorded as the evaluation time; ``g`` is needed by the cmgdb engine only."""
+    t: dict[str, float] = {"evaluate": evaluate_s}
     t0 = time.perf_counter()
     lip = cg.lipschitz_estimate(grid, verts, images, lipschitz_quantile)
     dlt = float(delta) if delta is not None else cg.delta_from_lipschitz(grid, lip, lipschitz_factor)
     t["lipschitz"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     graph = cg.build_cell_graph(grid, cells, corners, images, dlt)
-    del corners, images
     t["edges"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if engine == "cmgdb":
         from .morse.cmgdb_engine import cmgdb_morse_graph
 
+        if g is None:
+            raise ValueError("the cmgdb engine needs the map g")
         res = cmgdb_morse_graph(grid, g, dlt, cells)
         decomp = _decomposition_from_cells(cells, res.morse_sets, res.edges, res.attractors)
     else:
@@ -326,26 +443,26 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
     if cfg.domain == "unit" and np.any(np.abs(z_train) > 1.0 + 1e-6):
         worst = float(np.abs(z_train).max())
         raise DataError(f"a training latent lies outside the grid [-1, 1]^d (|z| = {worst:.3g}): use --domain data")
-    grid, cells = check_memory(cfg, z_train)
+    rho = valid_radius_value(cfg.valid_radius)
+    if rho is None:
+        rho = start_radius(lat, np.asarray(split["train"], dtype=np.int64))
+    grid, cells = check_memory(cfg, z_train, rho)
     if dynamics is None:
         dynamics = _load_dynamics(project, cfg.model, cfg.device)
     rec = project.start("graph", cfg.model, params=dataclasses.asdict(cfg))
 
     grids = {cfg.subdiv: (grid, cells)}  # the grid and valid cells of each subdiv, made once
+    shared = VertexImages(dynamics, cfg.device, cfg.batch_size)  # LD^R at the vertices, shared by candidates
 
     def build_one(c: GraphConfig) -> tuple[Grid, np.ndarray, GraphResult]:
         if c.subdiv not in grids:
-            grids[c.subdiv] = check_memory(c, z_train)
+            grids[c.subdiv] = check_memory(c, z_train, rho)
         gr, cl = grids[c.subdiv]
-        return gr, cl, build(
-            gr,
-            cl,
-            latent_map(dynamics, c.steps, c.device),
-            delta=c.delta,
-            lipschitz_factor=c.lipschitz_factor,
-            lipschitz_quantile=c.lipschitz_quantile,
-            batch_size=c.batch_size,
-            engine=c.engine,
+        verts, corners, images, seconds = shared.get(gr, cl, c.steps)
+        return gr, cl, build_from_images(
+            gr, cl, verts, corners, images, seconds, delta=c.delta, lipschitz_factor=c.lipschitz_factor,
+            lipschitz_quantile=c.lipschitz_quantile, engine=c.engine,
+            g=latent_map(dynamics, c.steps, c.device) if c.engine == "cmgdb" else None,
         )
 
     selection = None
@@ -361,6 +478,9 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
         res, used = build_one(cfg)[2], cfg
     grid, steps, delta_set = res.grid, used.steps, used.delta is not None
     rec.timings.update(res.timings)
+    if selection is not None:  # the chosen graph reused its images: the evaluation time is that of every candidate
+        rec.timings["evaluate"] = res.timings["evaluate"] = shared.seconds
+        selection["ld_applications_per_vertex"] = shared.applications
     adj = res.graph.adjacency
     arrays = {"lower": grid.lower, "upper": grid.upper, "subdiv": np.int64(grid.subdiv), "cells": res.cells,
               "indptr": adj.indptr, "indices": adj.indices, "morse_of_cell": res.morse.morse_of_cell,
@@ -371,6 +491,8 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
     rec.timings["conley"] = res.timings["conley"]
     figures = res.figures()
     figures["nontrivial_morse_sets"] = sum(not is_trivial(b) for b in betti)
+    figures["valid_radius"] = round(rho, 6)
+    figures["valid_radius_cells"] = radius_cells(grid, rho)
     mg = {
         "engine": cfg.engine,
         "steps": steps,
@@ -379,6 +501,9 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
         "upper": grid.upper.tolist(),
         "delta": res.delta,
         "lipschitz": res.lipschitz,
+        "valid_rule": (f"cells within {radius_cells(grid, rho)} cell(s) per axis of a cell holding a training latent "
+                       f"(ρ = {rho:.4g}" + (", the 0.95 quantile of the training starts' distances to the other "
+                                            "training trajectories' latents)" if cfg.valid_radius == "auto" else ")")),
         "delta_rule": "set by hand" if delta_set else (
             f"{cfg.lipschitz_factor} * L * half cell diagonal, L = "
             + ("max" if cfg.lipschitz_quantile >= 1 else f"{cfg.lipschitz_quantile} quantile")

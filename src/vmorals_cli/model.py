@@ -54,8 +54,9 @@ __all__ = [
     "LOSS_TERMS",
 ]
 
-#: Names of the loss terms, in the order of the paper (recon, dynamics, recon_pred, contrast) plus the total.
-LOSS_TERMS = ("total", "recon", "dynamics", "recon_pred", "contrast")
+#: Names of the loss terms, in the order of the paper (recon, dynamics, recon_pred, contrast) plus the total, and
+#: "denoise" (the dynamics loss from perturbed latents, train --dyn-noise; 0 when that is off).
+LOSS_TERMS = ("total", "recon", "dynamics", "recon_pred", "contrast", "denoise")
 
 
 @dataclass(frozen=True)
@@ -326,11 +327,18 @@ def pair_losses(
     weights: tuple[float, float, float, float],
     margin: float,
     x_more: list[torch.Tensor] | None = None,
+    noise: float = 0.0,
 ) -> dict[str, torch.Tensor]:
     """The four losses of one batch of pairs (x_k, x_{k+τ}, y) and their weighted total.
 
     ``x_more`` (the stacks at k+2τ, ..., k+mτ) extends the dynamics term to a rollout: the mean over j = 1..m of
     MSE(LD^j(z_k), E(x_{k+jτ})), which trains LD against its own compounding error (the graph stage iterates it).
+
+    ``noise`` = σ > 0 adds the term "denoise": MSE(LD(z_k + σ·ε), z_{k+τ}) with ε ~ N(0, I) and z_k, z_{k+τ}
+    held fixed (no gradient into the encoder), weighted like the dynamics term. It trains LD to map a
+    neighbourhood of the data back onto the data's next latents, so the data are attracting for LD: the cells
+    around the training latents (which the graph stage evaluates, off the data) map inward instead of drifting
+    out of the model. docs/training.md says why and what it did.
     """
     b = x.shape[0]
     x_more = list(x_more or [])
@@ -350,6 +358,12 @@ def pair_losses(
         "recon_pred": model.recon_from(logits[b:], x_next),
         "contrast": contrastive_loss(torch.cat([z, z_next]), torch.cat([labels, labels]), margin),
     }
+    if noise > 0:
+        z_in = z.detach() + noise * torch.randn_like(z)
+        terms["denoise"] = F.mse_loss(model.dynamics(z_in), z_next.detach())
+    else:
+        terms["denoise"] = z.new_zeros(())
     l1, l2, l3, l4 = weights
-    terms["total"] = l1 * terms["recon"] + l2 * terms["dynamics"] + l3 * terms["recon_pred"] + l4 * terms["contrast"]
+    terms["total"] = (l1 * terms["recon"] + l2 * (terms["dynamics"] + terms["denoise"]) + l3 * terms["recon_pred"]
+                      + l4 * terms["contrast"])
     return terms

@@ -64,6 +64,9 @@ class TrainConfig:
     w_dynamics: float = option(1.0, "λ2: latent dynamics loss weight (MSE).", "--w-dynamics")
     w_recon_pred: float = option(1.0, "λ3: reconstruction-of-prediction weight (BCE of the decoded prediction "
                                  "against the stack at k+τ).", "--w-recon-pred")
+    dyn_noise: float = option(0.03, "σ of the denoising dynamics term: LD(z + σε) is fitted to the next latent, "
+                              "so the data attract LD's neighbourhood (0 = off, the paper's objective; see "
+                              "docs/training.md).", "--dyn-noise")
     w_contrast: float = option(0.1, "λ4: contrastive loss weight (means over pairs, paper eq. 4).", "--w-contrast")
     margin: float = option(1.0, "m: inter-class margin (on the squared latent distance).", "--margin")
     width: int = option(16, "First conv layer channels (x2 per layer, max x8; MLP hidden units for states).",
@@ -129,6 +132,7 @@ class TrainConfig:
             ("split_seed", 0, None, ""),
             ("max_minutes", 0, None, "0 = no limit"),
             ("margin", 0, None, ""),
+            ("dyn_noise", 0, 2, "in latent units; the latent space is [-1, 1]^d"),
         ):
             check_range(c, name, low, high, why)
         for name in ("w_recon", "w_dynamics", "w_recon_pred", "w_contrast"):
@@ -319,7 +323,7 @@ class Trainer:
                 more = [torch.from_numpy(data.batch(g + j * cfg.tau)).to(device, non_blocking=True)
                         for j in range(2, cfg.rollout + 1)]
                 y = torch.from_numpy(data.frame_label[g]).to(device)
-                terms = pair_losses(self.model, x, xn, y, cfg.weights, cfg.margin, more)
+                terms = pair_losses(self.model, x, xn, y, cfg.weights, cfg.margin, more, cfg.dyn_noise)
                 loss = terms["total"]
                 if not torch.isfinite(loss):
                     kept = f"the last good checkpoint (epoch {epoch - 1}) is kept" if epoch > 1 else "no checkpoint yet"
@@ -368,7 +372,7 @@ class Trainer:
                 x = torch.from_numpy(data.batch(g)).to(device)
                 xn = torch.from_numpy(data.batch(g + cfg.tau)).to(device)
                 y = torch.from_numpy(data.frame_label[g]).to(device)
-                terms = pair_losses(model, x, xn, y, cfg.weights, cfg.margin)
+                terms = pair_losses(model, x, xn, y, cfg.weights, cfg.margin, noise=cfg.dyn_noise)
                 for k, v in terms.items():
                     sums[k] = sums.get(k, 0.0) + float(v) * g.size
                 n += g.size

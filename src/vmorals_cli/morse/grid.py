@@ -124,9 +124,10 @@ def bounding_grid(points: np.ndarray, subdiv: int, margin: float = 0.1) -> Grid:
     return Grid(lo - pad, up + pad, subdiv)
 
 
-def neighbour_offsets(dim: int) -> np.ndarray:
-    """The 3^d offsets in {-1, 0, 1}^d (the cell itself included), shape (3^d, d)."""
-    return np.array(list(itertools.product((-1, 0, 1), repeat=dim)), dtype=np.int64)
+def neighbour_offsets(dim: int, radius: int = 1) -> np.ndarray:
+    """The (2r+1)^d offsets in {-r, ..., r}^d (the cell itself included), shape ((2r+1)^d, d); r = 1: the 3^d
+    neighbours."""
+    return np.array(list(itertools.product(range(-radius, radius + 1), repeat=dim)), dtype=np.int64)
 
 
 def compact_ids(ids: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -143,8 +144,9 @@ def compact_ids(ids: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
     return uniq, inverse.reshape(ids.shape)
 
 
-def valid_cells(grid: Grid, points: np.ndarray, neighbours: bool = True) -> np.ndarray:
-    """Sorted flat ids of the cells holding a point plus (if ``neighbours``) their 3^d - 1 neighbours in the grid.
+def valid_cells(grid: Grid, points: np.ndarray, neighbours: bool = True, radius: int = 1) -> np.ndarray:
+    """Sorted flat ids of the cells holding a point plus (if ``neighbours``) every cell within ``radius`` cells of
+    one along each axis (radius 1: the 3^d - 1 neighbours).
 
     Points outside the grid are ignored (the caller decides whether that is an error).
     """
@@ -155,7 +157,7 @@ def valid_cells(grid: Grid, points: np.ndarray, neighbours: bool = True) -> np.n
         return occupied
     multi = grid.unravel(occupied)
     parts = []
-    for off in neighbour_offsets(grid.dim):
+    for off in neighbour_offsets(grid.dim, radius):
         m = multi + off
         ok = np.all((m >= 0) & (m < grid.n), axis=1)
         parts.append(grid.ravel(m[ok]))
@@ -172,14 +174,15 @@ def occupied_cells(grid: Grid, points: np.ndarray) -> np.ndarray:
 
 
 def count_valid_cells(grid: Grid, points: np.ndarray, occupied: np.ndarray | None = None,
-                      chunk: int = 1 << 20) -> int:
-    """``valid_cells(grid, points).size`` without materialising anything over the whole grid (valid_cells may
-    build a dense table of all cells): the neighbours of ``chunk`` / 3^d occupied cells at a time, merged sorted.
+                      chunk: int = 1 << 20, radius: int = 1) -> int:
+    """``valid_cells(grid, points, radius=radius).size`` without materialising anything over the whole grid
+    (valid_cells may build a dense table of all cells): the neighbours of ``chunk`` / (2r+1)^d occupied cells at a
+    time, merged sorted.
     Memory: about 8 bytes per valid cell plus ``chunk`` * d * 8 bytes."""
     occ = occupied_cells(grid, points) if occupied is None else np.asarray(occupied, dtype=np.int64)
     if occ.size == 0:
         return 0
-    offsets = neighbour_offsets(grid.dim)
+    offsets = neighbour_offsets(grid.dim, radius)
     step = max(1, chunk // len(offsets))
     acc = np.zeros(0, dtype=np.int64)
     for s in range(0, occ.size, step):
