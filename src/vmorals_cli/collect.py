@@ -8,7 +8,10 @@ already there is reported and collected again). The parameters of the dataset be
 ``data/.collect.json`` from the start, so a different collect into the same project is refused instead of mixed.
 
 The controller is built as ``factory(env, **cfg.controller_options)`` (``factory(env)`` without options); the
-options are part of the dataset's identity, as the controller's name is. The rollouts run through an executor
+options are part of the dataset's identity, as the controller's name is. ``--controller sb3:PATH`` is a
+stable-baselines3 policy (controllers/sb3.py, read without unpickling); the sha256 of the files it reads is part of
+the identity too (``controller_files``), and the record lists them as ``sources``, so a changed policy marks the data
+and every later stage stale. The rollouts run through an executor
 (``executors.make_executor(workers)``); the data stage record names the state columns (``state_names``) and marks
 the angles among them (``angles``).
 """
@@ -19,6 +22,7 @@ import dataclasses
 import json
 import time
 from dataclasses import MISSING, dataclass
+from pathlib import Path
 from typing import Any, List
 
 import numpy as np
@@ -28,9 +32,10 @@ from . import registry
 from .callbacks import Callbacks
 from .data import Trajectory, load_label, load_trajectory, save_trajectory
 from .config import check_range, option, parse_value
+from .controllers import sb3
 from .errors import DataError, PluginError, UsageError, VmoralsError
 from .executors import make_executor
-from .fileio import atomic_write_json, kill_point, read_json
+from .fileio import atomic_write_json, file_hash, kill_point, read_json
 from .project import Project
 
 __all__ = [
@@ -39,7 +44,7 @@ __all__ = [
 ]
 
 #: What makes a dataset: a collect that differs in one of these is another dataset (refused without --force).
-IDENTITY_KEYS = ("env", "controller", "controller_options", "steps", "size", "seed")
+IDENTITY_KEYS = ("env", "controller", "controller_options", "controller_files", "steps", "size", "seed")
 #: The smallest frame size: the built-in systems are 1-2 px wide below it and the masks come out empty.
 MIN_SIZE = 8
 
@@ -64,6 +69,9 @@ class CollectConfig:
                        "(seed, i).", "--seed")
     force: bool = option(False, "Replace an existing dataset made with other parameters (otherwise refused).",
                          "--force")
+    controller_files: dict[str, str] = option(
+        MISSING, "The files the controller reads (an sb3: policy, its sidecar, an obs_norm file) -> sha256, filled in "
+        "by resolved(): part of the dataset's identity.", default_factory=dict, cli=False)
 
     def check(self) -> None:
         """Raise a one-line UsageError (PluginError for an env that does not load) for a bad value; changes
@@ -92,7 +100,8 @@ class CollectConfig:
         cls = registry.load(registry.ENV_GROUP, self.env)
         controller = self.controller or getattr(cls, "default_controller", "") or None
         steps = self.steps if self.steps is not None else int(getattr(cls, "default_steps", 100))
-        return dataclasses.replace(self, controller=controller, steps=steps)
+        files = {str(p): file_hash(p) for p in controller_sources(controller, self.controller_options)}
+        return dataclasses.replace(self, controller=controller, steps=steps, controller_files=files)
 
 
 def trajectory_seed(seed: int, index: int) -> int:
@@ -153,9 +162,27 @@ def _check_options(name: str, factory: Any, options: dict[str, Any]) -> None:
         raise PluginError(f"controller {name!r} has no option {', '.join(map(repr, unknown))} (its options: {listed})")
 
 
+def controller_sources(name: str | None, options: dict[str, Any]) -> list[Path]:
+    """The files a controller reads (for ``sb3:PATH``: the policy zip, its sidecar, an obs_norm file); [] for a
+    registered or module:attr controller. A missing policy file is a one-line DataError."""
+    if not (name or "").startswith(sb3.SCHEME):
+        return []
+    files = sb3.source_files(name[len(sb3.SCHEME):], options)
+    for p in files:
+        if not p.is_file():
+            raise DataError(f"{'policy' if p == files[0] else 'controller'} file {p} not found (from --controller "
+                            f"{name}): give the path of the .zip stable-baselines3 saved, or train one with "
+                            "`vmorals policy train`")
+    return files
+
+
 def make_controller(name: str, env_name: str, env: Any, options: dict[str, Any] | None = None) -> Any:
-    """``factory(env, **options)`` (``factory(env)`` without options), checked for ``act``."""
-    factory = registry.load(registry.CONTROLLER_GROUP, name, env=env_scope(env_name))
+    """``factory(env, **options)`` (``factory(env)`` without options), checked for ``act``; ``sb3:PATH`` is a
+    stable-baselines3 policy read without unpickling (controllers/sb3.py)."""
+    if name.startswith(sb3.SCHEME):
+        factory = sb3.factory(name[len(sb3.SCHEME):])
+    else:
+        factory = registry.load(registry.CONTROLLER_GROUP, name, env=env_scope(env_name))
     if options:
         _check_options(name, factory, options)
     try:
@@ -237,6 +264,7 @@ def _identity(params: dict[str, Any]) -> dict[str, Any]:
     dataset recorded before they existed) is the empty table."""
     ident = {k: params.get(k) for k in IDENTITY_KEYS}
     ident["controller_options"] = ident["controller_options"] or {}
+    ident["controller_files"] = ident["controller_files"] or {}
     return json.loads(json.dumps(ident))
 
 
@@ -281,7 +309,7 @@ def _describe(d: dict[str, Any] | None) -> str:
         return "vmorals import"
     if d.get("unknown"):
         return "no record"
-    return ", ".join(f"{k}={v}" for k, v in d.items() if not (k == "controller_options" and not v))
+    return ", ".join(f"{k}={v}" for k, v in d.items() if not (k in ("controller_options", "controller_files") and not v))
 
 
 def _valid_existing(project: Project, cfg: CollectConfig, cb: Callbacks) -> set[int]:
@@ -352,6 +380,8 @@ def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None
         "frames_per_s": round(frames_new / elapsed, 1) if todo and elapsed > 0 else None,
     }
     extra = {"state_names": _state_names(cfg), "angles": angles}
+    if cfg.controller_files:  # a changed policy file makes this dataset (and all after it) stale
+        extra["sources"] = {str(Path(p).resolve()): h for p, h in cfg.controller_files.items()}
     return rec.finish(outputs=paths, figures=figures, command="collect", extra=extra)
 
 

@@ -12,13 +12,17 @@ Layout of a project folder::
     models/<model>/...            one folder per trained model: "vmorals" (images) or "morals" (states)
         checkpoint.pt, losses.csv, loss_curve.png, recon_preview.png, latents.npz
         graph/  roa/  score/
+    policies/<name>.zip ...       a policy trained by `vmorals policy train` (SB3 zip, sidecar, checkpoint)
 
 Stages and their manifest keys (the table in stages.py): ``data`` (collect or import), ``mask``, and per model
-``train:<model>``, ``graph:<model>``, ``roa:<model>``, ``score:<model>``. A stage record holds the parameters, the files read and
+``train:<model>``, ``graph:<model>``, ``roa:<model>``, ``score:<model>``; ``policy:<name>`` per trained policy (not a
+pipeline stage). A stage record holds the parameters, the files read and
 written with content hashes, library versions, device, times, headline figures, a ``run_id`` (a hash of the
 parameters and outputs) and the ``run_id`` of each upstream stage it consumed. A stage is *stale* when an
 upstream stage has since been re-run with a different result, *missing* when it has no record. The score record
 is the latest split's; ``splits`` keeps the figures of every split scored on the same upstream runs and rule.
+A record's ``sources`` ({absolute path: sha256}) names files outside the stage graph it was made from (an ``sb3:``
+controller's policy): when one changes or goes, the stage and every stage after it are *stale*.
 """
 
 from __future__ import annotations
@@ -69,6 +73,12 @@ FILES: dict[str, tuple[str, str]] = {
     "morse_graph_dot": ("roa", "morse_graph.dot"),
     "morse_graph_png": ("roa", "morse_graph.png"),
     "report": ("train", "report.html"),
+    # `vmorals policy train --name P` ({policy} = P): the SB3 zip, its sidecar (what rebuilds it without unpickling),
+    # the checkpoint a rerun continues from and the checkpoint's parameters
+    "policy": ("policies", "{policy}.zip"),
+    "policy_sidecar": ("policies", "{policy}.vmorals.json"),
+    "policy_checkpoint": ("policies", "{policy}.checkpoint.zip"),
+    "policy_checkpoint_info": ("policies", "{policy}.checkpoint.json"),
 }
 
 #: Folders built beside the live one and swapped in when whole: live -> (the new set, the old set during the swap).
@@ -155,7 +165,7 @@ def _check_model_name(model: str) -> str:
 RECORD_FIELDS: dict[str, type | tuple[type, ...]] = {
     "run_id": str, "command": str, "params": dict, "inputs": dict, "outputs": dict, "upstream": dict,
     "versions": dict, "device": str, "host": str, "started": str, "ended": str, "duration_s": (int, float),
-    "timings_s": dict, "figures": dict, "split": dict, "state_names": list, "angles": list,
+    "timings_s": dict, "figures": dict, "split": dict, "state_names": list, "angles": list, "sources": dict,
 }
 _JSON_TYPE = {str: "a string", dict: "an object", list: "a list", (int, float): "a number"}
 
@@ -216,6 +226,10 @@ class Project:
         return self.root / "masks"
 
     @property
+    def policies_dir(self) -> Path:
+        return self.root / "policies"
+
+    @property
     def split_path(self) -> Path:
         return self.path("split")
 
@@ -231,6 +245,8 @@ class Project:
             return self.root / filename
         if folder in ("data", "masks"):
             return self.root / folder / filename
+        if folder == "policies":
+            return self.policies_dir / filename.format(policy=_check_model_name(model))
         return self.stage_dir(folder, model) / filename
 
     def score_path(self, model: str, split: str) -> Path:
@@ -379,8 +395,8 @@ class Project:
         name = rec.get("command") if isinstance(rec.get("command"), str) else None
         cmd = f"vmorals {name}" if name else st.command.split("`")[0]
         model = key.split(":", 1)[1] if ":" in key else None
-        if model and model != DEFAULT_MODEL:
-            cmd += f" --model {model}"
+        if model and (model != DEFAULT_MODEL or st.key == "policy"):
+            cmd += f" --{'name' if st.key == 'policy' else 'model'} {model}"
         return cmd
 
     def output_problems(self, key: str, rec: dict[str, Any] | None = None, verify: bool = False) -> list[str]:
@@ -462,6 +478,8 @@ class Project:
             return [self.data_dir, self.staging_dir("data")]
         if base == "mask":
             return [self.masks_dir, self.staging_dir("masks")]
+        if base == "policy":
+            return [self.policies_dir]
         return [self.stage_dir(base, model or DEFAULT_MODEL)]
 
     def remove_temp_files(self, key: str) -> list[Path]:
@@ -478,17 +496,19 @@ class Project:
         as recorded, 'missing files' (a recorded file is gone; the presence of each is checked) or, with ``verify``
         (every recorded hash checked), 'changed files'. ``problems`` says what differs, ``command`` what remakes it."""
         stages = self.load_manifest()["stages"]
-        models = sorted({k.split(":", 1)[1] for k in stages if ":" in k}) or [DEFAULT_MODEL]
-        keys = _stages.keys_for(models)
+        pipeline_keys = {st.key for st in _stages.STAGES}
+        models = sorted({k.split(":", 1)[1] for k in stages if ":" in k and k.split(":")[0] in pipeline_keys})
+        keys = _stages.keys_for(models or [DEFAULT_MODEL]) + sorted(k for k in stages if k.startswith("policy:"))
         rows = []
         for key in keys:
             rec = stages.get(key)
             state = self.state_of(key, stages)
             problems = self.output_problems(key, rec, verify=verify) if isinstance(rec, dict) else []
+            sources = self.source_problems(rec) if isinstance(rec, dict) else []
             if problems:
                 changed_only = all(p.endswith("changed") or "corrupt" in p for p in problems)
                 state = "changed files" if changed_only else "missing files"
-            rows.append({"stage": key, "state": state, "record": rec, "problems": problems,
+            rows.append({"stage": key, "state": state, "record": rec, "problems": problems + sources,
                          "command": self.rerun_command(key, rec if isinstance(rec, dict) else None)})
         return rows
 
@@ -514,9 +534,24 @@ class Project:
                 return "stale"
             if self.state_of(up_key, stages, _seen | {key}) == "stale":
                 return "stale"
+        if isinstance(rec, dict) and self.source_problems(rec):
+            return "stale"  # a file it was made from outside the stage graph (an sb3: policy) changed
         if isinstance(rec, dict) and isinstance(rec.get("figures"), dict) and rec["figures"].get("stopped"):
             return "stopped"  # cut short (train's time budget, a callback): the same command continues it
         return "done"
+
+    @staticmethod
+    def source_problems(rec: dict[str, Any]) -> list[str]:
+        """What differs in the files outside the project a record was made from (its ``sources``): [] if none."""
+        out = []
+        sources = rec.get("sources")
+        for path, digest in (sources.items() if isinstance(sources, dict) else ()):
+            p = Path(path)
+            if not p.is_file():
+                out.append(f"{path} (read by `vmorals {rec.get('command', '?')}`) is gone")
+            elif file_hash(p) != digest:
+                out.append(f"{path} changed since `vmorals {rec.get('command', '?')}` read it (sha256 differs)")
+        return out
 
     def is_fresh(self, key: str) -> bool:
         return self.state_of(key) == "done"

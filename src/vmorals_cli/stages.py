@@ -68,6 +68,10 @@ STAGES: tuple[Stage, ...] = (
 )
 #: `vmorals import` makes the same record as collect (key "data"); it is not a pipeline stage.
 IMPORT = Stage("import", "data", "vmorals_cli.importer", "ImportConfig", "vmorals import", "trajectories")
+#: `vmorals policy train --name P` records "policy:P" (policies/P.zip); not a pipeline stage: a policy is used by
+#: naming it (`collect --controller sb3:policies/P.zip`), and the data record holds its hash among its sources.
+POLICY = Stage("policy", "policy", "vmorals_cli.policy_train", "PolicyTrainConfig", "vmorals policy train",
+               "trained policy '{model}'", per_model=True)
 
 
 def get(name: str) -> Stage:
@@ -83,7 +87,7 @@ def get(name: str) -> Stage:
 def by_key(key: str) -> Stage:
     """The stage recorded under ``key`` ("data", "train", or a full "train:<model>")."""
     base = key.split(":", 1)[0]
-    for st in STAGES:
+    for st in STAGES + (POLICY,):
         if st.key == base:
             return st
     raise KeyError(key)

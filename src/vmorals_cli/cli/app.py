@@ -9,7 +9,7 @@ import typer
 
 from .. import __version__
 from ..project import Project
-from . import collect, export_dot, graph, importer, listing, mask, report, roa, run, score, status, train
+from . import collect, export_dot, graph, importer, listing, mask, policy, report, roa, run, score, status, train
 from .common import AppState
 
 app = typer.Typer(
@@ -56,6 +56,7 @@ app.command("run")(run.run)
 app.command("status")(status.status)
 app.command("envs")(listing.envs)
 app.command("controllers")(listing.controllers)
+app.add_typer(policy.app, name="policy")
 
 
 def main() -> None:
