@@ -1,0 +1,275 @@
+"""stable-baselines3 policies as controllers (``--controller sb3:...``) and ``vmorals policy train``: real SB3 models,
+real MuJoCo. A policy file is untrusted: the crafted-zip tests put a live pickle payload in it and check that our
+path runs nothing (while SB3's own ``load`` would)."""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+import pathlib
+import pickle
+import zipfile
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from vmorals_cli import collect, policy_train
+from vmorals_cli.cli.app import app
+from vmorals_cli.controllers import sb3
+from vmorals_cli.data import load_trajectory
+from vmorals_cli.envs.cartpole import CartPoleEnv
+from vmorals_cli.envs.pendulum import PendulumEnv
+from vmorals_cli.errors import DataError, PluginError
+from vmorals_cli.fileio import file_hash
+from vmorals_cli.project import Project
+
+runner = CliRunner()
+
+
+def cli(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def one_line_error(res):
+    assert res.exit_code != 0, res.output
+    assert "Traceback" not in res.output
+    assert len(res.output.strip().splitlines()) == 1, res.output
+    return res.output
+
+
+def _save(model, path):
+    model.save(str(path))
+    return path
+
+
+@pytest.fixture(scope="module")
+def sac_zip(tmp_path_factory):
+    """An untrained SAC MlpPolicy on the pendulum (net_arch [16, 16]), saved by SB3, and the model."""
+    import gymnasium as gym
+    from stable_baselines3 import SAC
+
+    env = gym.wrappers.TimeLimit(PendulumEnv(), 20)
+    model = SAC("MlpPolicy", env, policy_kwargs={"net_arch": [16, 16]}, buffer_size=100, seed=0, device="cpu")
+    return _save(model, tmp_path_factory.mktemp("sac") / "pendulum_sac.zip"), model
+
+
+class Touch:
+    """Unpickling this creates a file: the payload a crafted policy file would carry."""
+
+    def __init__(self, path):
+        self.path = pathlib.Path(path)
+
+    def __reduce__(self):
+        return pathlib.Path.touch, (self.path,)
+
+
+def _craft(src, dst, edit):
+    """Copy an SB3 zip with its ``data`` JSON changed by ``edit(data)``."""
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            raw = zin.read(item.filename)
+            if item.filename == "data":
+                data = json.loads(raw)
+                edit(data)
+                raw = json.dumps(data).encode()
+            zout.writestr(item, raw)
+    return dst
+
+
+def _payload(marker):
+    return {":type:": "<class 'dict'>", ":serialized:": base64.b64encode(pickle.dumps(Touch(marker))).decode()}
+
+
+def test_sb3_policy_acts_as_the_model_predicts(sac_zip):
+    path, model = sac_zip
+    env = PendulumEnv(render_mode="rgb_array", size=16)
+    ctrl = collect.make_controller(f"sb3:{path}", "pendulum", env, {})
+    assert not ctrl.uses_frames and ctrl.spec.algo == "sac" and ctrl.spec.policy_kwargs["net_arch"] == [16, 16]
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        expected, _ = model.predict(obs.astype(np.float32), deterministic=True)
+        np.testing.assert_allclose(ctrl.act(obs, None), expected, rtol=1e-6)
+
+
+@pytest.mark.parametrize("where", ["policy_kwargs", "observation_space", "policy_class", "lr_schedule"])
+def test_crafted_pickle_payload_runs_nothing(sac_zip, tmp_path, where):
+    path, model = sac_zip
+    marker = tmp_path / "pwned"
+    crafted = _craft(path, tmp_path / "crafted.zip", lambda d: d.__setitem__(where, _payload(marker)))
+    # the payload is live: stable-baselines3's own load runs it
+    from stable_baselines3 import SAC
+
+    try:
+        SAC.load(crafted, device="cpu")
+    except Exception:
+        pass
+    assert marker.exists()
+    marker.unlink()
+    env = PendulumEnv()
+    try:
+        ctrl = collect.make_controller(f"sb3:{crafted}", "pendulum", env, {})
+    except (PluginError, DataError) as exc:  # refused, in one line
+        assert "\n" not in str(exc) and str(crafted.name) in str(exc)
+    else:  # or it works, through the weights alone
+        obs, _ = env.reset(seed=0)
+        np.testing.assert_allclose(ctrl.act(obs, None), model.predict(obs.astype(np.float32), deterministic=True)[0],
+                                   rtol=1e-6)
+    assert not marker.exists()
+    if where == "policy_class":  # no algorithm named: the option says it, and then it works
+        ctrl = collect.make_controller(f"sb3:{crafted}", "pendulum", env, {"algo": "sac", "net_arch": [16, 16]})
+        assert ctrl.spec.algo == "sac"
+        assert not marker.exists()
+
+
+def test_crafted_zip_through_the_cli_is_one_line(sac_zip, tmp_path):
+    path, _ = sac_zip
+    marker = tmp_path / "pwned"
+    crafted = _craft(path, tmp_path / "crafted.zip", lambda d: d.__setitem__("policy_class", _payload(marker)))
+    res = cli("-p", tmp_path / "p", "collect", "--controller", f"sb3:{crafted}", "-n", "1", "--steps", "2",
+              "--size", "16", "--no-progress")
+    assert "algo=" in one_line_error(res)
+    assert not marker.exists()
+
+
+def test_pickled_policy_kwargs_with_a_custom_class_is_refused(sac_zip, tmp_path):
+    path, _ = sac_zip
+    kwargs = {":type:": "<class 'dict'>", ":serialized:": "AAAA", "net_arch": [16, 16],
+              "features_extractor_class": "<class 'mypkg.Extractor'>"}
+    crafted = _craft(path, tmp_path / "c.zip", lambda d: d.__setitem__("policy_kwargs", kwargs))
+    with pytest.raises(PluginError, match="features_extractor_class.*pickled.*policy train"):
+        sb3.read_spec(crafted)
+    # an activation named by its torch.nn class is read by name
+    kwargs = {":type:": "<class 'dict'>", ":serialized:": "AAAA", "net_arch": [16, 16],
+              "activation_fn": "<class 'torch.nn.modules.activation.ReLU'>"}
+    crafted = _craft(path, tmp_path / "d.zip", lambda d: d.__setitem__("policy_kwargs", kwargs))
+    assert sb3.read_spec(crafted).policy_kwargs["activation_fn"] == {"torch.nn": "ReLU"}
+
+
+def test_not_an_sb3_model_is_one_line(tmp_path):
+    bad = tmp_path / "model.zip"
+    bad.write_bytes(b"not a zip at all")
+    res = cli("-p", tmp_path / "p", "collect", "--controller", f"sb3:{bad}", "-n", "1", "--no-progress")
+    assert "not a stable-baselines3 model" in one_line_error(res)
+    with zipfile.ZipFile(bad, "w") as zf:
+        zf.writestr("hello.txt", "hi")
+    assert "not a stable-baselines3 model" in one_line_error(
+        cli("-p", tmp_path / "p", "collect", "--controller", f"sb3:{bad}", "-n", "1", "--no-progress"))
+    assert "not found" in one_line_error(
+        cli("-p", tmp_path / "p", "collect", "--controller", f"sb3:{tmp_path}/nope.zip", "-n", "1", "--no-progress"))
+
+
+def test_space_mismatch_is_one_line(sac_zip, tmp_path):
+    path, _ = sac_zip
+    res = cli("-p", tmp_path / "p", "collect", "--env", "cartpole", "--controller", f"sb3:{path}", "-n", "1",
+              "--no-progress")
+    assert "shape (2,)" in one_line_error(res) and "(4,)" in res.output
+    # same shapes, other action bounds
+    import gymnasium as gym
+    from stable_baselines3 import TD3
+
+    class Wide(gym.ActionWrapper):
+        def __init__(self, env):
+            super().__init__(env)
+            self.action_space = gym.spaces.Box(-3.0, 3.0, shape=(1,), dtype=np.float32)
+
+        def action(self, a):
+            return a / 3.0
+
+    other = _save(TD3("MlpPolicy", Wide(CartPoleEnv()), buffer_size=100, device="cpu"), tmp_path / "wide.zip")
+    with pytest.raises(PluginError, match="trained on another env"):
+        collect.make_controller(f"sb3:{other}", "cartpole", CartPoleEnv(), {})
+
+
+def test_image_policy_is_fed_the_frame(tmp_path):
+    import gymnasium as gym
+    from stable_baselines3 import PPO
+
+    from vmorals_cli.envs.rewards import FrameObservation
+
+    env = FrameObservation(gym.wrappers.TimeLimit(PendulumEnv(render_mode="rgb_array", size=36), 10))
+    model = PPO("CnnPolicy", env, n_steps=16, batch_size=16, seed=0, device="cpu")
+    path = _save(model, tmp_path / "cnn.zip")
+    probe = PendulumEnv(render_mode="rgb_array", size=36)
+    ctrl = collect.make_controller(f"sb3:{path}", "pendulum", probe, {"algo": "ppo"})
+    assert ctrl.uses_frames and ctrl.spec.frame_stack == 1
+    probe.reset(seed=3)
+    frame = probe.render()
+    np.testing.assert_allclose(ctrl.act(probe.get_state(), frame), model.predict(frame, deterministic=True)[0],
+                               rtol=1e-5)
+    res = cli("-p", tmp_path / "p", "collect", "--controller", f"sb3:{path}", "-n", "1", "--size", "32",
+              "--no-progress")
+    assert "--size 36" in one_line_error(res)
+    res = cli("-p", tmp_path / "p", "collect", "--controller", f"sb3:{path}", "-n", "2", "--steps", "3", "--size",
+              "36", "--no-progress")
+    assert res.exit_code == 0, res.output
+
+
+def test_obs_norm_arrays(sac_zip, tmp_path):
+    path, model = sac_zip
+    mean, var = np.array([0.1, -0.5]), np.array([0.25, 4.0])
+    np.savez(tmp_path / "norm.npz", mean=mean, var=var)
+    env = PendulumEnv()
+    ctrl = collect.make_controller(f"sb3:{path}", "pendulum", env, {"obs_norm": str(tmp_path / "norm.npz")})
+    obs, _ = env.reset(seed=1)
+    normed = ((obs - mean) / np.sqrt(var + 1e-8)).astype(np.float32)
+    np.testing.assert_allclose(ctrl.act(obs, None), model.predict(normed, deterministic=True)[0], rtol=1e-5)
+    np.savez(tmp_path / "pickled.npz", mean=np.array([{"a": 1}], dtype=object), var=var)
+    with pytest.raises(DataError, match="pickles are not read"):
+        collect.make_controller(f"sb3:{path}", "pendulum", env, {"obs_norm": str(tmp_path / "pickled.npz")})
+    with pytest.raises(DataError, match="shape"):
+        np.savez(tmp_path / "short.npz", mean=mean[:1], var=var[:1])
+        collect.make_controller(f"sb3:{path}", "pendulum", env, {"obs_norm": str(tmp_path / "short.npz")})
+
+
+def test_train_collect_and_a_changed_policy_marks_the_data_stale(tmp_path):
+    proj = Project(tmp_path / "p")
+    cfg = policy_train.PolicyTrainConfig(env="pendulum", algo="sac", timesteps=200, eval_episodes=3, steps=20,
+                                         checkpoint_every=100)
+    rec = policy_train.run(proj, cfg)
+    zip_path = proj.path("policy", "pendulum_sac")
+    assert rec["figures"]["timesteps"] == 200 and 0 <= rec["figures"]["success_rate"] <= 1
+    assert proj.record("policy:pendulum_sac")["figures"]["policy_sha256"] == file_hash(zip_path)
+    side = json.loads(proj.path("policy_sidecar", "pendulum_sac").read_text())
+    assert side["algo"] == "sac" and side["sha256"] == file_hash(zip_path) and side["observation_space"]["shape"] == [2]
+
+    res = cli("-p", proj.root, "collect", "--controller", f"sb3:{zip_path}", "-n", "3", "--steps", "8", "--size",
+              "16", "--no-progress")
+    assert res.exit_code == 0, res.output
+    data = proj.record("data")
+    assert data["params"]["controller_files"][str(zip_path)] == file_hash(zip_path)
+    assert data["sources"][str(zip_path.resolve())] == file_hash(zip_path)
+    ctrl = sb3.SB3Controller(PendulumEnv(), zip_path)
+    t = load_trajectory(proj.traj_path(0))
+    np.testing.assert_allclose(t.actions[0], ctrl.act(t.states[0], None), rtol=1e-5)
+    assert proj.state_of("data") == "done"
+
+    # more timesteps: continues from the checkpoint, and the new policy marks the data stale
+    rec = policy_train.run(proj, policy_train.PolicyTrainConfig(**{**cfg.__dict__, "timesteps": 260}))
+    assert rec["figures"]["resumed_from"] == 200 and rec["figures"]["trained_now"] == 60
+    assert proj.state_of("data") == "stale"
+    row = next(r for r in proj.status() if r["stage"] == "data")
+    assert row["state"] == "stale" and "changed since" in row["problems"][0]
+    res = cli("-p", proj.root, "collect", "--controller", f"sb3:{zip_path}", "-n", "3", "--steps", "8", "--size",
+              "16", "--no-progress")
+    assert "other parameters" in one_line_error(res)
+    res = cli("-p", proj.root, "collect", "--controller", f"sb3:{zip_path}", "-n", "3", "--steps", "8", "--size",
+              "16", "--no-progress", "--force")
+    assert res.exit_code == 0, res.output
+    assert proj.state_of("data") == "done"
+
+
+def test_policy_train_cli_and_bad_input(tmp_path):
+    res = cli("-p", tmp_path, "policy", "train", "--env", "cartpole", "--algo", "td3", "--timesteps", "120",
+              "--eval-episodes", "2", "--steps", "10", "--no-progress")
+    assert res.exit_code == 0, res.output
+    assert "success rate" in res.output and "sb3:policies/cartpole_td3.zip" in res.output
+    assert "policy:cartpole_td3" in Project(tmp_path).load_manifest()["stages"]
+    res = cli("-p", tmp_path, "policy", "train", "--env", "cartpole", "--algo", "td3", "--timesteps", "130",
+              "--steps", "12", "--no-progress")
+    assert "other parameters (steps=10)" in one_line_error(res)
+    assert "--algo must be one of" in one_line_error(cli("-p", tmp_path, "policy", "train", "--algo", "dqn"))
+    assert "--observations" in one_line_error(cli("-p", tmp_path, "policy", "train", "--observations", "pixels"))
