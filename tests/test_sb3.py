@@ -266,7 +266,8 @@ def test_policy_train_cli_and_bad_input(tmp_path):
     res = cli("-p", tmp_path, "policy", "train", "--env", "cartpole", "--algo", "td3", "--timesteps", "120",
               "--eval-episodes", "2", "--steps", "10", "--no-progress")
     assert res.exit_code == 0, res.output
-    assert "success rate" in res.output and "sb3:policies/cartpole_td3.zip" in res.output
+    zip_path = Project(tmp_path).path("policy", "cartpole_td3")
+    assert "success rate" in res.output and f"--controller sb3:{zip_path}\n" in res.output
     assert "policy:cartpole_td3" in Project(tmp_path).load_manifest()["stages"]
     res = cli("-p", tmp_path, "policy", "train", "--env", "cartpole", "--algo", "td3", "--timesteps", "130",
               "--steps", "12", "--no-progress")

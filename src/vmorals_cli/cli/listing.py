@@ -50,6 +50,11 @@ def controllers(
         scope, dot, short = entry.name.rpartition(".")
         table.add_row(name if env else (short if dot else name), scope if dot else "any", _options(entry.value),
                       entry.value, entry.dist)
+    from ..controllers import sb3
+
+    sb3_options = ", ".join(registry.option_names(sb3.factory("model.zip"))[0])
+    table.add_row("sb3:PATH.zip", "any", sb3_options, "a stable-baselines3 policy (docs/policies.md)",
+                  "stable-baselines3")
     console.print(table)
 
 

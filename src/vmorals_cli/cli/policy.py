@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 from ..policy_train import PolicyTrainConfig
@@ -22,8 +24,17 @@ def train(ctx: typer.Context, cfg: PolicyTrainConfig, progress: bool) -> None:
     project = project_of(ctx)
     rec = run(project, cfg, callbacks_of(ctx, progress=progress))
     report(project, rec)
-    zip_path = project.relpath(project.path("policy", rec["params"]["name"]))
-    console.print(f"next: vmorals collect --env {rec['params']['env']} --controller sb3:{zip_path}", highlight=False)
+    zip_path = _typed_path(project.path("policy", rec["params"]["name"]))
+    console.print(f"next: vmorals collect --env {rec['params']['env']} --controller sb3:{zip_path}", highlight=False,
+                  soft_wrap=True)
+
+
+def _typed_path(path: Path) -> str:
+    """The path as the user types it from here: relative when it lies under the current folder, else absolute."""
+    try:
+        return str(path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(path.resolve())
 
 
 def report(project, rec: dict) -> None:
