@@ -95,6 +95,25 @@ def test_sb3_policy_acts_as_the_model_predicts(sac_zip):
         np.testing.assert_allclose(ctrl.act(obs, None), expected, rtol=1e-6)
 
 
+@pytest.mark.parametrize("algo", ["PPO", "A2C", "TD3", "DDPG"])
+def test_every_algorithm_rebuilds_from_its_zip(tmp_path, algo):
+    import gymnasium as gym
+    import stable_baselines3
+
+    env = gym.wrappers.TimeLimit(CartPoleEnv(), 20)
+    extra = {"n_steps": 16} if algo == "A2C" else {"n_steps": 16, "batch_size": 16} if algo == "PPO" else \
+        {"buffer_size": 100}
+    model = getattr(stable_baselines3, algo)("MlpPolicy", env, policy_kwargs={"net_arch": [8]}, seed=0, device="cpu",
+                                             **extra)
+    path = _save(model, tmp_path / f"{algo}.zip")
+    probe = CartPoleEnv()
+    ctrl = collect.make_controller(f"sb3:{path}", "cartpole", probe, {})
+    for seed in range(3):
+        obs, _ = probe.reset(seed=seed)
+        np.testing.assert_allclose(ctrl.act(obs, None), model.predict(obs.astype(np.float32), deterministic=True)[0],
+                                   rtol=1e-5, atol=1e-7)
+
+
 @pytest.mark.parametrize("where", ["policy_kwargs", "observation_space", "policy_class", "lr_schedule"])
 def test_crafted_pickle_payload_runs_nothing(sac_zip, tmp_path, where):
     path, model = sac_zip
@@ -245,6 +264,9 @@ def test_train_collect_and_a_changed_policy_marks_the_data_stale(tmp_path):
     ctrl = sb3.SB3Controller(PendulumEnv(), zip_path)
     t = load_trajectory(proj.traj_path(0))
     np.testing.assert_allclose(t.actions[0], ctrl.act(t.states[0], None), rtol=1e-5)
+    assert proj.state_of("data") == "done"
+    rec = policy_train.run(proj, cfg)  # the same command again: nothing to train, the policy file is kept
+    assert rec["figures"]["trained_now"] == 0 and rec["figures"]["policy_sha256"] == file_hash(zip_path)
     assert proj.state_of("data") == "done"
 
     # more timesteps: continues from the checkpoint, and the new policy marks the data stale

@@ -211,6 +211,19 @@ def _resume(project: Project, cfg: PolicyTrainConfig, model: Any, cb: Callbacks)
     return done
 
 
+def _policy_matches(out: Any, model: Any) -> bool:
+    """Whether ``out`` is already this model's policy: its sidecar names its sha256 and this many timesteps."""
+    side = sb3.sidecar_path(out)
+    if not (out.is_file() and side.is_file()):
+        return False
+    try:
+        info = read_json(side, "policy sidecar")
+    except DataError:
+        return False
+    return (isinstance(info, dict) and info.get("sha256") == file_hash(out)
+            and info.get("num_timesteps") == int(model.num_timesteps))
+
+
 def _progress_callback(task: Any, save: Any, checkpoint_every: int, every: int = 200) -> Any:
     """An SB3 callback: advances ``task`` every ``every`` steps (the recent episodes' mean return as its status) and
     calls ``save()`` every ``checkpoint_every`` steps."""
@@ -296,8 +309,9 @@ def run(project: Project, cfg: PolicyTrainConfig, callbacks: Callbacks | None = 
         rec.timings["learn"] = elapsed
         trained = int(model.num_timesteps) - done
         out = project.path("policy", cfg.name)
-        _save_zip(model, out)
-        sb3.write_sidecar(out, _sidecar(cfg, model))
+        if trained or not _policy_matches(out, model):  # an unchanged policy keeps its file (and its sha256)
+            _save_zip(model, out)
+            sb3.write_sidecar(out, _sidecar(cfg, model))
     finally:
         venv.close()
     t1 = time.perf_counter()

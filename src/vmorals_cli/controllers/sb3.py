@@ -219,10 +219,11 @@ def read_spec(path: str | Path, algo: str = "", net_arch: Any = None) -> PolicyS
         spec.algo = algo.lower()
     if net_arch is not None:
         spec.policy_kwargs = {**spec.policy_kwargs, "net_arch": net_arch}
+    if not spec.algo:
+        raise PluginError(_fix(f"{path} does not say which algorithm made it"))
     if spec.algo not in ALGOS:
-        what = f"algorithm {spec.algo!r} is not one of {', '.join(ALGOS)}" if spec.algo else \
-            f"{path} does not say which algorithm made it"
-        raise PluginError(_fix(what))
+        raise PluginError(f"algorithm {spec.algo!r} is not one of {', '.join(ALGOS)} (vmorals drives continuous-action "
+                          "policies of these): pass --controller-option algo=NAME")
     if spec.observation and spec.observation.get("shape") and len(spec.observation["shape"]) == 3:
         shape = spec.observation["shape"]
         channels = min(shape[0], shape[-1])
