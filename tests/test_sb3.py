@@ -227,6 +227,30 @@ def test_image_policy_is_fed_the_frame(tmp_path):
     assert res.exit_code == 0, res.output
 
 
+def test_frame_policy_trained_here_sees_stacked_frames(tmp_path):
+    proj = Project(tmp_path / "p")
+    cfg = policy_train.PolicyTrainConfig(env="pendulum", algo="ppo", timesteps=16, observations="frames", size=36,
+                                         frame_stack=2, steps=5, eval_episodes=1)
+    rec = policy_train.run(proj, cfg)
+    zip_path = proj.path("policy", "pendulum_ppo_frames")
+    assert rec["figures"]["timesteps"] >= 16 and zip_path.is_file()
+    from stable_baselines3 import PPO
+
+    model = PPO.load(zip_path, device="cpu")  # our own file, in a test: SB3's load as the reference
+    env = PendulumEnv(render_mode="rgb_array", size=36)
+    ctrl = sb3.SB3Controller(env, zip_path)
+    assert ctrl.uses_frames and ctrl.spec.frame_stack == 2 and ctrl.spec.source == "sidecar"
+    obs, _ = env.reset(seed=0)
+    ctrl.reset(obs)
+    f0 = env.render()
+    stacked = np.concatenate([np.zeros_like(f0), f0], axis=-1)
+    np.testing.assert_allclose(ctrl.act(obs, f0), model.predict(stacked, deterministic=True)[0], rtol=1e-5)
+    obs, *_ = env.step(np.zeros(1, np.float32))
+    f1 = env.render()
+    np.testing.assert_allclose(ctrl.act(obs, f1), model.predict(np.concatenate([f0, f1], axis=-1),
+                                                                deterministic=True)[0], rtol=1e-5)
+
+
 def test_obs_norm_arrays(sac_zip, tmp_path):
     path, model = sac_zip
     mean, var = np.array([0.1, -0.5]), np.array([0.25, 4.0])
