@@ -44,8 +44,14 @@ __all__ = ["PolicyTrainConfig", "run", "make_train_env", "build_model", "evaluat
 
 ALGOS = ("sac", "td3", "ddpg", "ppo")
 OBSERVATIONS = ("state", "frames")
-#: A checkpoint is continued only when these match the run's parameters (else refused without --force).
+#: A checkpoint is continued only when these match the run's parameters (else refused without --force); size and
+#: frame_stack only for frames.
 ARCH_FIELDS = ("env", "algo", "observations", "size", "steps", "frame_stack", "seed")
+
+
+def _arch(cfg: PolicyTrainConfig) -> dict[str, Any]:
+    frames_only = () if cfg.observations == "frames" else ("size", "frame_stack")
+    return {k: getattr(cfg, k) for k in ARCH_FIELDS if k not in frames_only}
 
 
 @dataclass
@@ -166,7 +172,7 @@ def _save_zip(model: Any, path: Any) -> None:
 
 def _save_checkpoint(project: Project, cfg: PolicyTrainConfig, model: Any) -> None:
     _save_zip(model, project.path("policy_checkpoint", cfg.name))
-    info = {"params": {k: getattr(cfg, k) for k in ARCH_FIELDS}, "num_timesteps": int(model.num_timesteps)}
+    info = {"params": _arch(cfg), "num_timesteps": int(model.num_timesteps)}
     atomic_write_json(project.path("policy_checkpoint_info", cfg.name), info)
 
 
@@ -178,12 +184,12 @@ def _resume(project: Project, cfg: PolicyTrainConfig, model: Any, cb: Callbacks)
     if not (ckpt.is_file() and info_path.is_file()):
         return 0
     info = read_json(info_path, "policy checkpoint parameters")
-    mine = {k: getattr(cfg, k) for k in ARCH_FIELDS}
+    mine = _arch(cfg)
     theirs = info.get("params") if isinstance(info, dict) else None
     if theirs != mine:
         if not cfg.force:
             diff = ", ".join(f"{k}={theirs.get(k)!r}" for k in ARCH_FIELDS
-                             if isinstance(theirs, dict) and theirs.get(k) != mine[k]) or "unreadable"
+                             if isinstance(theirs, dict) and theirs.get(k) != mine.get(k)) or "unreadable"
             raise UsageError(f"{project.relpath(ckpt)} was trained with other parameters ({diff}): use another "
                              "--name, or --force to start again")
         cb.note(f"--force: starting {cfg.name} again (the checkpoint had other parameters)")

@@ -52,10 +52,10 @@ def controllers(
                       entry.value, entry.dist)
     from ..controllers import sb3
 
-    sb3_options = ", ".join(registry.option_names(sb3.factory("model.zip"))[0])
-    table.add_row("sb3:PATH.zip", "any", sb3_options, "a stable-baselines3 policy (docs/policies.md)",
-                  "stable-baselines3")
     console.print(table)
+    sb3_options = ", ".join(registry.option_names(sb3.factory("model.zip"))[0])
+    console.print(f"and sb3:PATH.zip (any env): a stable-baselines3 policy; options {sb3_options} (docs/policies.md)",
+                  highlight=False, soft_wrap=True)
 
 
 def _options(spec: str) -> str:
