@@ -186,10 +186,10 @@ def _resume(project: Project, cfg: PolicyTrainConfig, model: Any, cb: Callbacks)
     info = read_json(info_path, "policy checkpoint parameters")
     mine = _arch(cfg)
     theirs = info.get("params") if isinstance(info, dict) else None
-    if theirs != mine:
+    if not isinstance(theirs, dict) or {k: theirs.get(k) for k in mine} != mine:
         if not cfg.force:
-            diff = ", ".join(f"{k}={theirs.get(k)!r}" for k in ARCH_FIELDS
-                             if isinstance(theirs, dict) and theirs.get(k) != mine.get(k)) or "unreadable"
+            diff = ", ".join(f"{k}={theirs.get(k)!r}" for k in mine
+                             if isinstance(theirs, dict) and theirs.get(k) != mine[k]) or "unreadable"
             raise UsageError(f"{project.relpath(ckpt)} was trained with other parameters ({diff}): use another "
                              "--name, or --force to start again")
         cb.note(f"--force: starting {cfg.name} again (the checkpoint had other parameters)")
