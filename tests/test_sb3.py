@@ -284,7 +284,7 @@ def test_train_collect_and_a_changed_policy_marks_the_data_stale(tmp_path):
     assert res.exit_code == 0, res.output
     data = proj.record("data")
     assert data["params"]["controller_files"][str(zip_path)] == file_hash(zip_path)
-    assert data["sources"][str(zip_path.resolve())] == file_hash(zip_path)
+    assert data["sources"]["policies/pendulum_sac.zip"] == file_hash(zip_path)  # inside the project: relative
     ctrl = sb3.SB3Controller(PendulumEnv(), zip_path)
     t = load_trajectory(proj.traj_path(0))
     np.testing.assert_allclose(t.actions[0], ctrl.act(t.states[0], None), rtol=1e-5)

@@ -381,7 +381,7 @@ def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None
     }
     extra = {"state_names": _state_names(cfg), "angles": angles}
     if cfg.controller_files:  # a changed policy file makes this dataset (and all after it) stale
-        extra["sources"] = {str(Path(p).resolve()): h for p, h in cfg.controller_files.items()}
+        extra["sources"] = {project.relpath(p): h for p, h in cfg.controller_files.items()}
     return rec.finish(outputs=paths, figures=figures, command="collect", extra=extra)
 
 

@@ -21,8 +21,8 @@ written with content hashes, library versions, device, times, headline figures, 
 parameters and outputs) and the ``run_id`` of each upstream stage it consumed. A stage is *stale* when an
 upstream stage has since been re-run with a different result, *missing* when it has no record. The score record
 is the latest split's; ``splits`` keeps the figures of every split scored on the same upstream runs and rule.
-A record's ``sources`` ({absolute path: sha256}) names files outside the stage graph it was made from (an ``sb3:``
-controller's policy): when one changes or goes, the stage and every stage after it are *stale*.
+A record's ``sources`` ({path: sha256}; relative to the project when inside it, else absolute) names files outside
+the stage graph it was made from (an ``sb3:`` controller's policy): when one changes or goes, the stage and every stage after it are *stale*.
 """
 
 from __future__ import annotations
@@ -540,13 +540,13 @@ class Project:
             return "stopped"  # cut short (train's time budget, a callback): the same command continues it
         return "done"
 
-    @staticmethod
-    def source_problems(rec: dict[str, Any]) -> list[str]:
-        """What differs in the files outside the project a record was made from (its ``sources``): [] if none."""
+    def source_problems(self, rec: dict[str, Any]) -> list[str]:
+        """What differs in the files outside the stage graph a record was made from (its ``sources``, by path relative
+        to the project when inside it, else absolute): [] if none."""
         out = []
         sources = rec.get("sources")
         for path, digest in (sources.items() if isinstance(sources, dict) else ()):
-            p = Path(path)
+            p = Path(path) if Path(path).is_absolute() else self.root / path
             if not p.is_file():
                 out.append(f"{path} (read by `vmorals {rec.get('command', '?')}`) is gone")
             elif file_hash(p) != digest:
