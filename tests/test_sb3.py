@@ -168,6 +168,13 @@ def test_pickled_policy_kwargs_with_a_custom_class_is_refused(sac_zip, tmp_path)
     assert sb3.read_spec(crafted).policy_kwargs["activation_fn"] == {"torch.nn": "ReLU"}
 
 
+def test_network_sizes_from_the_file_are_bounded(sac_zip, tmp_path):
+    path, _ = sac_zip
+    crafted = _craft(path, tmp_path / "big.zip", lambda d: d.__setitem__("policy_kwargs", {"net_arch": [10 ** 7] * 2}))
+    with pytest.raises(PluginError, match="does not build"):
+        sb3.read_spec(crafted)
+
+
 def test_not_an_sb3_model_is_one_line(tmp_path):
     bad = tmp_path / "model.zip"
     bad.write_bytes(b"not a zip at all")

@@ -44,6 +44,9 @@ _POLICY_MODULES = {"stable_baselines3.sac.policies": "sac", "stable_baselines3.t
 #: Keys of policy_kwargs that only matter for training (the optimiser): ignored when rebuilding for inference.
 _TRAIN_ONLY_KWARGS = ("optimizer_class", "optimizer_kwargs")
 SIDECAR_FORMAT = 1
+#: Bounds on what an untrusted file may make vmorals read or allocate.
+MAX_MEMBER_BYTES = {"data": 64 << 20, "policy.pth": 2 << 30}
+MAX_WIDTH, MAX_LAYERS, MAX_CRITICS = 4096, 32, 10
 
 
 @dataclass
@@ -104,7 +107,32 @@ def _open_zip(path: Path) -> zipfile.ZipFile:
         zf.close()
         raise DataError(f"{path} is not a stable-baselines3 model (no data / policy.pth inside): give the .zip that "
                         "model.save() wrote")
+    for member, limit in MAX_MEMBER_BYTES.items():
+        if zf.getinfo(member).file_size > limit:
+            zf.close()
+            raise DataError(f"{path}: its {member} unpacks to {zf.getinfo(member).file_size} bytes, more than the "
+                            f"{limit} vmorals reads: not a policy it drives")
     return zf
+
+
+def _check_bounds(kwargs: dict[str, Any], path: Path) -> None:
+    """Network sizes from an untrusted file are bounded before anything is allocated (MAX_WIDTH per layer, at most
+    MAX_LAYERS layers, at most MAX_CRITICS critics)."""
+    def widths(v: Any) -> list[Any]:
+        if isinstance(v, dict):
+            return [w for x in v.values() for w in widths(x)]
+        return list(v) if isinstance(v, list) else [v]
+
+    arch = kwargs.get("net_arch")
+    sizes = widths(arch) if arch is not None else []
+    extractor = kwargs.get("features_extractor_kwargs")
+    if isinstance(extractor, dict) and "features_dim" in extractor:
+        sizes.append(extractor["features_dim"])
+    bad = [w for w in sizes if not (isinstance(w, int) and not isinstance(w, bool) and 1 <= w <= MAX_WIDTH)]
+    critics = kwargs.get("n_critics", 2)
+    if bad or len(sizes) > MAX_LAYERS or not (isinstance(critics, int) and 1 <= critics <= MAX_CRITICS):
+        raise PluginError(f"{path}: policy_kwargs {kwargs} ask for a network vmorals does not build (layers of 1.."
+                          f"{MAX_WIDTH} units, at most {MAX_LAYERS} of them, 1..{MAX_CRITICS} critics)")
 
 
 def _fix(what: str) -> str:
@@ -219,6 +247,7 @@ def read_spec(path: str | Path, algo: str = "", net_arch: Any = None) -> PolicyS
         spec.algo = algo.lower()
     if net_arch is not None:
         spec.policy_kwargs = {**spec.policy_kwargs, "net_arch": net_arch}
+    _check_bounds(spec.policy_kwargs, path)
     if not spec.algo:
         raise PluginError(_fix(f"{path} does not say which algorithm made it"))
     if spec.algo not in ALGOS:
