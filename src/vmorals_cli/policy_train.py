@@ -323,13 +323,13 @@ def run(project: Project, cfg: PolicyTrainConfig, callbacks: Callbacks | None = 
     t1 = time.perf_counter()
     rate = evaluate(cfg, out, cfg.eval_episodes) if cfg.eval_episodes else None
     rec.timings["evaluate"] = time.perf_counter() - t1
-    figures = {
+    figures = {  # the first ones are `vmorals status`'s headline
+        "success_rate": round(rate, 4) if rate is not None else None,
         "timesteps": int(model.num_timesteps),
-        "trained_now": trained,
-        "resumed_from": done,
         "steps_per_s": round(trained / elapsed, 1) if trained and elapsed > 0 else None,
         "eval_episodes": cfg.eval_episodes,
-        "success_rate": round(rate, 4) if rate is not None else None,
+        "trained_now": trained,
+        "resumed_from": done,
         "policy_sha256": file_hash(out),
     }
     outputs = [out, project.path("policy_sidecar", cfg.name), project.path("policy_checkpoint", cfg.name),
