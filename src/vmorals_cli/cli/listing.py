@@ -50,7 +50,12 @@ def controllers(
         scope, dot, short = entry.name.rpartition(".")
         table.add_row(name if env else (short if dot else name), scope if dot else "any", _options(entry.value),
                       entry.value, entry.dist)
+    from ..controllers import sb3
+
     console.print(table)
+    sb3_options = ", ".join(registry.option_names(sb3.factory("model.zip"))[0])
+    console.print(f"and sb3:PATH.zip (any env): a stable-baselines3 policy; options {sb3_options} (docs/policies.md)",
+                  highlight=False, soft_wrap=True)
 
 
 def _options(spec: str) -> str:
