@@ -12,8 +12,9 @@ import pytest
 from vmorals_cli import registry
 from vmorals_cli.controllers.lqr import PendulumLQR, linearise
 
+#: The built-in controllers of one env ("<env>.<name>"; the env-free zero and random are tested in test_id_envs.py).
 BUILTIN = sorted(
-    (n, e) for n, e in registry.entries(registry.CONTROLLER_GROUP).items() if e.dist == "vmorals-cli"
+    (n, e) for n, e in registry.entries(registry.CONTROLLER_GROUP).items() if e.dist == "vmorals-cli" and "." in n
 )
 
 

@@ -11,6 +11,14 @@ The controller is built as ``factory(env, **cfg.controller_options)`` (``factory
 options are part of the dataset's identity, as the controller's name is. The rollouts run through an executor
 (``executors.make_executor(workers)``); the data stage record names the state columns (``state_names``) and marks
 the angles among them (``angles``).
+
+Environments by id (``gym:<id>``, ``dmc:<domain>-<task>``, envs.ids) go through the same loop. ``--init
+module:fn`` draws the initial state as ``fn(numpy.random.default_rng(seed_i), env)`` (after the env's own seeded
+reset) instead of the env's own distribution. Early termination (an env whose ``step`` says ``terminated``): the
+trajectory keeps its ``steps + 1`` frames; from the state the terminating step produced on, the last frame and state
+are repeated, no action is applied (the action rows are 0) and the controller is not called; the file records
+``terminated_at``, the index of that state. The label is ``--success`` (success.py) when given, else the env's own
+``is_success(final state)``.
 """
 
 from __future__ import annotations
@@ -26,12 +34,13 @@ import numpy as np
 from . import callbacks as _callbacks
 from . import registry
 from .callbacks import Callbacks
-from .data import Trajectory, load_label, load_trajectory, save_trajectory
+from .data import Trajectory, load_label, load_terminated_at, load_trajectory, save_trajectory
 from .config import check_range, option, parse_value
 from .errors import DataError, PluginError, UsageError, VmoralsError
 from .executors import make_executor
 from .fileio import atomic_write_json, kill_point, read_json
 from .project import Project
+from .success import check_spec, make_predicate, rules_text, trajectory_view
 
 __all__ = [
     "CollectConfig", "run", "trajectory_seed", "rollout", "make_env", "make_controller", "env_scope",
@@ -39,15 +48,18 @@ __all__ = [
 ]
 
 #: What makes a dataset: a collect that differs in one of these is another dataset (refused without --force).
-IDENTITY_KEYS = ("env", "controller", "controller_options", "steps", "size", "seed")
+IDENTITY_KEYS = ("env", "controller", "controller_options", "steps", "size", "seed", "camera", "init", "success")
+#: Identity keys that are left out of a dataset's description when unset (None: the env's own default).
+OPTIONAL_KEYS = ("camera", "init", "success")
 #: The smallest frame size: the built-in systems are 1-2 px wide below it and the masks come out empty.
 MIN_SIZE = 8
 
 
 @dataclass
 class CollectConfig:
-    env: str = option("pendulum", "Environment name (entry point in `vmorals.envs`, see `vmorals envs`) or "
-                      "package.module:Class.", "--env", "-e")
+    env: str = option("pendulum", "Environment name (entry point in `vmorals.envs`, see `vmorals envs`), an env by "
+                      "id (gym:InvertedDoublePendulum-v5, dmc:cartpole-balance) or package.module:Class.", "--env",
+                      "-e")
     controller: str | None = option(None, "Controller name for that env (see `vmorals controllers`) or "
                                     "package.module:attr.", "--controller", "-c", show_default="the env's default")
     controller_options: dict[str, Any] = option(
@@ -62,6 +74,15 @@ class CollectConfig:
     workers: int = option(1, "Worker processes (each builds its env and renderer once).", "--workers", "-w")
     seed: int = option(0, "Base seed of the initial states: trajectory i's is drawn from a seed derived from "
                        "(seed, i).", "--seed")
+    camera: str | None = option(None, "Camera of the env's MuJoCo model to render from, by name or id (-1: the free "
+                                "camera of a gym: env).", "--camera", show_default="the env's default")
+    init: str | None = option(None, "Initial states from package.module:fn, called as fn(rng, env) -> state (qpos "
+                              "then qvel), rng seeded per trajectory.", "--init", show_default="the env's own reset")
+    success: str | None = option(None, "Success predicate: alive (never terminated), upright:<joint>[:<tol>] (the "
+                                 "hinge's final angle within tol, default 0.2 rad, of 0) or package.module:fn "
+                                 "(fn(final_state), or fn(trajectory) with a parameter named trajectory; returns a "
+                                 "bool). Required for gym:/dmc: envs.", "--success",
+                                 show_default="the env's own is_success")
     force: bool = option(False, "Replace an existing dataset made with other parameters (otherwise refused).",
                          "--force")
 
@@ -83,8 +104,20 @@ class CollectConfig:
         check_range(self, "seed", 0, None)
         if not isinstance(self.controller_options, dict) or not all(isinstance(k, str) for k in self.controller_options):
             raise UsageError(f"controller_options must be a table of named options, got {self.controller_options!r}")
+        for name in ("camera", "init", "success"):
+            value = getattr(self, name)
+            if value is not None and (not isinstance(value, str) or not value.strip()):
+                raise UsageError(f"--{name} must be a non-empty string, got {value!r}")
+        check_spec(self.success)
+        if self.init is not None and not all(self.init.partition(":")[::2]):
+            raise UsageError(f"--init {self.init!r} must look like package.module:fn")
+        if registry.is_env_id(self.env) and self.success is None:
+            raise UsageError(f"environment {self.env!r} has no built-in success: pass --success ({rules_text()}; "
+                             "docs/environments.md)")
         if self.resolved().controller is None:
-            raise UsageError(f"environment {self.env!r} has no default controller: pass --controller")
+            names = ", ".join(sorted(registry.controller_names(env_scope(self.env)))) or "none registered"
+            raise UsageError(f"environment {self.env!r} has no default controller: pass --controller ({names}, or "
+                             "package.module:attr)")
 
     def resolved(self) -> CollectConfig:
         """A copy with the env's defaults filled in: its default controller and default steps (the controller
@@ -100,10 +133,11 @@ def trajectory_seed(seed: int, index: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1, dtype=np.uint32)[0])
 
 
-def make_env(name: str, size: int) -> Any:
+def make_env(name: str, size: int, camera: str | None = None) -> Any:
+    """``cls(render_mode="rgb_array", size=size)`` (and ``camera=`` when one is given), checked for the contract."""
     cls = registry.load(registry.ENV_GROUP, name)
     try:
-        env = cls(render_mode="rgb_array", size=size)
+        env = cls(render_mode="rgb_array", size=size, **({"camera": camera} if camera is not None else {}))
     except VmoralsError:
         raise
     except Exception as exc:
@@ -117,7 +151,7 @@ def make_env(name: str, size: int) -> Any:
 def env_scope(env_name: str) -> str:
     """The name controllers are registered under for this env: its own, or for a ``module:Class`` spec the
     registered env it derives from (a subclass of PendulumEnv gets the pendulum controllers)."""
-    if ":" not in env_name:
+    if ":" not in env_name or registry.is_env_id(env_name):
         return env_name
     cls = registry.load(registry.ENV_GROUP, env_name)
     best, best_depth = env_name, -1
@@ -169,9 +203,41 @@ def make_controller(name: str, env_name: str, env: Any, options: dict[str, Any] 
     return ctrl
 
 
-def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int) -> Trajectory:
-    """One trajectory: frames/states at t = 0..steps, the action applied after each (the last row is zero)."""
+def load_init(spec: str) -> Any:
+    """The ``--init`` function (imported: the user named it); a failure is one line."""
+    fn = registry.load_spec(spec, "init")
+    if not callable(fn):
+        raise PluginError(f"init {spec!r} is not callable")
+    return fn
+
+
+def initial_state(env: Any, init: Any, spec: str, seed: int) -> np.ndarray:
+    """``init(numpy.random.default_rng(seed), env)`` as a state of ``env`` (one-line PluginError otherwise)."""
+    n = len(env.get_state())
+    try:
+        state = init(np.random.default_rng(seed), env)
+        state = np.asarray(state, dtype=np.float64).reshape(-1)
+    except VmoralsError:
+        raise
+    except Exception as exc:
+        raise PluginError(f"init {spec!r} failed: {type(exc).__name__}: {exc}".splitlines()[0]) from exc
+    if state.shape != (n,) or not np.all(np.isfinite(state)):
+        names = ", ".join(getattr(env, "state_names", ()))
+        raise PluginError(f"init {spec!r} returned {state.size} values{'' if np.all(np.isfinite(state)) else ' (not all finite)'}"
+                          f", expected {n} finite numbers ({names})")
+    return state
+
+
+def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int, *, success: Any = None,
+            init: Any = None, init_spec: str = "") -> Trajectory:
+    """One trajectory: frames/states at t = 0..steps, the action applied after each (the last row is zero).
+
+    ``init`` (the --init function) draws the initial state; ``success`` (a success.Predicate) labels it, else the
+    env's ``is_success(final state)``. After a step that says ``terminated`` the last frame and state repeat and no
+    action is applied (module docstring)."""
     obs, _ = env.reset(seed=seed)
+    if init is not None:
+        obs, _ = env.reset(seed=seed, options={"state": initial_state(env, init, init_spec or "init", seed)})
     if hasattr(ctrl, "reset"):
         ctrl.reset(np.array(obs))
     uses_frames = bool(getattr(ctrl, "uses_frames", False))
@@ -179,14 +245,20 @@ def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int) -
     lo, hi = np.asarray(space.low, dtype=np.float64), np.asarray(space.high, dtype=np.float64)
     m = int(np.prod(space.shape))
     frames = np.empty((steps + 1, env.size, env.size, 3), dtype=np.uint8)
-    states = np.empty((steps + 1, len(obs)), dtype=np.float64)
+    states = np.empty((steps + 1, len(env.get_state())), dtype=np.float64)
     actions = np.zeros((steps + 1, m), dtype=np.float64)
+    terminated_at: int | None = None
     for t in range(steps + 1):
+        if terminated_at is not None and t > terminated_at:  # after termination: the last frame and state again
+            frames[t], states[t] = frames[t - 1], states[t - 1]
+            continue
         frame = env.render()
         frames[t] = frame
         states[t] = env.get_state()
         if t == steps:
             break
+        if terminated_at is not None:  # the state the terminating step produced: no action after it
+            continue
         try:
             a = ctrl.act(np.array(obs), frame if uses_frames else None)
         except VmoralsError:
@@ -201,9 +273,18 @@ def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int) -
                 f"[{lo.tolist()}, {hi.tolist()}] (trajectory {index}): it must clip its output"
             )
         actions[t] = a
-        obs, *_ = env.step(a.astype(space.dtype))
-    label = int(bool(env.is_success(states[-1])))
-    return Trajectory(frames, states, actions, label, seed, f"traj_{index:05d}")
+        out = env.step(a.astype(space.dtype))
+        obs = out[0]
+        if len(out) >= 5 and bool(out[2]):
+            terminated_at = t + 1
+    if terminated_at is None and getattr(env, "signals_termination", False):
+        terminated_at = -1  # an env that can terminate records that it did not
+    if success is None:
+        label = int(bool(env.is_success(states[-1])))
+    else:
+        view = trajectory_view(states, actions, frames, terminated_at, tuple(getattr(env, "state_names", ())), seed)
+        label = int(success(view))
+    return Trajectory(frames, states, actions, label, seed, f"traj_{index:05d}", terminated_at)
 
 
 # --------------------------------------------------------------------------- workers
@@ -212,9 +293,10 @@ _WORKER: dict[str, Any] = {}
 
 def _worker_init(cfg_dict: dict[str, Any], root: str) -> None:
     cfg = CollectConfig(**cfg_dict)
-    env = make_env(cfg.env, cfg.size)
+    env = make_env(cfg.env, cfg.size, cfg.camera)
     ctrl = make_controller(cfg.controller, cfg.env, env, cfg.controller_options)
-    _WORKER.update(cfg=cfg, env=env, ctrl=ctrl, project=Project(root))
+    _WORKER.update(cfg=cfg, env=env, ctrl=ctrl, project=Project(root), success=make_predicate(cfg.success, env),
+                   init=load_init(cfg.init) if cfg.init else None)
 
 
 def _worker_close() -> None:
@@ -224,12 +306,13 @@ def _worker_close() -> None:
         env.close()
 
 
-def _collect_one(index: int) -> tuple[int, int, int]:
+def _collect_one(index: int) -> tuple[int, int, int, int | None]:
     w = _WORKER
     cfg: CollectConfig = w["cfg"]
-    traj = rollout(w["env"], w["ctrl"], cfg.controller, cfg.steps, trajectory_seed(cfg.seed, index), index)
+    traj = rollout(w["env"], w["ctrl"], cfg.controller, cfg.steps, trajectory_seed(cfg.seed, index), index,
+                   success=w["success"], init=w["init"], init_spec=cfg.init or "")
     save_trajectory(w["project"].traj_path(index), traj)
-    return index, traj.label, len(traj)
+    return index, traj.label, len(traj), traj.terminated_at
 
 
 def _identity(params: dict[str, Any]) -> dict[str, Any]:
@@ -281,7 +364,8 @@ def _describe(d: dict[str, Any] | None) -> str:
         return "vmorals import"
     if d.get("unknown"):
         return "no record"
-    return ", ".join(f"{k}={v}" for k, v in d.items() if not (k == "controller_options" and not v))
+    return ", ".join(f"{k}={v}" for k, v in d.items()
+                     if not (k == "controller_options" and not v) and not (k in OPTIONAL_KEYS and v is None))
 
 
 def _valid_existing(project: Project, cfg: CollectConfig, cb: Callbacks) -> set[int]:
@@ -309,14 +393,18 @@ def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None
     cfg.check()
     cfg = cfg.resolved()
     # build env and controller here first: a broken plugin fails with one line, before any worker starts
-    probe = make_env(cfg.env, cfg.size)
+    t_probe = time.perf_counter()
+    probe = make_env(cfg.env, cfg.size, cfg.camera)
     try:
-        make_controller(cfg.controller, cfg.env, probe, cfg.controller_options)
+        ctrl = make_controller(cfg.controller, cfg.env, probe, cfg.controller_options)
         from .envs.base import env_angle_mask
 
         angles = [bool(a) for a in env_angle_mask(probe)]
+        state_names = list(getattr(probe, "state_names", ()))
+        first = _probe_plugins(cfg, probe, ctrl)
     finally:
         probe.close()
+    t_probe = time.perf_counter() - t_probe if first is not None else 0.0
     rec = project.start("data", params=dataclasses.asdict(cfg) | {"force": False})
     project.data_dir.mkdir(parents=True, exist_ok=True)
     _check_dataset(project, cfg, cb)
@@ -326,14 +414,21 @@ def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None
         cb.note(f"resuming: {len(done)} of {cfg.n} trajectories already collected")
 
     labels: dict[int, int] = {}
+    terminated: dict[int, int | None] = {}
     frames_new = 0
-    t0 = time.perf_counter()
-    if todo:
-        with make_executor(min(cfg.workers, len(todo))) as executor, \
-                cb.task(f"collect {cfg.env}/{cfg.controller}", len(todo)) as task:
+    t0 = time.perf_counter() - t_probe
+    rest = list(todo)
+    if first is not None and 0 in todo:  # the probe's trajectory 0 is trajectory 0
+        save_trajectory(project.traj_path(0), first)
+        rest.remove(0)
+        labels[0], terminated[0], frames_new = first.label, first.terminated_at, len(first)
+        kill_point("collect")
+    if rest:
+        with make_executor(min(cfg.workers, len(rest))) as executor, \
+                cb.task(f"collect {cfg.env}/{cfg.controller}", len(rest)) as task:
             init_args = (dataclasses.asdict(cfg), str(project.root))
-            for i, label, t in executor.map_unordered(_worker_init, init_args, _collect_one, todo, _worker_close):
-                labels[i], frames_new = label, frames_new + t
+            for i, label, t, term in executor.map_unordered(_worker_init, init_args, _collect_one, rest, _worker_close):
+                labels[i], terminated[i], frames_new = label, term, frames_new + t
                 task.advance()
                 kill_point("collect")
     elapsed = time.perf_counter() - t0
@@ -342,6 +437,7 @@ def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None
     paths = [project.traj_path(i) for i in range(cfg.n)]
     for i in done:
         labels[i] = load_label(paths[i])
+        terminated[i] = load_terminated_at(paths[i])
     n_frames = cfg.n * (cfg.steps + 1)
     figures = {
         "trajectories": cfg.n,
@@ -351,10 +447,20 @@ def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None
         "resumed": len(done),
         "frames_per_s": round(frames_new / elapsed, 1) if todo and elapsed > 0 else None,
     }
-    extra = {"state_names": _state_names(cfg), "angles": angles}
+    if any(v is not None for v in terminated.values()):  # an env that can terminate early
+        figures["terminated_early"] = sum(1 for v in terminated.values() if v is not None and v >= 0)
+    extra = {"state_names": state_names, "angles": angles}
     return rec.finish(outputs=paths, figures=figures, command="collect", extra=extra)
 
 
-def _state_names(cfg: CollectConfig) -> list[str]:
-    cls = registry.load(registry.ENV_GROUP, cfg.env)
-    return list(getattr(cls, "state_names", ()))
+def _probe_plugins(cfg: CollectConfig, env: Any, ctrl: Any) -> Trajectory | None:
+    """Import --success / --init (a failure is one line, before anything is written). When either is code of the
+    user's (module:fn), roll out trajectory 0 here, so that an init or predicate that fails or returns a non-bool
+    stops collect before the dataset is touched; that trajectory is returned (and saved as trajectory 0)."""
+    predicate = make_predicate(cfg.success, env)
+    init = load_init(cfg.init) if cfg.init else None
+    user_code = init is not None or (predicate is not None and predicate.user_code)
+    if not user_code:
+        return None
+    return rollout(env, ctrl, cfg.controller, cfg.steps, trajectory_seed(cfg.seed, 0), 0, success=predicate,
+                   init=init, init_spec=cfg.init or "")

@@ -8,6 +8,9 @@ Trajectory file ``data/traj_NNNNN.npz`` (written by collect and import)::
     label    int64   ()            1 = success, 0 = failure
     seed     int64   ()            the seed of its initial state (-1 for imports)
     name     str     ()            a name (collect: traj_NNNNN; import: the source name)
+    terminated_at int64 ()         only for an env that can end early (gym:/dmc: ids): the index of the state the
+                                   terminating step produced (after it states/frames repeat and the action rows are
+                                   0), -1 when the env never terminated
 
 Mask file ``masks/traj_NNNNN.npz`` (written by mask)::
 
@@ -24,7 +27,8 @@ import numpy as np
 from .errors import DataError
 from .fileio import atomic_save_npz, load_npz
 
-__all__ = ["Trajectory", "save_trajectory", "load_trajectory", "save_masks", "load_masks", "load_label"]
+__all__ = ["Trajectory", "save_trajectory", "load_trajectory", "save_masks", "load_masks", "load_label",
+           "load_terminated_at"]
 
 TRAJ_KEYS = ("frames", "states", "actions", "label", "seed", "name")
 MASK_KEYS = ("masks", "label")
@@ -38,6 +42,8 @@ class Trajectory:
     label: int
     seed: int
     name: str
+    #: None: not recorded (an env that cannot end early); -1: it did not; t: state t came from the terminating step.
+    terminated_at: int | None = None
 
     def __len__(self) -> int:
         return int(self.frames.shape[0])
@@ -52,6 +58,7 @@ def save_trajectory(path: Path, traj: Trajectory) -> Path:
     for key, arr in (("states", traj.states), ("actions", traj.actions)):
         if arr.ndim != 2 or arr.shape[0] != t:
             raise DataError(f"{key} of {traj.name} must have shape ({t}, n), got {arr.shape}")
+    extra = {} if traj.terminated_at is None else {"terminated_at": np.int64(traj.terminated_at)}
     return atomic_save_npz(
         path,
         frames=traj.frames,
@@ -60,6 +67,7 @@ def save_trajectory(path: Path, traj: Trajectory) -> Path:
         label=np.int64(traj.label),
         seed=np.int64(traj.seed),
         name=np.str_(traj.name),
+        **extra,
     )
 
 
@@ -71,7 +79,8 @@ def load_trajectory(path: Path) -> Trajectory:
     label = int(d["label"])
     if label not in (0, 1):
         raise DataError(f"trajectory file {path} has label {label}, expected 0 or 1: delete it and re-run")
-    return Trajectory(frames, d["states"], d["actions"], label, int(d["seed"]), str(d["name"]))
+    term = int(d["terminated_at"]) if "terminated_at" in d else None
+    return Trajectory(frames, d["states"], d["actions"], label, int(d["seed"]), str(d["name"]), term)
 
 
 def save_masks(path: Path, masks: np.ndarray, label: int) -> Path:
@@ -97,3 +106,11 @@ def load_label(path: Path) -> int:
     except Exception as exc:
         raise DataError(f"file {path} is corrupt or truncated ({type(exc).__name__}): delete it and re-run") from exc
 
+
+def load_terminated_at(path: Path) -> int | None:
+    """A trajectory file's ``terminated_at`` (None when it has none), without decompressing its frames."""
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            return int(npz["terminated_at"]) if "terminated_at" in npz.files else None
+    except Exception as exc:
+        raise DataError(f"file {path} is corrupt or truncated ({type(exc).__name__}): delete it and re-run") from exc

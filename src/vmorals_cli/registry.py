@@ -9,6 +9,10 @@ Controller names may be qualified by environment: an entry point named ``pendulu
 for env ``pendulum``; an unqualified name (``mypolicy``) is offered for every env.
 
 A controller factory is called as ``factory(env, **options)``; :func:`option_names` says which options it takes.
+
+Environments by id, ``gym:<gymnasium id>`` and ``dmc:<domain>-<task>`` (:data:`ENV_ID_PREFIXES`), are no module:attr
+specs: ``load(ENV_GROUP, ...)`` hands them to ``envs.ids.env_class``, which looks them up in gymnasium's registry /
+dm_control's suite (never importing a module the id names), so a recorded id may be loaded back too.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from typing import Any
 from .errors import PluginError
 
 __all__ = ["ENV_GROUP", "CONTROLLER_GROUP", "ENCODER_GROUP", "Entry", "entries", "load", "load_spec", "load_recorded",
-           "check_recorded_name", "controller_names", "option_names"]
+           "check_recorded_name", "controller_names", "option_names", "ENV_ID_PREFIXES", "is_env_id"]
 
 ENV_GROUP = "vmorals.envs"
 CONTROLLER_GROUP = "vmorals.controllers"
@@ -31,6 +35,13 @@ CONTROLLER_GROUP = "vmorals.controllers"
 #: built-in pairs are in model.ENCODERS. Only registered names are loaded: a name read from a checkpoint never
 #: imports a module:attr spec.
 ENCODER_GROUP = "vmorals.encoders"
+#: Env names that are ids of another registry (envs.ids), not module:attr specs.
+ENV_ID_PREFIXES = ("gym:", "dmc:")
+
+
+def is_env_id(name: Any) -> bool:
+    """``gym:<id>`` or ``dmc:<domain>-<task>``: an environment by id (envs.ids)."""
+    return isinstance(name, str) and name.startswith(ENV_ID_PREFIXES)
 
 
 @dataclass(frozen=True)
@@ -95,6 +106,10 @@ def load(group: str, name: str, env: str | None = None) -> Any:
     """The object registered as ``name`` in ``group`` (or named by a module:attr spec: only for a name the user
     typed; a name read from a file goes through :func:`load_recorded`)."""
     what = _what(group)
+    if group == ENV_GROUP and is_env_id(name):
+        from .envs.ids import env_class
+
+        return env_class(name)
     if ":" in name:
         return load_spec(name, what)
     table = controller_names(env) if group == CONTROLLER_GROUP else entries(group)
@@ -110,6 +125,8 @@ def check_recorded_name(name: Any, what: str, source: str) -> str:
     if not isinstance(name, str) or not name:
         raise PluginError(f"the {what} name {name!r} recorded in {source} is not a name: restore the file or re-run "
                           "the stage that wrote it")
+    if what == "environment" and is_env_id(name):  # an id, looked up in gymnasium's / dm_control's registry
+        return name
     if ":" in name:
         raise PluginError(
             f"the {what} {name!r} recorded in {source} is a module:attr spec: vmorals does not import code named in "

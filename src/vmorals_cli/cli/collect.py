@@ -27,13 +27,17 @@ def report(project, rec: dict) -> None:
     f = rec["figures"]
     p = rec["params"]
     options = ", ".join(f"{k}={v}" for k, v in (p.get("controller_options") or {}).items())
-    print_kv_table(
-        f"collect {p['env']} / {p['controller']}" + (f" ({options})" if options else ""),
-        [
-            ("trajectories", f["trajectories"]),
-            ("frames", f["frames"]),
-            ("success fraction", f["success_fraction"]),
-            ("collected now / resumed", f"{f['collected']} / {f['resumed']}"),
-            ("frames/s", f["frames_per_s"] if f["frames_per_s"] is not None else "-"),
-        ],
-    )
+    rows = [
+        ("trajectories", f["trajectories"]),
+        ("frames", f["frames"]),
+        ("success fraction", f["success_fraction"]),
+    ]
+    if p.get("success"):
+        rows.append(("success rule", p["success"]))
+    if f.get("terminated_early") is not None:
+        rows.append(("terminated early", f["terminated_early"]))
+    rows += [
+        ("collected now / resumed", f"{f['collected']} / {f['resumed']}"),
+        ("frames/s", f["frames_per_s"] if f["frames_per_s"] is not None else "-"),
+    ]
+    print_kv_table(f"collect {p['env']} / {p['controller']}" + (f" ({options})" if options else ""), rows)

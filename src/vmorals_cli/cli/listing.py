@@ -6,15 +6,28 @@ from typing import Optional
 
 import typer
 
-from .common import command_errors, console
+from .common import command_errors, console, fail
 
 
 @command_errors
-def envs(ctx: typer.Context) -> None:
-    """List the environments (entry points in group vmorals.envs, plugins included)."""
+def envs(
+    ctx: typer.Context,
+    ids: Optional[str] = typer.Option(None, "--ids", help="List every id of one form: gym (the registered gymnasium "
+                                      "MuJoCo envs) or dmc (the dm_control suite tasks)."),
+) -> None:
+    """List the environments: registered names (group vmorals.envs, plugins included) and the id forms gym:/dmc:."""
     from rich.table import Table
 
     from .. import registry
+    from ..envs import ids as env_ids
+
+    if ids is not None:
+        if ids not in ("gym", "dmc"):
+            fail(f"--ids must be gym or dmc, got {ids!r}", 2)
+        listed = env_ids.gym_mujoco_ids() if ids == "gym" else env_ids.dmc_ids()
+        for ident in listed:
+            console.print(f"{ids}:{ident}", highlight=False, markup=False)
+        return
 
     table = Table(title="environments", title_justify="left")
     for col in ("name", "state", "default controller", "steps", "control dt", "from"):
@@ -29,6 +42,15 @@ def envs(ctx: typer.Context) -> None:
             row = (f"[red]cannot load: {str(exc).splitlines()[0]}[/]", "", "", "")
         table.add_row(name, *row, entry.dist)
     console.print(table)
+    forms = Table(title="environments by id (`vmorals envs --ids gym|dmc` lists every id)", title_justify="left")
+    for col in ("form", "example", "what"):
+        forms.add_column(col, no_wrap=col != "what")
+    for form, (what, example) in env_ids.FORMS.items():
+        forms.add_row(form, example, what)
+    console.print(forms)
+    console.print("by id: state = qpos, qvel (named after the joints); controllers random, zero (or yours); "
+                  "--success required (alive, upright:<joint>[:<tol>] or package.module:fn)", highlight=False,
+                  markup=False)
 
 
 @command_errors
@@ -45,7 +67,7 @@ def controllers(
         registry.load(registry.ENV_GROUP, env)  # unknown env -> one-line error with a suggestion
     table = Table(title="controllers" + (f" for {env}" if env else ""), title_justify="left")
     for col in ("name", "env", "options", "target", "from"):
-        table.add_column(col)
+        table.add_column(col, no_wrap=col in ("name", "env", "from"))
     for name, entry in sorted(registry.controller_names(env).items()):
         scope, dot, short = entry.name.rpartition(".")
         table.add_row(name if env else (short if dot else name), scope if dot else "any", _options(entry.value),

@@ -19,7 +19,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-__all__ = ["ControlEnv", "wrap_angle", "env_angle_mask"]
+__all__ = ["ControlEnv", "wrap_angle", "env_angle_mask", "mujoco_state_layout", "camera_id"]
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
@@ -47,7 +47,7 @@ class ControlEnv(gym.Env):
     #: Background colour of the frames (RGB 0-255): what the mask stage separates the system from.
     background_rgb: ClassVar[tuple[int, int, int]] = (0, 0, 0)
 
-    def __init__(self, render_mode: str | None = None, size: int = 64, **kwargs: Any):
+    def __init__(self, render_mode: str | None = None, size: int = 64, camera: str | int | None = None, **kwargs: Any):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
         if int(size) <= 0:
@@ -70,6 +70,8 @@ class ControlEnv(gym.Env):
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64)
         lo, hi = self.model.actuator_ctrlrange.T
         self.action_space = gym.spaces.Box(lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
+        if camera is not None:  # `collect --camera`: another camera of the model, by name or id
+            self.camera = camera_id(self.model, camera)
         self._renderer: Any = None
 
     # ------------------------------------------------------------------ state
@@ -145,3 +147,46 @@ def env_angle_mask(env: Any) -> np.ndarray:
         return np.asarray(mask(), dtype=bool).reshape(-1)
     n = len(getattr(env, "state_names", ())) or int(np.prod(getattr(env.observation_space, "shape", (0,))))
     return np.zeros(n, dtype=bool)
+
+
+def mujoco_state_layout(model: Any) -> tuple[tuple[str, ...], np.ndarray]:
+    """(state names, hinge mask over qpos) of a MuJoCo model's state ``[qpos, qvel]``, named after its joints: a hinge
+    or slide joint ``j`` gives ``j`` in qpos and ``j_dot`` in qvel; a ball joint ``j_qw .. j_qz`` and ``j_wx .. j_wz``;
+    a free joint ``j_x, j_y, j_z, j_qw .. j_qz`` and ``j_vx .. j_vz, j_wx .. j_wz``; an unnamed joint is ``joint<i>``.
+    Where joints do not cover qpos/qvel (never in a valid model) the rest is ``qpos<i>`` / ``qvel<i>``."""
+    qpos = [f"qpos{i}" for i in range(model.nq)]
+    qvel = [f"qvel{i}" for i in range(model.nv)]
+    hinges = np.zeros(model.nq, dtype=bool)
+    for j in range(model.njnt):
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) or f"joint{j}"
+        kind, pa, va = int(model.jnt_type[j]), int(model.jnt_qposadr[j]), int(model.jnt_dofadr[j])
+        if kind == mujoco.mjtJoint.mjJNT_FREE:
+            pos = [f"{name}_{c}" for c in ("x", "y", "z", "qw", "qx", "qy", "qz")]
+            vel = [f"{name}_{c}" for c in ("vx", "vy", "vz", "wx", "wy", "wz")]
+        elif kind == mujoco.mjtJoint.mjJNT_BALL:
+            pos = [f"{name}_{c}" for c in ("qw", "qx", "qy", "qz")]
+            vel = [f"{name}_{c}" for c in ("wx", "wy", "wz")]
+        else:
+            pos, vel = [name], [f"{name}_dot"]
+            hinges[pa] = kind == mujoco.mjtJoint.mjJNT_HINGE
+        qpos[pa:pa + len(pos)] = pos
+        qvel[va:va + len(vel)] = vel
+    return tuple(qpos + qvel), hinges
+
+
+def camera_id(model: Any, camera: str | int, free: bool = False) -> int:
+    """The id of ``camera`` (a name, or an id as an int or a string of digits) in ``model``; ``free`` allows -1 (the
+    free camera). An unknown one raises a one-line ValueError naming the model's cameras."""
+    names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_CAMERA, i) or str(i) for i in range(model.ncam)]
+    listed = ", ".join(f"{i} ({n})" for i, n in enumerate(names)) or "none"
+    lowest = -1 if free else 0
+    text = str(camera).strip()
+    if text.lstrip("-").isdigit():
+        i = int(text)
+        if not lowest <= i < model.ncam:
+            raise ValueError(f"camera id {i} is out of range (cameras: {listed}" + ("; -1 = the free camera" if free else "") + ")")
+        return i
+    i = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, text)
+    if i < 0:
+        raise ValueError(f"no camera named {text!r} (cameras: {listed})")
+    return int(i)

@@ -1,0 +1,147 @@
+"""``gym:<id>``: a registered gymnasium MuJoCo environment behind the ControlEnv interface that collect uses.
+
+The gymnasium env is built with ``gymnasium.make(id, render_mode="rgb_array", width=size, height=size)`` (plus
+``camera_id`` / ``camera_name`` for ``--camera``), without the passive env checker. What vmorals sees:
+
+- state: MuJoCo's ``qpos`` then ``qvel`` of the env's model (``envs.base.mujoco_state_layout`` names the columns
+  after the joints), hinge angles wrapped to [-pi, pi); ``set_state`` writes them and runs ``mj_forward``.
+- observation: the env's own observation (what a policy trained on ``gymnasium.make(id)`` expects), not the state.
+- ``reset(seed=s)``: the env's own ``reset(seed=s)``, so the initial state is the env's own distribution, seeded.
+- ``step``: the env's ``step``; ``terminated`` is passed on (collect's early-termination rule), the time limit's
+  ``truncated`` is ignored (a trajectory is as long as ``--steps`` says).
+- frames: the env's own ``render()`` (its offscreen MuJoCo renderer and default camera view).
+
+Which ids are accepted is decided in ``envs.ids`` (registered, MuJoCo, rgb_array rendering).
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from typing import Any, ClassVar
+
+import mujoco
+import numpy as np
+
+from ..errors import PluginError
+from .base import camera_id, mujoco_state_layout, wrap_angle
+
+__all__ = ["GymEnv"]
+
+
+class GymEnv:
+    """Subclassed per id by ``envs.ids.env_class`` (``env_id`` set); built as ``cls(render_mode, size, camera)``."""
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"]}
+    #: The gymnasium id (without the ``gym:`` prefix) and the name as typed (``gym:<id>``).
+    env_id: ClassVar[str] = ""
+    env_name: ClassVar[str] = ""
+    default_controller: ClassVar[str] = ""
+    default_steps: ClassVar[int] = 100
+    #: The env may end an episode early (collect records ``terminated_at``).
+    signals_termination: ClassVar[bool] = True
+
+    def __init__(self, render_mode: str | None = None, size: int = 64, camera: str | int | None = None):
+        import gymnasium as gym
+
+        if render_mode is not None and render_mode != "rgb_array":
+            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
+        if int(size) <= 0:
+            raise ValueError(f"size must be positive, got {size}")
+        self.size = int(size)
+        self.render_mode = render_mode
+        kwargs: dict[str, Any] = {}
+        if render_mode is not None:
+            kwargs.update(render_mode="rgb_array", width=self.size, height=self.size)
+        self.camera = camera
+        if camera is not None:
+            text = str(camera).strip()
+            kwargs["camera_id" if text.lstrip("-").isdigit() else "camera_name"] = (
+                int(text) if text.lstrip("-").isdigit() else text)
+        self.env = gym.make(self.env_id, disable_env_checker=True, **kwargs)
+        u = self.env.unwrapped
+        model, data = getattr(u, "model", None), getattr(u, "data", None)
+        if not isinstance(model, mujoco.MjModel) or not isinstance(data, mujoco.MjData):
+            self.env.close()
+            raise PluginError(not_mujoco_message(self.env_name or f"gym:{self.env_id}"))
+        if render_mode is not None and "rgb_array" not in (u.metadata.get("render_modes") or ()):
+            self.env.close()
+            raise PluginError(no_rgb_message(self.env_name or f"gym:{self.env_id}", u.metadata.get("render_modes")))
+        if camera is not None:
+            camera_id(model, camera, free=True)  # gymnasium falls back to its free camera for an unknown name
+        self.model, self.data = model, data
+        self.state_names, self.hinges = mujoco_state_layout(model)
+        self.observation_space = self.env.observation_space
+        self.action_space = self.env.action_space
+        self.control_dt = float(getattr(u, "dt", model.opt.timestep))
+
+    # ------------------------------------------------------------------ state
+    def angle_mask(self) -> np.ndarray:
+        return np.concatenate([self.hinges, np.zeros(self.model.nv, dtype=bool)])
+
+    def get_state(self) -> np.ndarray:
+        qpos = np.array(self.data.qpos, dtype=np.float64)
+        qpos[self.hinges] = wrap_angle(qpos[self.hinges])
+        return np.concatenate([qpos, np.array(self.data.qvel, dtype=np.float64)])
+
+    def set_state(self, state: np.ndarray) -> None:
+        state = np.asarray(state, dtype=np.float64).reshape(-1)
+        n, nq = len(self.state_names), self.model.nq
+        if state.shape[0] != n:
+            raise ValueError(f"state must have {n} entries (qpos then qvel: {', '.join(self.state_names)}), got {state.shape[0]}")
+        self.data.qpos[:] = state[:nq]
+        self.data.qvel[:] = state[nq:]
+        mujoco.mj_forward(self.model, self.data)
+
+    def _observation(self) -> np.ndarray:
+        get_obs = getattr(self.env.unwrapped, "_get_obs", None)  # every gymnasium MuJoCo env has one
+        return np.asarray(get_obs() if callable(get_obs) else self.get_state())
+
+    def sample_initial_state(self, rng: np.random.Generator) -> np.ndarray:
+        """A state from the env's own reset, seeded from ``rng``."""
+        self.env.reset(seed=int(rng.integers(2**32)))
+        return self.get_state()
+
+    def is_success(self, state: np.ndarray) -> bool:
+        raise PluginError(f"{self.env_name} has no built-in success predicate: pass --success (see docs/environments.md)")
+
+    # ------------------------------------------------------------- gym API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed)
+        state = (options or {}).get("state")
+        if state is not None:
+            self.set_state(state)
+            obs = self._observation()
+        return obs, info
+
+    def step(self, action):
+        obs, reward, terminated, _truncated, info = self.env.step(action)
+        return obs, float(reward), bool(terminated), False, info
+
+    def render(self) -> np.ndarray:
+        if self.render_mode is None:
+            raise ValueError("render() needs render_mode='rgb_array'")
+        frame = np.asarray(self.env.render())
+        if frame.shape != (self.size, self.size, 3) or frame.dtype != np.uint8:
+            raise PluginError(f"{self.env_name}: render() gave {frame.dtype}{frame.shape}, expected uint8 "
+                              f"({self.size}, {self.size}, 3)")
+        return frame
+
+    def close(self) -> None:
+        env = getattr(self, "env", None)
+        if env is not None:
+            env.close()
+            self.env = None
+
+
+def not_mujoco_message(name: str) -> str:
+    return (f"{name} is not a MuJoCo env: collect supports only MuJoCo envs (the state is MuJoCo's qpos/qvel, which "
+            "the MORALS state model and the true-state reference use); record it yourself and bring the frames with "
+            "`vmorals import` (images only, no state reference)")
+
+
+def no_rgb_message(name: str, modes: Any) -> str:
+    return (f"{name} has no rgb_array rendering (its render modes: {', '.join(modes or []) or 'none'}): collect needs "
+            "frames from the env's offscreen renderer")
