@@ -263,3 +263,12 @@ def test_a_preset_graph_table_per_latent_dimension():
     assert by_set["graph"]["subdiv"] == 9
     by_hand, _, _ = resolve_preset("pendulum", latent_dim=2, overrides=["graph.subdiv=5"])
     assert by_hand["graph"]["subdiv"] == 5 and by_hand["graph"]["select_subdiv"] == "9,8"
+
+
+def test_the_roa_plot_draws_trivial_morse_sets_as_their_basin():
+    from vmorals_cli.roa import drawn_morse_sets
+
+    mg = {"morse_sets": [{"trivial": False}, {"trivial": True}, {"trivial": True}]}
+    moc = np.array([0, 1, 1, -1, 2])
+    # set 1 is trivial and not terminal: its cells are not drawn as a Morse set; set 2 is a terminal set
+    assert drawn_morse_sets(mg, moc, terminals=[0, 2]).tolist() == [0, -1, -1, -1, 2]

@@ -33,7 +33,7 @@ from .morse.grid import cell_positions
 from .project import Project
 from .stages import upstream_keys
 
-__all__ = ["RoaConfig", "run", "render_dot"]
+__all__ = ["RoaConfig", "run", "render_dot", "drawn_morse_sets"]
 
 
 @dataclass
@@ -65,6 +65,13 @@ def render_dot(dot_text: str, path: Path) -> bool:
         raise DataError(f"graphviz `dot` failed: {err}") from exc
     atomic_write_bytes(path, png)
     return True
+
+
+def drawn_morse_sets(mg: dict[str, Any], morse_of_cell: np.ndarray, terminals: list[int]) -> np.ndarray:
+    """The per-cell Morse set ids the ROA plot draws dark: -1 for the cells of a trivial Morse set (Conley index
+    test) that is not a terminal set, which is drawn as the basin it lies in, as the drawn Morse graph hides it."""
+    trivial = [i for i, m in enumerate(mg["morse_sets"]) if m.get("trivial") and i not in set(terminals)]
+    return np.where(np.isin(morse_of_cell, trivial), -1, morse_of_cell)
 
 
 def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
@@ -112,7 +119,8 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
     outputs.append(atomic_write_text(project.path("morse_graph_dot", cfg.model), dot_text))
     if cfg.plot:
         sel_all = np.isin(lat["traj_index"], np.asarray(split["train"], dtype=np.int64))
-        plot_roa(project.path("roa_plot", cfg.model), grid, cells, b.basin, morse_of_cell, terminals, success,
+        shown = drawn_morse_sets(mg, morse_of_cell, terminals)
+        plot_roa(project.path("roa_plot", cfg.model), grid, cells, b.basin, shown, terminals, success,
                  lat["z0"][sel_all].astype(np.float64), lat["zT"][sel_all].astype(np.float64),
                  lat["traj_label"][sel_all])
         outputs.append(project.path("roa_plot", cfg.model))

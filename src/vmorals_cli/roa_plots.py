@@ -1,5 +1,8 @@
 """roa.png: the regions of attraction as a person can read them (no project I/O beyond the one PNG).
 
+``morse_of_cell`` holds the Morse sets to draw dark (roa passes -1 for the cells of trivial Morse sets that are not
+terminal sets: those are drawn in their basin's colour, as the drawn Morse graph hides them).
+
 - d = 1, 2: the whole line / plane of the grid, each valid cell in its basin's colour (Morse sets darker), the
   initial latents of the training trajectories as black o (success) / x (failure), their final latents white.
 - d >= 3: top row, the basins in 3D from two viewpoints (every valid cell as a cube-sized point in its basin's
@@ -155,11 +158,11 @@ def _plot_3d(path, grid, cells, basin, morse_of_cell, attractors, success, z0, l
         ax.set_zlabel("z3")
         for setter, j in ((ax.set_xlim, 0), (ax.set_ylim, 1), (ax.set_zlim, 2)):
             setter(lo[j], hi[j])
-        ax.set_title("basins (light), Morse sets (dark), initial latents by outcome", fontsize=9)
+        ax.set_title("basins light, non-trivial Morse sets dark, starts by outcome", fontsize=9)
     ax = fig.add_subplot(2, 3, 3)
     ax.axis("off")
     ax.text(0, 0.5, f"{cells.size} valid cells of a {grid.n}^{d} grid\n"
-                    f"{int(in_morse.sum())} cells in Morse sets\n"
+                    f"{int(in_morse.sum())} cells in the Morse sets drawn (not the trivial ones)\n"
                     f"{len(z0)} training trajectories' initial latents:\n"
                     f"  green = success, red = failure (true outcome)", fontsize=10, va="center")
     for k, (a, b) in enumerate(((0, 1), (0, 2), (1, 2))):
