@@ -30,6 +30,18 @@ def test_truth_rank_requires_both_outcomes_and_prefers_few_sets_then_fine_grids(
     assert choose(table, "truth") == (3, "")
 
 
+def test_truth_rank_scores_the_graph_alone_and_prefers_closed_attractors():
+    table = [
+        # the best score with fallbacks, but most of its starts lie outside a unique basin
+        {**row(0.99, nontrivial=2), "train_basin_score": 0.80},
+        {**row(0.95, nontrivial=2, subdiv=6), "train_basin_score": 0.95, "closed": False},  # paths leave the model
+        {**row(0.94, nontrivial=3, subdiv=5), "train_basin_score": 0.94, "closed": True},  # chosen
+    ]
+    assert choose(table, "truth") == (2, "")
+    table[1]["closed"] = True  # then the fewest non-trivial Morse sets wins again
+    assert choose(table, "truth") == (1, "")
+
+
 def test_truth_rank_without_a_true_graph_falls_back_and_says_so():
     pick, note = choose([row(0.9, both=False), row(0.7, both=False)], "truth")
     assert pick == 0 and "no candidate graph has both outcomes as attractors" in note
@@ -44,6 +56,6 @@ def test_select_on_the_bistable_map_chooses_a_true_graph(cli, patched):  # noqa:
     sel = mg["selection"]
     assert sel["rank"] == "truth" and "fallback" not in sel
     assert sel["chosen"]["outcomes_as_attractors"] and sel["chosen"]["terminals"] == "attractors"
-    assert all("nontrivial" in c for c in sel["candidates"])
+    assert all("nontrivial" in c and "closed" in c and "train_basin_score" in c for c in sel["candidates"])
     bad = cli("graph", "--select", "--select-rank", "best")
     assert bad.exit_code == 2 and "--select-rank must be one of truth, score" in bad.output

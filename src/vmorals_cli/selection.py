@@ -29,7 +29,7 @@ from .errors import ResourceError, UsageError
 from .labelling import TERMINAL_RULES, label_graph, morse_predict
 from .metrics import SELECT_METRICS, binary_metrics, selection_metric
 from .morse import morse as ms
-from .morse.conley import is_trivial, morse_set_betti
+from .morse.conley import exit_cells, is_trivial, morse_set_betti
 from .morse.grid import cell_positions
 
 __all__ = ["SELECT_METRICS", "SELECT_RANKS", "parse_ints", "candidate_settings", "score_labelling", "choose", "select"]
@@ -91,8 +91,11 @@ def score_labelling(
         for ambiguous in AMBIGUOUS_TRIED:
             pred, case = morse_predict(grid, cells, b.reach, terms, success, z0, ambiguous, "nearest", lab["counts"])
             m = binary_metrics(y, pred)
+            # the graph alone: a start outside a unique basin counts as wrong (score's morse_graph_basin_only)
+            m_basin = binary_metrics(y, np.where(case == "basin", pred, y != 1))
             out.append({"terminals": terminal_rule, "ambiguous": ambiguous, "train_f1": m["f1"] or 0.0,
                         "train_score": selection_metric(m, metric), "metric": metric,
+                        "train_basin_score": selection_metric(m_basin, metric),
                         "train_coverage": float(np.mean(case == "basin")), "terminal_sets": len(terms),
                         "outcomes_as_attractors": bool(both)})
     return out
@@ -101,9 +104,11 @@ def score_labelling(
 def choose(table: list[dict[str, Any]], rank: str, near: float = NEAR) -> tuple[int | None, str]:
     """(the row of the chosen candidate, a fallback note or ""). ``rank="score"``: the best training score (ties:
     the earliest row). ``rank="truth"``: only rows whose graph has both outcomes as attractors under the paper's
-    rules count; among those within ``near`` of their best training score, the fewest non-trivial Morse sets,
-    then the finest grid, then the higher score, then the earliest row. Without such a row: the "score" choice,
-    and a note saying so."""
+    rules count; among those within ``near`` of their best basin-only training score (``train_basin_score``: a
+    start outside a unique basin counts as wrong, so the graph must predict it by itself), those whose non-trivial
+    attractors are all closed (``closed``: F maps each into itself, no path leaves the model), then the fewest
+    non-trivial Morse sets, then the finest grid, then the higher basin-only score, then the earliest row.
+    Without such a row: the "score" choice, and a note saying so."""
     if not table:
         return None, ""
     by_score = max(range(len(table)), key=lambda i: (table[i]["train_score"], -i))
@@ -113,9 +118,13 @@ def choose(table: list[dict[str, Any]], rank: str, near: float = NEAR) -> tuple[
     if not eligible:
         return by_score, ("no candidate graph has both outcomes as attractors: chosen by the training score alone "
                           "(the Morse graph does not separate the outcomes by itself)")
-    top = max(table[i]["train_score"] for i in eligible)
-    near_top = [i for i in eligible if table[i]["train_score"] >= top - near]
-    return min(near_top, key=lambda i: (table[i]["nontrivial"], -table[i]["subdiv"], -table[i]["train_score"], i)), ""
+    def basin(i: int) -> float:
+        return table[i].get("train_basin_score", table[i]["train_score"])
+
+    top = max(basin(i) for i in eligible)
+    near_top = [i for i in eligible if basin(i) >= top - near]
+    return min(near_top, key=lambda i: (not table[i].get("closed", True), table[i]["nontrivial"],
+                                        -table[i]["subdiv"], -basin(i), i)), ""
 
 
 def select(
@@ -147,10 +156,13 @@ def _select(cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray, build_o
                    if is_trivial(morse_set_betti(grid, cells, res.graph.adjacency, m))}
         rows = score_labelling(grid, cells, res.graph.adjacency, res.morse, lat, train_ids, cfg.select_metric, trivial)
         nontrivial = res.morse.num_morse_sets - len(trivial)
+        # every non-trivial attractor is an attracting block of the model: F maps it into itself
+        closed = all(exit_cells(res.graph.adjacency, res.morse.morse_sets[a]) == 0
+                     for a in res.morse.attractors if a not in trivial)
         for row in rows:
             row.update(subdiv=k, steps=r, delta=round(res.delta, 6),
                        delta_rule="lipschitz" if dlt is None else "set", morse_sets=res.morse.num_morse_sets,
-                       nontrivial=nontrivial, attractors=len(res.morse.attractors))
+                       nontrivial=nontrivial, attractors=len(res.morse.attractors), closed=closed)
             table.append(row)
             variants.append(variant)
         top = max((row["train_score"] for row in rows), default=0.0)
