@@ -22,7 +22,10 @@ from .fileio import kill_point
 from .project import Project
 
 __all__ = ["available_presets", "load_preset", "resolve_preset", "plan", "run_pipeline", "apply_override",
-           "StagePlan"]
+           "StagePlan", "DONE"]
+
+#: The skip reason of a stage whose record was made with the planned parameters.
+DONE = "done with these parameters"
 
 #: What `--observations` may be: images (V-MORALS) or true states (MORALS).
 OBSERVATIONS = ("image", "state")
@@ -232,11 +235,39 @@ def plan(project: Project, preset: dict[str, Any], stages: list[str], model: str
         if (not _reads_a_rerun(st, rerun) and rec is not None
                 and _same_params(rec.get("params") or {}, params, cls, st.run_only)
                 and project.state_of(key, manifest) == "done"):
-            skip = "done with these parameters"
+            skip = DONE
+        elif stage == "collect" and rec is not None:
+            skip = _kept_data(rec, cfg)
+            params = dict(rec.get("params") or {}) if skip else params  # --dry-run shows what the data were made by
         if not skip:
             rerun.add(st.key)
         out.append(StagePlan(stage, cfg, getattr(cfg, "model", None), skip, params))
     return out
+
+
+def _kept_data(rec: dict[str, Any], cfg: Any) -> str:
+    """Why `vmorals run` keeps the project's data instead of the preset's collect ("" = collect runs): data the
+    user brought (`vmorals import`) or collected with other dataset settings are never redone or refused by a
+    preset; the preset's collect runs only on a dataset of its own settings (it resumes or extends it) or with
+    ``--set collect.force=true`` (it replaces the data)."""
+    from .collect import _describe, _identity
+
+    if cfg.force:
+        return ""
+    made = rec.get("params") or {}
+    if rec.get("command") == "collect":
+        try:
+            planned = _identity(dataclasses.asdict(cfg.resolved()))
+        except VmoralsError:
+            planned = None
+        if _identity(made) == planned:
+            return ""
+        by = f"`vmorals collect` ({_describe(_identity(made))}, n={made.get('n', '?')})"
+    else:
+        source = made.get("source")
+        by = f"`vmorals {rec.get('command', 'import')}`" + (f" of {source}" if source else "")
+    return (f"the project's data were made by {by}, not by this preset: kept; the preset's later stages run on them "
+            "(--set collect.force=true replaces them with the preset's)")
 
 
 def _reads_a_rerun(st: stage_table.Stage, rerun: set[str]) -> bool:

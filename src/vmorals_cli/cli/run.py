@@ -44,7 +44,9 @@ def run(
 
     def on_stage(step, event: str, rec=None) -> None:
         if event == "skip":
-            err_console.print(f"[dim]{step.stage}: {step.skip_reason}, skipped[/]")
+            done = step.skip_reason == pipeline.DONE
+            err_console.print(f"{step.stage}: {step.skip_reason}" + (", skipped" if done else ""),
+                              style="dim" if done else None, highlight=False, markup=False, soft_wrap=True)
         elif event == "start":
             err_console.rule(f"[bold]{step.stage}")
         elif event == "end" and rec is not None:
@@ -74,12 +76,21 @@ def _reporter(stage: str):
 def _print_plan(preset: str, steps) -> None:
     from rich.table import Table
 
+    from .. import pipeline
+
     table = Table(title=f"preset {preset}", title_justify="left")
     for col in ("stage", "setting", "value", "state"):
         table.add_column(col)
+    notes = []
     for step in steps:
         first = True
+        state = step.skip_reason or "to run"
+        if step.skip_reason and step.skip_reason != pipeline.DONE:  # data kept: the reason is a sentence
+            state = "kept (below)"
+            notes.append(f"{step.stage}: {step.skip_reason}")
         for key, value in step.params.items():
-            table.add_row(step.stage if first else "", key, str(value), (step.skip_reason or "to run") if first else "")
+            table.add_row(step.stage if first else "", key, str(value), state if first else "")
             first = False
     console.print(table)
+    for note in notes:
+        console.print(note, highlight=False, markup=False, soft_wrap=True)
