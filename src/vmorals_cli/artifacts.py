@@ -30,6 +30,8 @@ __all__ = [
     "save_graph",
     "load_graph",
     "load_morse_graph",
+    "save_map_labels",
+    "load_map_labels",
     "save_roa",
     "load_roa",
     "load_roa_info",
@@ -298,6 +300,23 @@ def _graph_arrays_problem(arrs: dict[str, np.ndarray], num_sets: int) -> str:
     if moc.size and (moc.min() < -1 or moc.max() >= num_sets):
         return "morse_of_cell names Morse sets that morse_graph.json lacks"
     return ""
+
+
+def save_map_labels(project: Project, model: str, points: np.ndarray, labels: np.ndarray) -> Path:
+    """graph/map_labels.npz of the graph of a user's map (`graph --map --labels`): points (N, d), labels (N,) 0/1."""
+    return atomic_save_npz(project.path("map_labels", model), points=points, labels=labels)
+
+
+def load_map_labels(project: Project, model: str) -> tuple[np.ndarray, np.ndarray]:
+    """(points (N, d) float64, labels (N,) int64 0/1) written by :func:`save_map_labels`, checked."""
+    path = project.path("map_labels", model)
+    if not path.exists():
+        raise DataError(f"{path} is missing: re-run `{_command('graph', model)} --map ... --labels FILE`")
+    arrs = load_npz(path, ("points", "labels"), what="map labels")
+    pts, y = arrs["points"], arrs["labels"]
+    if pts.ndim != 2 or y.shape != (pts.shape[0],) or not np.all(np.isin(y, (0, 1))) or not np.all(np.isfinite(pts)):
+        raise DataError(f"map labels {path} are malformed: re-run `{_command('graph', model)} --map ... --labels FILE`")
+    return pts.astype(np.float64), y.astype(np.int64)
 
 
 # --------------------------------------------------------------------------------------------------------- roa

@@ -67,6 +67,7 @@ FILES: dict[str, tuple[str, str]] = {
     "latents": ("train", "latents.npz"),
     "graph": ("graph", "graph.npz"),
     "morse_graph": ("graph", "morse_graph.json"),
+    "map_labels": ("graph", "map_labels.npz"),  # `graph --map ... --labels`: the labelled points roa reads
     "roa": ("roa", "roa.npz"),
     "roa_info": ("roa", "roa.json"),
     "roa_plot": ("roa", "roa.png"),

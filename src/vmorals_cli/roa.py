@@ -8,6 +8,9 @@ is assigned to a terminal set — the one whose cells hold it, else the unique b
 trajectories than of failed ones (a tie, 0 = 0 included, means failure). ``labels_from="val"`` is the paper's
 variant: the same rule over the validation trajectories' final stacks.
 
+The graph of a user's map (`graph --map`, no trajectories) is labelled by its ``--labels`` points instead, or not at
+all: then the basins are named by attractor only (roa.json ``outcomes: false``).
+
 Writes models/<model>/roa/: roa.npz (basin, reach), roa.json (attractors, counts, success), roa.png,
 morse_graph.dot and morse_graph.png (through Graphviz's `dot` when installed).
 """
@@ -21,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from .artifacts import load_graph, load_latents, save_roa
+from .artifacts import load_graph, load_latents, load_map_labels, save_roa
 from .dot import morse_graph_dot
 from .callbacks import Callbacks
 from .config import option
@@ -74,10 +77,27 @@ def drawn_morse_sets(mg: dict[str, Any], morse_of_cell: np.ndarray, terminals: l
     return np.where(np.isin(morse_of_cell, trivial), -1, morse_of_cell)
 
 
+def _labelling_points(project: Project, cfg: RoaConfig, mg: dict[str, Any], dim: int) -> tuple[Any, ...]:
+    """(the points labelling the terminal sets, their 0/1 outcomes, the plot's (initial, final, labels), whether
+    there are outcomes): the final latents of the --labels-from trajectories, the training ones in the plot; for the
+    graph of a user's map (graph --map, no trajectories) its --labels points, or none."""
+    if mg.get("map") is not None:
+        pts, y = (load_map_labels(project, cfg.model) if mg["map"].get("labels")
+                  else (np.zeros((0, dim)), np.zeros(0, dtype=np.int64)))
+        return pts, y, (pts, pts[:0], y), bool(mg["map"].get("labels"))
+    lat, split = load_latents(project, cfg.model, "roa")
+    sel = np.isin(lat["traj_index"], np.asarray(split[cfg.labels_from], dtype=np.int64))
+    if not np.any(sel):
+        raise DataError(f"split '{cfg.labels_from}' has no trajectory in latents.npz: re-run `vmorals train`")
+    sel_all = np.isin(lat["traj_index"], np.asarray(split["train"], dtype=np.int64))
+    plotted = (lat["z0"][sel_all].astype(np.float64), lat["zT"][sel_all].astype(np.float64), lat["traj_label"][sel_all])
+    return lat["zT"][sel].astype(np.float64), lat["traj_label"][sel], plotted, True
+
+
 def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
     cfg.check()
     grid, arrs, mg = load_graph(project, cfg.model, "roa")
-    lat, split = load_latents(project, cfg.model, "roa")
+    zT, yT, plotted, outcomes = _labelling_points(project, cfg, mg, grid.dim)
     attractors = [int(a) for a in mg["attractors"]]
     if not attractors:
         raise DataError(
@@ -86,24 +106,19 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
         )
     rec = project.start("roa", cfg.model, params=dataclasses.asdict(cfg))
     cells, morse_of_cell, adj = arrs["cells"], arrs["morse_of_cell"], arrs["adjacency"]
-    ids = np.asarray(split[cfg.labels_from], dtype=np.int64)
-    sel = np.isin(lat["traj_index"], ids)
-    if not np.any(sel):
-        raise DataError(f"split '{cfg.labels_from}' has no trajectory in latents.npz: re-run `vmorals train`")
-    zT, yT = lat["zT"][sel].astype(np.float64), lat["traj_label"][sel]
     final_pos = cell_positions(grid, cells, zT)
     rule = chosen_rule(mg, "terminals", cfg.terminals, "attractors")
     sets_pos = morse_sets_of(morse_of_cell, len(mg["morse_sets"]))
     terminals, b, lab = label_graph(adj, sets_pos, attractors, morse_of_cell, final_pos, yT, rule)
-    success = lab["success"]
+    success = lab["success"] if outcomes else {}
     counts_arr = np.array([lab["counts"][t] for t in terminals], dtype=np.int64).reshape(len(terminals), 2)
     counts = b.counts()
     info = {
         "attractors": attractors,
         "terminals": terminals,
         "terminal_rule": rule,
-        "success_terminals": [t for t in terminals if success[t]],
-        "success_attractors": [a for a in attractors if success[a]],
+        "success_terminals": [t for t in terminals if success.get(t)],
+        "success_attractors": [a for a in attractors if success.get(a)],
         "final_latent_counts": {str(a): {"success": c[0], "failure": c[1]} for a, c in lab["counts"].items()},
         "unassigned_final_latents": lab["unassigned"],
         "labels_from": cfg.labels_from,
@@ -113,16 +128,19 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
         f"failed {cfg.labels_from} trajectories fall in it (its cells, else its unique basin); ties mean failure",
         "cells": counts,
     }
+    if mg.get("map") is not None:  # the graph of the user's own map (graph --map): its --labels points, if any
+        info.update(outcomes=outcomes, labels_from="map labels" if outcomes else "none",
+                    final_latent_counts=info["final_latent_counts"] if outcomes else {}, rule=info["rule"].replace(
+            f"{cfg.labels_from} trajectories", "labelled points (graph --labels)") if outcomes else
+            "your map without --labels: basins by attractor, no success or failure")
     outputs = save_roa(project, cfg.model, {"basin": b.basin, "reach": b.reach, "attractors": np.asarray(attractors),
                                             "terminals": np.asarray(terminals), "counts": counts_arr}, info)
-    dot_text = morse_graph_dot(mg, success, terminals=terminals)
+    dot_text = morse_graph_dot(mg, success if outcomes else None, terminals=terminals)
     outputs.append(atomic_write_text(project.path("morse_graph_dot", cfg.model), dot_text))
     if cfg.plot:
-        sel_all = np.isin(lat["traj_index"], np.asarray(split["train"], dtype=np.int64))
         shown = drawn_morse_sets(mg, morse_of_cell, terminals)
-        plot_roa(project.path("roa_plot", cfg.model), grid, cells, b.basin, shown, terminals, success,
-                 lat["z0"][sel_all].astype(np.float64), lat["zT"][sel_all].astype(np.float64),
-                 lat["traj_label"][sel_all])
+        plot_roa(project.path("roa_plot", cfg.model), grid, cells, b.basin, shown, terminals,
+                 success if outcomes else None, *plotted)
         outputs.append(project.path("roa_plot", cfg.model))
         if render_dot(dot_text, project.path("morse_graph_png", cfg.model)):
             outputs.append(project.path("morse_graph_png", cfg.model))
@@ -136,7 +154,7 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
         "unassigned_final_latents": lab["unassigned"],
     }
     return rec.finish(
-        inputs=[project.path("graph", cfg.model), project.path("latents", cfg.model)],
+        inputs=[project.path("graph", cfg.model)] + ([project.path("latents", cfg.model)] if "map" not in mg else []),
         outputs=outputs,
         figures=figures,
         upstream=upstream_keys("roa", cfg.model),

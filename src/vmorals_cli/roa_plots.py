@@ -42,7 +42,8 @@ def _cell_rgb(basin: np.ndarray, attractors: list[int]) -> np.ndarray:
 def _legend(fig, attractors: list[int], success: dict[int, bool], extra: list) -> None:
     from matplotlib.patches import Patch
 
-    handles = [Patch(color=c, label=f"basin of M{a} ({'success' if success.get(a) else 'failure'})")
+    handles = [Patch(color=c, label=f"basin of M{a}" + ("" if success is None else
+                                                          f" ({'success' if success.get(a) else 'failure'})"))
                for a, c in attractor_colours(attractors).items()]
     handles += [Patch(color=AMBIGUOUS_COLOUR, label="ambiguous"), Patch(color=NONE_COLOUR, label="no attractor")]
     handles += extra
@@ -64,12 +65,13 @@ def plot_roa(
     basin: np.ndarray,
     morse_of_cell: np.ndarray,
     attractors: list[int],
-    success: dict[int, bool],
+    success: dict[int, bool] | None,
     z0: np.ndarray,
     zT: np.ndarray,
     labels: np.ndarray,
 ) -> None:
-    """The ROA picture (module doc) of one labelled cell graph; ``attractors`` are the terminal sets."""
+    """The ROA picture (module doc) of one labelled cell graph; ``attractors`` are the terminal sets; ``success``
+    None: no outcomes (the graph of a user's map without labels), basins named by attractor only."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -95,9 +97,11 @@ def _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0
     yT = zT[:, 1] if d == 2 else np.full(len(zT), 0.7)
     for lab, mk, name in ((1, "o", "success"), (0, "x", "failure")):
         m = labels == lab
-        ax.scatter(z0[m, 0], y0[m], marker=mk, s=14, c="k", linewidths=0.8, label=f"initial ({name})")
+        if len(z0):  # the graph of a user's map may have no labelled points
+            ax.scatter(z0[m, 0], y0[m], marker=mk, s=14, c="k", linewidths=0.8, label=f"initial ({name})")
         edge = {"edgecolors": "k"} if mk == "o" else {}
-        ax.scatter(zT[m, 0], yT[m], marker=mk, s=14, c="w", linewidths=0.8, label=f"final ({name})", **edge)
+        if len(zT):
+            ax.scatter(zT[m, 0], yT[m], marker=mk, s=14, c="w", linewidths=0.8, label=f"final ({name})", **edge)
     ax.set_xlabel("z1")
     ax.set_ylabel("z2" if d == 2 else "")
     h2, _ = ax.get_legend_handles_labels()

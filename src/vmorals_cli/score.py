@@ -136,6 +136,9 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
     cfg.check()
     roa, info = load_roa(project, cfg.model)
     grid, arrs, mg = load_graph(project, cfg.model, "score")
+    if mg.get("map") is not None:
+        raise UsageError(f"model {cfg.model!r} is the graph of your own map (graph --map): there are no trajectories "
+                         "to score; its basins are in `vmorals roa` and `vmorals export-dot`")
     lat, split = load_latents(project, cfg.model, "score")
     terminals = [int(a) for a in roa["terminals"]] if "terminals" in roa else [int(a) for a in roa["attractors"]]
     success = {int(a) for a in info.get("success_terminals", info["success_attractors"])}

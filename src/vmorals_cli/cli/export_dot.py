@@ -27,7 +27,7 @@ def export_dot(
     if info is not None:
         terminals = [int(t) for t in info.get("terminals", info["attractors"])]
         good = set(info.get("success_terminals", info["success_attractors"]))
-        success = {t: t in good for t in terminals}
+        success = {t: t in good for t in terminals} if info.get("outcomes", True) else None  # a map, no labels
     else:
         err_console.print("note: no `vmorals roa` yet, attractors are not marked success/failure")
     sys.stdout.write(morse_graph_dot(mg, success, terminals=terminals, full=full))
