@@ -449,6 +449,7 @@ def test_run_plans_collect_again_when_the_env_id_or_the_success_rule_changes(tmp
         return plan(proj, {"collect": {**table, **changes}}, ["collect"], None)[0].skip_reason
 
     assert collect_skip() == "done with these parameters"
-    assert collect_skip(env="gym:InvertedDoublePendulum-v5") == ""
-    assert collect_skip(success="upright:hinge") == ""
-    assert collect_skip(camera="-1") == ""
+    # another dataset identity is seen: `run` keeps the project's data (and says so), or with force collects again
+    for change in ({"env": "gym:InvertedDoublePendulum-v5"}, {"success": "upright:hinge"}, {"camera": "-1"}):
+        assert collect_skip(**change).startswith("the project's data were made by `vmorals collect` (env=gym:"), change
+        assert collect_skip(**change, force=True) == ""
