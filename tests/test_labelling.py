@@ -50,20 +50,22 @@ def test_weighted_rule_follows_the_final_latent_counts():
 
 
 def test_select_ignores_validation_labels_and_picks_the_best_training_f1(cli, patched):  # noqa: F811
-    chosen = []
-    for val_labels in (None, 0):  # the second project has every validation label flipped to failure
-        make_project(cli.project, n=40, val_labels=val_labels)
-        r = cli("graph", "--subdiv", "3", "--steps", "1", "--delta", "0.6", "--select", "--select-subdiv", "3,4",
-                "--select-steps", "1,3")
-        assert r.exit_code == 0, r.output
-        mg = json.loads((cli.project / "models/vmorals/graph/morse_graph.json").read_text())
-        sel = mg["selection"]
-        assert len(sel["candidates"]) == 2 * 2 * 2 * 4  # subdiv x steps x delta x labelling
-        best = max(c["train_f1"] for c in sel["candidates"])
-        assert sel["chosen"]["train_f1"] == best
-        assert mg["subdiv"] == sel["chosen"]["subdiv"] and mg["steps"] == sel["chosen"]["steps"]
-        chosen.append(sel["chosen"])
-    assert chosen[0] == chosen[1]
+    for rank in ("score", "truth"):
+        chosen = []
+        for val_labels in (None, 0):  # the second project has every validation label flipped to failure
+            make_project(cli.project, n=40, val_labels=val_labels)
+            r = cli("graph", "--subdiv", "3", "--steps", "1", "--delta", "0.6", "--select", "--select-subdiv", "3,4",
+                    "--select-steps", "1,3", "--select-rank", rank)
+            assert r.exit_code == 0, r.output
+            mg = json.loads((cli.project / "models/vmorals/graph/morse_graph.json").read_text())
+            sel = mg["selection"]
+            assert len(sel["candidates"]) == 2 * 2 * 2 * 4  # subdiv x steps x delta x labelling
+            if rank == "score":  # the truth rank trades a little training F1 for a truer graph (test_selection_rank)
+                best = max(c["train_f1"] for c in sel["candidates"])
+                assert sel["chosen"]["train_f1"] == best
+            assert mg["subdiv"] == sel["chosen"]["subdiv"] and mg["steps"] == sel["chosen"]["steps"]
+            chosen.append(sel["chosen"])
+        assert chosen[0] == chosen[1]
     # the configured setting (a huge δ: one Morse set) is worse than the chosen one on the training split
     first = sel["candidates"][0]
     assert (first["subdiv"], first["steps"], first["delta_rule"]) == (3, 1, "set")
@@ -99,11 +101,17 @@ def test_selection_metrics_on_a_confusion():
 def test_select_metric_ranks_the_candidates(cli, patched):  # noqa: F811
     make_project(cli.project, n=40)
     r = cli("graph", "--subdiv", "3", "--steps", "1", "--select", "--select-subdiv", "3,4", "--select-steps", "1,3",
-            "--select-metric", "mcc")
+            "--select-metric", "mcc", "--select-rank", "score")
     assert r.exit_code == 0, r.output
     sel = json.loads((cli.project / "models/vmorals/graph/morse_graph.json").read_text())["selection"]
     assert {c["metric"] for c in sel["candidates"]} == {"mcc"}
     assert sel["chosen"]["train_score"] == max(c["train_score"] for c in sel["candidates"])
+    # the truth rank compares the same metric on the basin-only predictions
+    r = cli("graph", "--subdiv", "3", "--steps", "1", "--select", "--select-subdiv", "3,4", "--select-steps", "1,3",
+            "--select-metric", "mcc")
+    sel = json.loads((cli.project / "models/vmorals/graph/morse_graph.json").read_text())["selection"]
+    eligible = [c["train_basin_score"] for c in sel["candidates"] if c["outcomes_as_attractors"]]
+    assert sel["chosen"]["train_basin_score"] >= max(eligible) - 0.02
     r = cli("graph", "--select", "--select-metric", "auc")
     assert r.exit_code != 0 and "--select-metric must be one of" in r.output and "Traceback" not in r.output
 
