@@ -71,9 +71,12 @@ def evaluate_vertices(g: Callable[[np.ndarray], np.ndarray], points: np.ndarray,
 
 
 def lipschitz_ratios(grid: Grid, vertices: np.ndarray, images: np.ndarray) -> np.ndarray:
-    """|g(v) - g(w)| / |v - w| for every lattice-adjacent pair (v, w) of the vertex set (see module doc)."""
+    """|g(v) - g(w)| / |v - w| for every lattice-adjacent pair (v, w) of the vertex set (see module doc), axis by
+    axis (the order of the ratios is not part of the contract: the quantile and the max do not depend on it)."""
     d, n1 = grid.dim, grid.n + 1
     vertices = np.asarray(vertices, dtype=np.int64)
+    images = np.asarray(images, dtype=np.float64)
+    columns = [np.ascontiguousarray(images[:, j]) for j in range(d)]  # contiguous gathers, not (·, d) row gathers
     table = None
     if grid.num_lattice_vertices <= DENSE_LIMIT:  # position of each lattice vertex, -1 when not in the set
         table = np.full(grid.num_lattice_vertices, -1, dtype=np.int64)
@@ -81,7 +84,7 @@ def lipschitz_ratios(grid: Grid, vertices: np.ndarray, images: np.ndarray) -> np
     out: list[np.ndarray] = []
     for k in range(d):
         stride = n1 ** (d - 1 - k)
-        coord = (vertices // stride) % n1
+        coord = (vertices // stride if stride > 1 else vertices) % n1
         cand = np.flatnonzero(coord < grid.n)
         w = vertices[cand] + stride
         if table is not None:
@@ -93,7 +96,10 @@ def lipschitz_ratios(grid: Grid, vertices: np.ndarray, images: np.ndarray) -> np
             ok = vertices[pos] == w
         if not np.any(ok):
             continue
-        diff = images[pos[ok]] - images[cand[ok]]
+        near, far = cand[ok], pos[ok]
+        diff = np.empty((near.size, d), dtype=np.float64)
+        for j, col in enumerate(columns):
+            np.subtract(col[far], col[near], out=diff[:, j])
         out.append(np.sqrt(np.einsum("ij,ij->i", diff, diff)) / float(grid.h[k]))
     return np.concatenate(out) if out else np.zeros(0)
 
@@ -113,21 +119,34 @@ def delta_from_lipschitz(grid: Grid, lipschitz: float, factor: float = 1.0) -> f
 
 
 def image_boxes(images: np.ndarray, corners: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
-    """(lower, upper) (C, d) of the δ-padded bounding box of each cell's corner images."""
-    # one (C, d) gather per corner and running min/max: faster than reducing a (C, 2^d, d) gather over its short axis
-    lo = images[corners[:, 0]]
-    hi = lo.copy()
-    for j in range(1, corners.shape[1]):
-        img = images[corners[:, j]]
-        np.minimum(lo, img, out=lo)
-        np.maximum(hi, img, out=hi)
+    """(lower, upper) (C, d) of the δ-padded bounding box of each cell's corner images (transposes of C-order
+    (d, C) arrays: one axis of all the cells is contiguous)."""
+    images = np.asarray(images, dtype=np.float64)
+    corners = np.asarray(corners)
+    columns = [corners[:, j] for j in range(corners.shape[1])]
+    d, C = images.shape[1], corners.shape[0]
+    lo = np.empty((d, C), dtype=np.float64)
+    hi = np.empty((d, C), dtype=np.float64)
+    img = np.empty(C, dtype=np.float64)
+    # one contiguous gather per (axis, corner) and a running min/max: faster than gathering (C, d) rows or reducing
+    # a (C, 2^d, d) gather over its short axis
+    for k in range(d):
+        axis = np.ascontiguousarray(images[:, k])
+        np.take(axis, columns[0], out=lo[k])
+        hi[k] = lo[k]
+        for col in columns[1:]:
+            np.take(axis, col, out=img)
+            np.minimum(lo[k], img, out=lo[k])
+            np.maximum(hi[k], img, out=hi[k])
     lo -= delta
     hi += delta
-    return lo, hi
+    return lo.T, hi.T
 
 
 def _target_lookup(grid: Grid, cells: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
     if grid.num_cells <= DENSE_LIMIT:
+        if cells.size == grid.num_cells:  # every cell is valid (sorted unique ids): the position is the id
+            return lambda flat: flat.astype(np.int32)
         table = np.full(grid.num_cells, -1, dtype=np.int32)
         table[cells] = np.arange(cells.size, dtype=np.int32)
         return lambda flat: table[flat]
@@ -140,6 +159,25 @@ def _target_lookup(grid: Grid, cells: np.ndarray) -> Callable[[np.ndarray], np.n
     return look
 
 
+def _box_targets(base: np.ndarray, widths: list[np.ndarray], strides: list[int]) -> np.ndarray:
+    """Flat ids of the grid cells in each box, box by box, in C order (so sorted within a box): box i is the
+    product over axes k of ``base_k + range(widths[k][i])``, ``base`` its first cell. One axis at a time, each
+    partial box is repeated over the next axis's range (np.repeat: no division)."""
+    flat = base
+    for k, stride in enumerate(strides):
+        wk = widths[k]
+        if not np.any(wk != 1):
+            continue
+        total = int(wk.sum())
+        start = np.cumsum(wk) - wk
+        step = np.arange(total, dtype=np.int64) - np.repeat(start, wk)
+        if stride != 1:
+            step *= stride
+        flat = np.repeat(flat, wk) + step
+        widths = widths[: k + 1] + [np.repeat(w, wk) for w in widths[k + 1 :]]
+    return flat
+
+
 def build_cell_graph(
     grid: Grid, cells: np.ndarray, corners: np.ndarray, images: np.ndarray, delta: float
 ) -> CellGraph:
@@ -149,20 +187,36 @@ def build_cell_graph(
     d, n = grid.dim, grid.n
     C = cells.size
     lo, hi = image_boxes(images, corners, delta)
+    lower, upper, h = grid.lower, grid.upper, grid.h
     # Closed-box intersection: cell j = [a + j h, a + (j+1) h] meets [lo, hi] iff (lo-a)/h - 1 <= j <= (hi-a)/h.
-    flo = np.clip((lo - grid.lower) / grid.h - 1.0, -2.0, n + 1.0)
-    fhi = np.clip((hi - grid.lower) / grid.h, -2.0, n + 1.0)
-    jlo = np.ceil(flo).astype(np.int64)
-    jhi = np.floor(fhi).astype(np.int64)
-    leaves = np.any((jlo < 0) | (jhi > n - 1), axis=1)
-    np.clip(jlo, 0, n - 1, out=jlo)
-    np.clip(jhi, 0, n - 1, out=jhi)
-    width = jhi - jlo + 1
-    empty = np.any((lo > grid.upper) | (hi < grid.lower), axis=1)
-    width[empty] = 0
-    counts = np.prod(np.maximum(width, 0), axis=1)
+    # One axis at a time over the (d, C) layout of the boxes.
+    jlo: list[np.ndarray] = []
+    width: list[np.ndarray] = []
+    leaves = np.zeros(C, dtype=bool)
+    empty = np.zeros(C, dtype=bool)
+    for k in range(d):
+        lk, hk = lo.T[k], hi.T[k]
+        a = np.ceil(np.clip((lk - lower[k]) / h[k] - 1.0, -2.0, n + 1.0)).astype(np.int64)
+        b = np.floor(np.clip((hk - lower[k]) / h[k], -2.0, n + 1.0)).astype(np.int64)
+        leaves |= (a < 0) | (b > n - 1)
+        np.clip(a, 0, n - 1, out=a)
+        np.clip(b, 0, n - 1, out=b)
+        b -= a
+        b += 1
+        jlo.append(a)
+        width.append(b)
+        empty |= (lk > upper[k]) | (hk < lower[k])
+    counts = np.ones(C, dtype=np.int64)
+    for k in range(d):
+        width[k][empty] = 0
+        np.maximum(width[k], 0, out=width[k])
+        counts *= width[k]
+    strides = [1 << (grid.subdiv * (d - 1 - k)) for k in range(d)]  # n^(d-1-k): the C-order flat id
+    first = jlo[0] * strides[0]
+    for k in range(1, d):
+        first += jlo[k] * strides[k]
+    del jlo
     lookup = _target_lookup(grid, cells)
-    strides = np.array([n ** (d - 1 - k) for k in range(d)], dtype=np.int64)
 
     row_counts = np.zeros(C, dtype=np.int64)
     index_parts: list[np.ndarray] = []
@@ -175,34 +229,27 @@ def build_cell_graph(
         e = int(np.searchsorted(cum, base + PAIRS_PER_CHUNK, side="right"))
         e = max(e, s + 1)
         cnt = counts[s:e]
-        total = int(cnt.sum())
-        if total == 0:
+        tgt = lookup(_box_targets(first[s:e], [w[s:e] for w in width], strides))
+        if tgt.size == 0:
             s = e
             continue
-        if np.all(cnt == 1):  # every box meets exactly one cell (a contracting map): no enumeration
-            src = np.arange(s, e, dtype=np.int64)
-            flat = jlo[s:e] @ strides
-        else:
-            src = np.repeat(np.arange(s, e, dtype=np.int64), cnt)
-            first = np.repeat(np.cumsum(cnt) - cnt, cnt)
-            local = np.arange(total, dtype=np.int64) - first
-            flat = np.zeros(total, dtype=np.int64)
-            for k in range(d - 1, -1, -1):
-                wk = width[src, k]
-                flat += (jlo[src, k] + local % wk) * strides[k]
-                local //= wk
-        tgt = lookup(flat)
         ok = tgt >= 0
+        row_counts[s:e] = cnt
         if not np.all(ok):
-            bad = src[~ok]
+            # the source of each dropped pair: the box whose run of targets holds its position
+            bad = s + np.searchsorted(cum[s:e] - base, np.flatnonzero(~ok), side="right")
             dropped += int(bad.size)
             outside[bad] = True
-        row_counts[s:e] = np.bincount(src[ok] - s, minlength=e - s)
-        index_parts.append(tgt[ok])
+            row_counts[s:e] -= np.bincount(bad - s, minlength=e - s)
+            tgt = tgt[ok]
+        index_parts.append(tgt)
         s = e
     indptr = np.zeros(C + 1, dtype=np.int64)
     np.cumsum(row_counts, out=indptr[1:])
-    indices = np.concatenate(index_parts) if index_parts else np.zeros(0, dtype=np.int32)
+    if len(index_parts) == 1:
+        indices = index_parts[0]
+    else:
+        indices = np.concatenate(index_parts) if index_parts else np.zeros(0, dtype=np.int32)
     if indptr[-1] < np.iinfo(np.int32).max:
         indptr = indptr.astype(np.int32)
     adj = sp.csr_matrix((np.ones(indices.size), indices.astype(np.int32, copy=False), indptr), shape=(C, C))

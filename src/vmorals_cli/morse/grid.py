@@ -21,6 +21,7 @@ __all__ = [
     "occupied_cells",
     "count_valid_cells",
     "cell_vertices",
+    "cell_multi_index",
     "compact_ids",
     "cell_positions",
 ]
@@ -107,8 +108,17 @@ class Grid:
         return lo, lo + self.h
 
     def vertex_coords(self, vertex_flat: np.ndarray) -> np.ndarray:
-        multi = np.stack(np.unravel_index(np.asarray(vertex_flat), (self.n + 1,) * self.dim), axis=1)
-        return self.lower + multi * self.h
+        """(M, d) float64 coordinates ``lower + i * h`` of lattice vertices (C-order, one axis at a time)."""
+        v = np.asarray(vertex_flat, dtype=np.int64).reshape(-1)
+        _check_ids(v, self.num_lattice_vertices, "vertex")
+        d, n1, h = self.dim, self.n + 1, self.h
+        out = np.empty((v.size, d), dtype=np.float64)
+        for j in range(d):
+            q = v // n1 ** (d - 1 - j) if j < d - 1 else v
+            if j:
+                q = q % n1
+            out[:, j] = self.lower[j] + q * h[j]
+        return out
 
 
 def unit_grid(dim: int, subdiv: int) -> Grid:
@@ -190,20 +200,46 @@ def count_valid_cells(grid: Grid, points: np.ndarray, occupied: np.ndarray | Non
     return int(acc.size)
 
 
+def _check_ids(ids: np.ndarray, size: int, what: str) -> None:
+    if ids.size and (int(ids.min()) < 0 or int(ids.max()) >= size):
+        raise ValueError(f"{what} id out of range for a grid of {size} {what}s")
+
+
+def cell_multi_index(grid: Grid, cells: np.ndarray) -> list[np.ndarray]:
+    """The multi-index of flat cell ids, one int64 array per axis (bit fields: n = 2^subdiv)."""
+    cells = np.asarray(cells, dtype=np.int64)
+    _check_ids(cells, grid.num_cells, "cell")
+    d, k = grid.dim, grid.subdiv
+    return [(cells >> (k * (d - 1 - j))) & (grid.n - 1) for j in range(d)]
+
+
 def cell_vertices(grid: Grid, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(vertex lattice ids (M,) sorted, corners (C, 2^d) int64 positions into them) of the given cells.
 
     Each vertex appears once however many cells share it; corner k of a cell is its vertex at offset
-    ``((k >> (d-1-j)) & 1)_j`` (itertools.product order over {0,1}^d).
+    ``((k >> (d-1-j)) & 1)_j`` (itertools.product order over {0,1}^d). ``corners`` is the transpose of a
+    C-order (2^d, C) array, so that each corner's column ``corners[:, k]`` is contiguous.
     """
     d, n1 = grid.dim, grid.n + 1
-    multi = grid.unravel(cells)
-    strides = np.array([n1 ** (d - 1 - j) for j in range(d)], dtype=np.int64)
-    base = multi @ strides
-    corner_off = np.array(list(itertools.product((0, 1), repeat=d)), dtype=np.int64) @ strides
-    flat = base[:, None] + corner_off[None, :]
-    verts, pos = compact_ids(flat.reshape(-1), grid.num_lattice_vertices)
-    return verts, pos.reshape(flat.shape)
+    vstrides = [n1 ** (d - 1 - j) for j in range(d)]
+    base = np.zeros(np.asarray(cells).size, dtype=np.int64)
+    for j, m in enumerate(cell_multi_index(grid, cells)):
+        base += m * vstrides[j]
+    corner_off = [int(o) for o in np.array(list(itertools.product((0, 1), repeat=d)), dtype=np.int64) @ vstrides]
+    size = grid.num_lattice_vertices
+    if size > DENSE_LIMIT:
+        verts, pos = compact_ids((base[:, None] + np.array(corner_off)[None, :]).reshape(-1), size)
+        return verts, pos.reshape(base.size, len(corner_off))
+    mark = np.zeros(size, dtype=bool)
+    for off in corner_off:
+        mark[base + off] = True
+    verts = np.flatnonzero(mark)
+    table = np.cumsum(mark, dtype=np.int64)  # rank + 1 of each marked lattice vertex
+    corners = np.empty((len(corner_off), base.size), dtype=np.int64)
+    for j, off in enumerate(corner_off):
+        np.take(table, base + off, out=corners[j])
+    corners -= 1
+    return verts, corners.T
 
 
 def cell_positions(grid: Grid, cells: np.ndarray, points: np.ndarray) -> np.ndarray:
