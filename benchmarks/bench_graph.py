@@ -1,8 +1,15 @@
 """Graph + roa stage functions vs a bare batched LD^R evaluation vs CMGDB, on all-valid 2D 1024^2 / 3D 128^3 grids.
 
-Each part runs in its own subprocess so that its peak memory (ru_maxrss) is its own. LD is a small random tanh MLP
-(seeded), or the trained one of a project (`--project DIR [--model NAME]`). Usage:
-    python benchmarks/bench_graph.py [--steps 4] [--only 2d|3d] [--cmgdb-max-s 300]
+Each part runs in its own subprocess so that its peak memory (ru_maxrss) is its own; the bare evaluation and the
+graph + roa run alternate ``--repeat`` times and the fastest of each is kept (the ratio compares the two measured
+side by side; on a shared machine the slowest runs are mostly other load). LD is a small random tanh MLP (seeded), or
+the trained one of a project (`--project DIR [--model NAME]`).
+
+"graph + roa" is what the graph stage computes for the configured graph (`graph.build`: vertices, evaluate,
+lipschitz, edges, morse) plus the Conley index test the stage runs after it (`conley`: the Betti numbers and exit
+cells of every Morse set) plus the basin search of roa (`roa`: `morse.basins` of the attractors). Usage:
+    python benchmarks/bench_graph.py [--steps 4,12] [--repeat 3] [--only 2d|3d] [--cmgdb-max-s 300]
+(`--cmgdb-max-s 0` skips CMGDB).
 """
 
 from __future__ import annotations
@@ -17,6 +24,7 @@ import time
 import numpy as np
 
 CASES = {"2d": (2, 10), "3d": (3, 7)}  # dim, K (2^K cells per axis)
+STEPS = ("vertices", "evaluate", "lipschitz", "edges", "morse", "conley", "roa")
 
 
 def _dynamics(dim: int, project: str | None, model: str):
@@ -37,6 +45,7 @@ def part(name: str, dim: int, k: int, steps: int, project: str | None, model: st
     from vmorals_cli.graph import build, latent_map
     from vmorals_cli.morse import cellgraph as cg
     from vmorals_cli.morse import morse as ms
+    from vmorals_cli.morse.conley import exit_cells, is_trivial, morse_set_betti
     from vmorals_cli.morse.grid import cell_vertices, unit_grid
 
     grid = unit_grid(dim, k)
@@ -54,10 +63,15 @@ def part(name: str, dim: int, k: int, steps: int, project: str | None, model: st
         t0 = time.perf_counter()
         res = build(grid, cells, g)
         t1 = time.perf_counter()
-        b = ms.basins(res.graph.adjacency, res.morse.morse_sets, res.morse.attractors)
+        adj = res.graph.adjacency  # as graph.run after build: every Morse set's index pair
+        betti = [morse_set_betti(grid, res.cells, adj, s) for s in res.morse.morse_sets]
+        exits = [exit_cells(adj, s) for s in res.morse.morse_sets]
         t2 = time.perf_counter()
-        out.update(seconds=t2 - t0, graph_s=t1 - t0, roa_s=t2 - t1, steps_s={k2: round(v, 2) for k2, v in res.timings.items()},
-                   edges=res.graph.num_edges, morse_sets=res.morse.num_morse_sets,
+        b = ms.basins(adj, res.morse.morse_sets, res.morse.attractors)
+        t3 = time.perf_counter()
+        steps_s = dict(res.timings, conley=t2 - t1, roa=t3 - t2)
+        out.update(seconds=t3 - t0, steps_s=steps_s, edges=res.graph.num_edges, morse_sets=res.morse.num_morse_sets,
+                   nontrivial=sum(not is_trivial(x) for x in betti), exit_cells=sum(exits),
                    attractors=len(res.morse.attractors), delta=res.delta, lipschitz=res.lipschitz,
                    ambiguous=int((b.basin == ms.AMBIGUOUS).sum()))
     else:  # cmgdb
@@ -77,8 +91,8 @@ def part(name: str, dim: int, k: int, steps: int, project: str | None, model: st
     return out
 
 
-def _sub(name, dim, k, args, timeout):
-    cmd = [sys.executable, __file__, "--part", name, "--dim", str(dim), "--k", str(k), "--steps", str(args.steps),
+def _sub(name, dim, k, steps, args, timeout):
+    cmd = [sys.executable, __file__, "--part", name, "--dim", str(dim), "--k", str(k), "--steps", str(steps),
            "--model", args.model] + (["--project", args.project] if args.project else [])
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
@@ -89,41 +103,85 @@ def _sub(name, dim, k, args, timeout):
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
 
+def _fastest(runs: list[dict]) -> dict:
+    """The fastest run, with each step's fastest time over the runs beside its own (``steps_min_s``)."""
+    ok = [r for r in runs if r.get("seconds") is not None]
+    if not ok:
+        return runs[-1]
+    best = dict(min(ok, key=lambda r: r["seconds"]))
+    best["runs_s"] = [round(r["seconds"], 2) for r in ok]
+    if "steps_s" in best:
+        best["steps_min_s"] = {s: min(r["steps_s"][s] for r in ok) for s in best["steps_s"]}
+    return best
+
+
+def _cmgdb_rows(dim, k, steps, args) -> list[dict]:
+    if args.cmgdb_max_s <= 0:
+        return []
+    small = _sub("cmgdb", dim, k - 1, steps, args, args.cmgdb_max_s)  # half resolution first
+    rows = [small]
+    est = small["seconds"] * 2**dim * 1.2 if small.get("seconds") else None
+    if est is not None and est < args.cmgdb_max_s:
+        rows.append(_sub("cmgdb", dim, k, steps, args, args.cmgdb_max_s * 2))
+    else:
+        rows.append({"part": "cmgdb", "cells_per_axis": 2**k, "seconds": None,
+                     "note": f"not run: estimated {est and round(est)} s from the half resolution"})
+    return rows
+
+
+def _print_case(case, dim, k, steps, bare, gr, cmgdb_rows) -> str | None:
+    print(f"== {case}: {2**k}^{dim} valid cells, g = LD^{steps} (random tanh MLP unless --project)")
+    for r in [bare, gr] + cmgdb_rows:
+        s = "-" if r.get("seconds") is None else f"{r['seconds']:.2f} s"
+        extra = {kk: v for kk, v in r.items()
+                 if kk not in ("part", "dim", "cells_per_axis", "seconds", "steps_s", "steps_min_s")}
+        print(f"  {r['part']:<10} {r['cells_per_axis']:>5}/axis  {s:>10}  {json.dumps(extra)}")
+    if not (bare.get("seconds") and gr.get("seconds")):
+        return None
+    st = gr["steps_s"]
+    other = gr["seconds"] - st["evaluate"]
+    print("  steps (fastest run, s): " + "  ".join(f"{s} {st[s]:.3f}" for s in STEPS)
+          + f"  | all but evaluate {other:.3f}")
+    print("  steps (fastest of each, s): " + "  ".join(f"{s} {gr['steps_min_s'][s]:.3f}" for s in STEPS))
+    ratio = gr["seconds"] / bare["seconds"]
+    line = (f"{case} R={steps}: graph+roa / bare LD^R = {ratio:.2f} (target <= 2); evaluate in build / bare = "
+            f"{st['evaluate'] / bare['seconds']:.2f}; all but evaluate / bare = {other / bare['seconds']:.2f}")
+    print("  " + line)
+    sys.stdout.flush()
+    return line
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--part")
     ap.add_argument("--dim", type=int)
     ap.add_argument("--k", type=int)
-    ap.add_argument("--steps", type=int, default=4)
+    ap.add_argument("--steps", default="4,12", help="R of g = LD^R, comma-separated (one table per value)")
+    ap.add_argument("--repeat", type=int, default=3, help="alternating runs of bare and graph+roa (fastest kept)")
     ap.add_argument("--project")
     ap.add_argument("--model", default="vmorals")
     ap.add_argument("--only", choices=list(CASES))
     ap.add_argument("--cmgdb-max-s", type=float, default=300.0)
     args = ap.parse_args()
     if args.part:
-        print(json.dumps(part(args.part, args.dim, args.k, args.steps, args.project, args.model)))
+        print(json.dumps(part(args.part, args.dim, args.k, int(args.steps), args.project, args.model)))
         return
-    for case, (dim, k) in CASES.items():
-        if args.only and case != args.only:
-            continue
-        rows = [_sub("bare", dim, k, args, 1800), _sub("graph_roa", dim, k, args, 1800)]
-        small = _sub("cmgdb", dim, k - 1, args, args.cmgdb_max_s)  # half resolution first
-        rows.append(small)
-        est = small["seconds"] * 2**dim * 1.2 if small.get("seconds") else None
-        if est is not None and est < args.cmgdb_max_s:
-            rows.append(_sub("cmgdb", dim, k, args, args.cmgdb_max_s * 2))
-        else:
-            rows.append({"part": "cmgdb", "cells_per_axis": 2**k, "seconds": None,
-                         "note": f"not run: estimated {est and round(est)} s from the half resolution"})
-        print(f"== {case}: {2**k}^{dim} valid cells, g = LD^{args.steps} (random tanh MLP unless --project)")
-        for r in rows:
-            s = "-" if r.get("seconds") is None else f"{r['seconds']:.2f} s"
-            extra = {kk: v for kk, v in r.items() if kk not in ("part", "dim", "cells_per_axis", "seconds")}
-            print(f"  {r['part']:<10} {r['cells_per_axis']:>5}/axis  {s:>10}  {json.dumps(extra)}")
-        bare, gr = rows[0].get("seconds"), rows[1].get("seconds")
-        if bare and gr:
-            print(f"  graph+roa / bare LD^R = {gr / bare:.2f} (target <= 2)")
-        sys.stdout.flush()
+    summary = []
+    for steps in [int(s) for s in str(args.steps).split(",") if s.strip()]:
+        for case, (dim, k) in CASES.items():
+            if args.only and case != args.only:
+                continue
+            bare_runs, gr_runs = [], []
+            for _ in range(max(1, args.repeat)):
+                bare_runs.append(_sub("bare", dim, k, steps, args, 1800))
+                gr_runs.append(_sub("graph_roa", dim, k, steps, args, 1800))
+            line = _print_case(case, dim, k, steps, _fastest(bare_runs), _fastest(gr_runs),
+                               _cmgdb_rows(dim, k, steps, args))
+            if line:
+                summary.append(line)
+    print("== summary (this machine; fastest of --repeat runs each)")
+    for line in summary:
+        print("  " + line)
 
 
 if __name__ == "__main__":

@@ -72,6 +72,13 @@ def _as_graph(adj: sp.spmatrix) -> sp.csr_matrix:
     return adj
 
 
+def _row_of_entries(adj: sp.csr_matrix) -> np.ndarray:
+    """The row of each stored entry of a CSR matrix (int32 when the row count allows)."""
+    n = adj.shape[0]
+    dtype = np.int32 if n < np.iinfo(np.int32).max else np.int64
+    return np.repeat(np.arange(n, dtype=dtype), np.diff(adj.indptr))
+
+
 def strong_components(adj: sp.spmatrix) -> tuple[int, np.ndarray, np.ndarray]:
     """(number of SCCs, label of each cell, whether each SCC holds a cycle)."""
     adj = _as_graph(adj)
@@ -80,11 +87,11 @@ def strong_components(adj: sp.spmatrix) -> tuple[int, np.ndarray, np.ndarray]:
         return 0, np.zeros(0, dtype=np.int32), np.zeros(0, dtype=bool)
     ncomp, labels = connected_components(adj, directed=True, connection="strong")
     sizes = np.bincount(labels, minlength=ncomp)
-    rows = np.repeat(np.arange(n, dtype=np.int64), np.diff(adj.indptr))
+    rows = _row_of_entries(adj)
     loops = rows[adj.indices == rows]
     cyclic = sizes > 1
     cyclic[labels[loops]] = True
-    return int(ncomp), labels.astype(np.int32), cyclic
+    return int(ncomp), labels.astype(np.int32, copy=False), cyclic
 
 
 def reduced_morse_graph(num: int, reachable: dict[int, set[int]]) -> list[tuple[int, int]]:
@@ -116,22 +123,28 @@ def morse_decomposition(adj: sp.spmatrix) -> MorseDecomposition:
     adj = _as_graph(adj)
     ncomp, labels, cyclic = strong_components(adj)
     n = adj.shape[0]
+    # Number Morse sets by their smallest cell position (the first cell of each cyclic SCC).
+    in_set = np.flatnonzero(cyclic[labels])  # increasing positions
+    set_labels = labels[in_set]
+    first = np.full(max(ncomp, 1), n, dtype=np.int64)
+    np.minimum.at(first, set_labels, in_set)
     comp_ids = np.flatnonzero(cyclic)
-    # Number Morse sets by their smallest cell position.
-    first = np.full(ncomp, n, dtype=np.int64)
-    np.minimum.at(first, labels, np.arange(n, dtype=np.int64))
     comp_ids = comp_ids[np.argsort(first[comp_ids], kind="stable")]
     comp_to_morse = np.full(max(ncomp, 1), -1, dtype=np.int32)
     comp_to_morse[comp_ids] = np.arange(comp_ids.size, dtype=np.int32)
-    morse_of_cell = comp_to_morse[labels] if n else np.zeros(0, dtype=np.int32)
-    order = np.argsort(morse_of_cell, kind="stable")
-    bounds = np.searchsorted(morse_of_cell[order], np.arange(comp_ids.size + 1))
-    morse_sets = [np.sort(order[bounds[i] : bounds[i + 1]]) for i in range(comp_ids.size)]
+    morse_of_cell = comp_to_morse[labels]
+    ids = morse_of_cell[in_set]
+    by_set = np.argsort(ids, kind="stable")  # stable: increasing positions within each set
+    bounds = np.searchsorted(ids[by_set], np.arange(comp_ids.size + 1))
+    morse_sets = [in_set[by_set[bounds[i] : bounds[i + 1]]] for i in range(comp_ids.size)]
     reachable: dict[int, set[int]] = {}
+    hit = np.zeros(comp_ids.size + 1, dtype=bool)  # slot j + 1: Morse set j reached; slot 0: no Morse set
     for i, cells in enumerate(morse_sets):
-        seen = breadth_first_order(adj, int(cells[0]), directed=True, return_predecessors=False)
-        hit = np.unique(morse_of_cell[seen])
-        reachable[i] = {int(j) for j in hit if j >= 0 and j != i}
+        reached = breadth_first_order(adj, int(cells[0]), directed=True, return_predecessors=False)
+        hit[:] = False
+        hit[morse_of_cell[reached] + 1] = True
+        hit[i + 1] = False
+        reachable[i] = {int(j) for j in np.flatnonzero(hit[1:])}
     attractors = [i for i in range(len(morse_sets)) if not reachable[i]]
     edges = reduced_morse_graph(len(morse_sets), reachable)
     return MorseDecomposition(ncomp, morse_sets, morse_of_cell.astype(np.int32), edges, reachable, attractors)
@@ -147,12 +160,17 @@ def basins(adj: sp.spmatrix, morse_sets: list[np.ndarray], attractors: list[int]
     adj = _as_graph(adj)
     n = adj.shape[0]
     atts = [int(a) for a in attractors]
-    term_of_cell = np.full(n, -1, dtype=np.int64)
+    term_of_cell = np.full(n, -1, dtype=np.int32)
     for a in atts:
         term_of_cell[np.asarray(morse_sets[a], dtype=np.int64)] = a
-    coo = adj.tocoo()
-    keep = (term_of_cell[coo.row] < 0) | (term_of_cell[coo.col] == term_of_cell[coo.row])
-    rev = sp.csr_matrix((coo.data[keep], (coo.col[keep], coo.row[keep])), shape=(n, n))
+    src = term_of_cell[_row_of_entries(adj)]
+    keep = (src < 0) | (term_of_cell[adj.indices] == src)
+    del src
+    cut = adj
+    if not np.all(keep):  # the cut F, still CSR: a row's kept entries in their order
+        kept = np.concatenate(([0], np.cumsum(keep, dtype=np.int64)))
+        cut = sp.csr_matrix((adj.data[keep], adj.indices[keep], kept[adj.indptr]), shape=(n, n))
+    rev = cut.T.tocsr()  # F transposed (the CSC of the cut F, read as CSR)
     reach = np.zeros((n, len(atts)), dtype=bool)
     for col, a in enumerate(atts):
         start = int(morse_sets[a][0])
