@@ -3,9 +3,9 @@
 What is implemented, exactly:
 
 1. g is evaluated once per vertex of the valid cells (``evaluate_vertices``), in batches of ``batch_size`` points.
-2. Lipschitz estimate (``lipschitz_estimate``): L = max over pairs (v, v + h_k e_k) of lattice-adjacent vertices
-   that both belong to the valid cells of ``|g(v) - g(w)|_2 / h_k``. It is a lower estimate of the true constant
-   over C (finite differences along the grid axes only).
+2. Lipschitz estimate (``lipschitz_estimate``): L = the ``quantile`` (1 = the max) over pairs (v, v + h_k e_k) of
+   lattice-adjacent vertices that both belong to the valid cells of ``|g(v) - g(w)|_2 / h_k``. The max is a lower
+   estimate of the true constant over C (finite differences along the grid axes only).
 3. δ = factor · L · (half the cell diagonal) (``delta_from_lipschitz``) unless set by hand. With the true L and
    factor >= 1 every image g(x), x in a cell, lies within δ of the image of the cell's nearest corner.
 4. Edges (``build_cell_graph``): for each valid cell c the box
@@ -17,6 +17,10 @@ What is implemented, exactly:
 
 The result is a CSR matrix (float64 ones, int32 indices, sorted per row) among the valid cells, numbered by their
 position in the sorted array of valid cell ids.
+
+Speed: the steps work one axis at a time on contiguous (·,) arrays (the images of one axis, one corner's column
+of ``corners``), never on (·, d) row gathers; the cells a box meets are enumerated with np.repeat, one axis at a
+time, in C order (no integer division), a chunk of ``PAIRS_PER_CHUNK`` pairs at a time.
 """
 
 from __future__ import annotations
@@ -75,7 +79,7 @@ def lipschitz_ratios(grid: Grid, vertices: np.ndarray, images: np.ndarray) -> np
     axis (the order of the ratios is not part of the contract: the quantile and the max do not depend on it)."""
     d, n1 = grid.dim, grid.n + 1
     vertices = np.asarray(vertices, dtype=np.int64)
-    images = np.asarray(images, dtype=np.float64)
+    images = np.asarray(images)
     columns = [np.ascontiguousarray(images[:, j]) for j in range(d)]  # contiguous gathers, not (·, d) row gathers
     table = None
     if grid.num_lattice_vertices <= DENSE_LIMIT:  # position of each lattice vertex, -1 when not in the set
@@ -97,7 +101,7 @@ def lipschitz_ratios(grid: Grid, vertices: np.ndarray, images: np.ndarray) -> np
         if not np.any(ok):
             continue
         near, far = cand[ok], pos[ok]
-        diff = np.empty((near.size, d), dtype=np.float64)
+        diff = np.empty((near.size, d), dtype=images.dtype)
         for j, col in enumerate(columns):
             np.subtract(col[far], col[near], out=diff[:, j])
         out.append(np.sqrt(np.einsum("ij,ij->i", diff, diff)) / float(grid.h[k]))
@@ -121,13 +125,13 @@ def delta_from_lipschitz(grid: Grid, lipschitz: float, factor: float = 1.0) -> f
 def image_boxes(images: np.ndarray, corners: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
     """(lower, upper) (C, d) of the δ-padded bounding box of each cell's corner images (transposes of C-order
     (d, C) arrays: one axis of all the cells is contiguous)."""
-    images = np.asarray(images, dtype=np.float64)
+    images = np.asarray(images)
     corners = np.asarray(corners)
     columns = [corners[:, j] for j in range(corners.shape[1])]
     d, C = images.shape[1], corners.shape[0]
-    lo = np.empty((d, C), dtype=np.float64)
-    hi = np.empty((d, C), dtype=np.float64)
-    img = np.empty(C, dtype=np.float64)
+    lo = np.empty((d, C), dtype=images.dtype)
+    hi = np.empty((d, C), dtype=images.dtype)
+    img = np.empty(C, dtype=images.dtype)
     # one contiguous gather per (axis, corner) and a running min/max: faster than gathering (C, d) rows or reducing
     # a (C, 2^d, d) gather over its short axis
     for k in range(d):

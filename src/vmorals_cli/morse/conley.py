@@ -19,7 +19,8 @@ never hides a set whose index is non-trivial.
 
 Cells are the grid's flat ids (morse.grid); faces of the cubical complex are points of the doubled lattice
 (coordinates 0..2n per axis: even = a vertex coordinate, odd = an interval), a face's dimension is its number of
-odd coordinates. Ranks over GF(2) by column reduction with Python integers as bit sets.
+odd coordinates. The boundary maps are found by sorted search over the face keys; ranks over GF(2) by column
+reduction with Python integers as bit sets.
 """
 
 from __future__ import annotations
@@ -69,31 +70,37 @@ def _rank_gf2(columns: list[int]) -> int:
     return rank
 
 
+def _boundary_columns(faces: np.ndarray, odd: np.ndarray, rows: np.ndarray, strides: list[int]) -> list[int]:
+    """The boundary of each face of ``faces`` (sorted keys; ``odd`` = its odd-coordinate axes) as a bit set over
+    ``rows`` (the sorted keys of the faces one dimension lower); faces not in ``rows`` (those in |P0|) are zero."""
+    col_parts, row_parts = [], []
+    for j, stride in enumerate(strides):
+        along = np.flatnonzero(odd[:, j])
+        for side in (-stride, stride):
+            key = faces[along] + side
+            pos = np.minimum(np.searchsorted(rows, key), max(rows.size - 1, 0))
+            hit = rows[pos] == key if rows.size else np.zeros(key.size, dtype=bool)
+            col_parts.append(along[hit])
+            row_parts.append(pos[hit])
+    bits = [0] * faces.size
+    if col_parts:  # distinct rows per column: OR = XOR
+        for c, r in zip(np.concatenate(col_parts).tolist(), np.concatenate(row_parts).tolist()):
+            bits[c] |= 1 << r
+    return bits
+
+
 def relative_betti(grid: Grid, p1_cells: np.ndarray, p0_cells: np.ndarray) -> list[int]:
     """Betti numbers b_0 .. b_d over GF(2) of (|P1|, |P0|), the unions of the closed cubes of two sets of flat cell
     ids (P0 within P1)."""
     d, m = grid.dim, 2 * grid.n + 1
     rel = np.setdiff1d(_faces(grid, p1_cells), _faces(grid, p0_cells))
-    coords = np.stack(np.unravel_index(rel, (m,) * d), axis=1)
-    dims = (coords % 2).sum(axis=1)
-    index_of = [dict() for _ in range(d + 1)]  # per dimension: face key -> row/column number
-    by_dim = [rel[dims == k] for k in range(d + 1)]
-    for k in range(d + 1):
-        index_of[k] = {int(f): i for i, f in enumerate(by_dim[k])}
-    strides = np.array([m ** (d - 1 - j) for j in range(d)], dtype=np.int64)
+    odd = np.stack(np.unravel_index(rel, (m,) * d), axis=1) % 2 == 1
+    dims = odd.sum(axis=1)
+    by_dim = [rel[dims == k] for k in range(d + 1)]  # sorted keys: row/column k of the boundary maps
+    strides = [m ** (d - 1 - j) for j in range(d)]
     ranks = [0] * (d + 2)  # ranks[k] = rank of the boundary map C_k -> C_{k-1}
     for k in range(1, d + 1):
-        rows = index_of[k - 1]
-        cols = []
-        for f, c in zip(by_dim[k], coords[dims == k]):
-            bits = 0
-            for j in np.flatnonzero(c % 2):
-                for side in (-1, 1):
-                    r = rows.get(int(f + side * strides[j]))
-                    if r is not None:  # a face in |P0| is zero in the relative complex
-                        bits ^= 1 << r
-            cols.append(bits)
-        ranks[k] = _rank_gf2(cols)
+        ranks[k] = _rank_gf2(_boundary_columns(by_dim[k], odd[dims == k], by_dim[k - 1], strides))
     return [len(by_dim[k]) - ranks[k] - ranks[k + 1] for k in range(d + 1)]
 
 

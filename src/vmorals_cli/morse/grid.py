@@ -234,11 +234,11 @@ def cell_vertices(grid: Grid, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray
     for off in corner_off:
         mark[base + off] = True
     verts = np.flatnonzero(mark)
-    table = np.cumsum(mark, dtype=np.int64)  # rank + 1 of each marked lattice vertex
+    table = np.cumsum(mark, dtype=np.int64)
+    table -= 1  # the rank of each marked lattice vertex
     corners = np.empty((len(corner_off), base.size), dtype=np.int64)
     for j, off in enumerate(corner_off):
         np.take(table, base + off, out=corners[j])
-    corners -= 1
     return verts, corners.T
 
 
