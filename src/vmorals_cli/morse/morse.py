@@ -118,6 +118,22 @@ def collapsed_edges(edges: list[tuple[int, int]], keep: set[int]) -> list[tuple[
     return sorted(nx.transitive_reduction(order).edges())
 
 
+def _reachable_sets(adj: sp.csr_matrix, morse_of_cell: np.ndarray, morse_sets: list[np.ndarray]) -> dict[int, set[int]]:
+    """The Morse sets reachable from each Morse set in F: one breadth-first search from each set's first cell (a
+    lone Morse set reaches no other)."""
+    reachable: dict[int, set[int]] = {i: set() for i in range(len(morse_sets))}
+    if len(morse_sets) <= 1:
+        return reachable
+    hit = np.zeros(len(morse_sets) + 1, dtype=bool)  # slot j + 1: Morse set j reached; slot 0: no Morse set
+    for i, cells in enumerate(morse_sets):
+        reached = breadth_first_order(adj, int(cells[0]), directed=True, return_predecessors=False)
+        hit[:] = False
+        hit[morse_of_cell[reached] + 1] = True
+        hit[i + 1] = False
+        reachable[i] = {int(j) for j in np.flatnonzero(hit[1:])}
+    return reachable
+
+
 def morse_decomposition(adj: sp.spmatrix) -> MorseDecomposition:
     """Morse sets, Morse graph and attractors of F (see module doc)."""
     adj = _as_graph(adj)
@@ -137,14 +153,7 @@ def morse_decomposition(adj: sp.spmatrix) -> MorseDecomposition:
     by_set = np.argsort(ids, kind="stable")  # stable: increasing positions within each set
     bounds = np.searchsorted(ids[by_set], np.arange(comp_ids.size + 1))
     morse_sets = [in_set[by_set[bounds[i] : bounds[i + 1]]] for i in range(comp_ids.size)]
-    reachable: dict[int, set[int]] = {}
-    hit = np.zeros(comp_ids.size + 1, dtype=bool)  # slot j + 1: Morse set j reached; slot 0: no Morse set
-    for i, cells in enumerate(morse_sets):
-        reached = breadth_first_order(adj, int(cells[0]), directed=True, return_predecessors=False)
-        hit[:] = False
-        hit[morse_of_cell[reached] + 1] = True
-        hit[i + 1] = False
-        reachable[i] = {int(j) for j in np.flatnonzero(hit[1:])}
+    reachable = _reachable_sets(adj, morse_of_cell, morse_sets)
     attractors = [i for i in range(len(morse_sets)) if not reachable[i]]
     edges = reduced_morse_graph(len(morse_sets), reachable)
     return MorseDecomposition(ncomp, morse_sets, morse_of_cell.astype(np.int32), edges, reachable, attractors)
