@@ -197,9 +197,13 @@ def _check(grid, cells, g, **kw):
     verts, corners = cell_vertices(grid, cells)
     rv, rc = ref_vertices(grid, cells)
     assert np.array_equal(verts, rv) and np.array_equal(corners, rc) and res.num_vertices == rv.size
+    multi = np.stack(np.unravel_index(rv, (grid.n + 1,) * grid.dim), axis=1)
+    assert np.array_equal(grid.vertex_coords(verts), grid.lower + multi * grid.h)
     images = cg.evaluate_vertices(g, grid.vertex_coords(verts))
     ratios, expected = np.sort(cg.lipschitz_ratios(grid, verts, images)), ref_ratios(grid, verts, images)
     assert ratios.shape == expected.shape and np.allclose(ratios, expected, rtol=1e-12, atol=0)
+    q = kw.get("lipschitz_quantile", 0.5)
+    assert np.isclose(res.lipschitz, np.quantile(expected, q) if q < 1 else expected.max(), rtol=1e-12, atol=0)
     edges, leaves, dropped, outside = ref_cell_graph(grid, cells, rc, images, res.delta)
     adj = res.graph.adjacency
     rows = np.repeat(np.arange(cells.size), np.diff(adj.indptr))
@@ -252,3 +256,17 @@ def test_bistable_map_and_touching_boxes_match_the_reference(dim, subdiv):
             assert len(res.morse.attractors) == 2**dim
         _check(grid, cells, on_lattice, delta=0.0)
         _check(grid, cells, bistable, delta=2 * half)  # wide boxes: many targets per cell
+
+
+def test_sparse_lookups_and_small_chunks_match_the_reference(monkeypatch):
+    """The paths of large grids (sorting instead of dense tables) and of many edge chunks, on small grids."""
+    from vmorals_cli.morse import grid as grid_mod
+
+    monkeypatch.setattr(grid_mod, "DENSE_LIMIT", 8)
+    monkeypatch.setattr(cg, "DENSE_LIMIT", 8)
+    monkeypatch.setattr(cg, "PAIRS_PER_CHUNK", 5)
+    for dim, subdiv in [(2, 3), (3, 2)]:
+        grid = unit_grid(dim, subdiv)
+        for seed, cells in enumerate(cell_subsets(grid, 3).values()):
+            _check(grid, cells, random_map(dim, seed, 0.9))
+            _check(grid, cells, bistable, delta=grid.h[0])
