@@ -103,19 +103,19 @@ def test_a_mask_failing_midway_keeps_the_old_set_and_the_next_run_resumes(masked
     from vmorals_cli import masking
 
     before, rec = hashes(masked / "masks"), Project(masked).record("mask")
-    real, calls = masking.mask_frames, []
+    real, calls = masking._resize, []  # both methods (colour, segmentation) resize through it
 
-    def failing(frames, cfg, rng=None):
+    def failing(fg, size):
         calls.append(1)
         if len(calls) > 3:
             raise DataError("simulated failure")
-        return real(frames, cfg, rng)
+        return real(fg, size)
 
-    monkeypatch.setattr(masking, "mask_frames", failing)
+    monkeypatch.setattr(masking, "_resize", failing)
     cli(masked, "mask", "--size", "8", "--no-progress", code=1)
     assert hashes(masked / "masks") == before and Project(masked).record("mask") == rec
     assert (masked / "masks.new").is_dir()
-    monkeypatch.setattr(masking, "mask_frames", real)
+    monkeypatch.setattr(masking, "_resize", real)
     cli(masked, "mask", "--size", "8", "--no-progress")
     proj = Project(masked)
     assert proj.record("mask")["figures"]["kept"] >= 2 and proj.record("mask")["params"]["size"] == 8

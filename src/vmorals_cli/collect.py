@@ -22,6 +22,13 @@ trajectory keeps its ``steps + 1`` frames; from the state the terminating step p
 are repeated, no action is applied (the action rows are 0) and the controller is not called; the file records
 ``terminated_at``, the index of that state. The label is ``--success`` (success.py) when given, else the env's own
 ``is_success(final state)``.
+
+Segmentation masks (``--segmentation``, on by default): with each frame, the env's ``render_segmentation()`` (MuJoCo's
+segmentation rendering of the same view) gives the exact mask of the system: the pixels showing a geom of the bodies
+``--mask-bodies`` names, by default of every body but the world body (so the floor, sky, walls and anything else
+fixed in the worldbody are left out). It is stored as the ``segmentation`` array of the trajectory file (the frames
+are the same with or without it), and the data record's ``segmentation`` entry says it was recorded for every
+trajectory; ``mask --method auto`` then uses it. An env without ``render_segmentation`` records none.
 """
 
 from __future__ import annotations
@@ -38,7 +45,7 @@ import numpy as np
 from . import callbacks as _callbacks
 from . import registry
 from .callbacks import Callbacks
-from .data import Trajectory, load_label, load_terminated_at, load_trajectory, save_trajectory
+from .data import Trajectory, has_segmentation, load_label, load_terminated_at, load_trajectory, save_trajectory
 from .config import check_range, option, parse_value
 from .controllers import sb3
 from .errors import DataError, PluginError, UsageError, VmoralsError
@@ -49,14 +56,15 @@ from .success import check_spec, make_predicate, rules_text, trajectory_view
 
 __all__ = [
     "CollectConfig", "run", "trajectory_seed", "rollout", "make_env", "make_controller", "env_scope",
-    "parse_controller_options",
+    "parse_controller_options", "segmentation_geoms",
 ]
 
 #: What makes a dataset: a collect that differs in one of these is another dataset (refused without --force).
 IDENTITY_KEYS = ("env", "controller", "controller_options", "controller_files", "steps", "size", "seed", "camera",
-                 "init", "success")
-#: Identity keys that are left out of a dataset's description when unset (None: the env's own default).
-OPTIONAL_KEYS = ("camera", "init", "success")
+                 "init", "success", "mask_bodies")
+#: Identity keys that are left out of a dataset's description when unset (None: the env's own default; a record made
+#: before the key existed reads None too).
+OPTIONAL_KEYS = ("camera", "init", "success", "mask_bodies")
 #: The smallest frame size: the built-in systems are 1-2 px wide below it and the masks come out empty.
 MIN_SIZE = 8
 
@@ -89,6 +97,12 @@ class CollectConfig:
                                  "(fn(final_state), or fn(trajectory) with a parameter named trajectory; returns a "
                                  "bool). Required for gym:/dmc: envs.", "--success",
                                  show_default="the env's own is_success")
+    segmentation: bool = option(True, "Record the exact mask of the system with every frame (MuJoCo segmentation "
+                                "rendering, a second render per frame); `mask` uses it by default.",
+                                "--segmentation/--no-segmentation")
+    mask_bodies: str | None = option(None, "Bodies of the env's MuJoCo model whose geoms make the segmentation masks, "
+                                     "comma-separated names (exactly these bodies, not their children).",
+                                     "--mask-bodies", show_default="every body but the world body")
     force: bool = option(False, "Replace an existing dataset made with other parameters (otherwise refused).",
                          "--force")
     controller_files: dict[str, str] = option(
@@ -113,11 +127,17 @@ class CollectConfig:
         check_range(self, "seed", 0, None)
         if not isinstance(self.controller_options, dict) or not all(isinstance(k, str) for k in self.controller_options):
             raise UsageError(f"controller_options must be a table of named options, got {self.controller_options!r}")
-        for name in ("camera", "init", "success"):
+        for name in ("camera", "init", "success", "mask_bodies"):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, str) or not value.strip()):
                 raise UsageError(f"--{name} must be a non-empty string, got {value!r}")
         check_spec(self.success)
+        if self.mask_bodies is not None:
+            if not self.segmentation:
+                raise UsageError("--mask-bodies chooses the bodies of the segmentation masks: leave it out with "
+                                 "--no-segmentation")
+            if not all(b.strip() for b in self.mask_bodies.split(",")):
+                raise UsageError(f"--mask-bodies {self.mask_bodies!r} must be comma-separated body names, e.g. cart,pole")
         if self.init is not None and not all(self.init.partition(":")[::2]):
             raise UsageError(f"--init {self.init!r} must look like package.module:fn")
         if registry.is_env_id(self.env) and self.success is None:
@@ -135,7 +155,8 @@ class CollectConfig:
         controller = self.controller or getattr(cls, "default_controller", "") or None
         steps = self.steps if self.steps is not None else int(getattr(cls, "default_steps", 100))
         files = {str(p): file_hash(p) for p in controller_sources(controller, self.controller_options)}
-        return dataclasses.replace(self, controller=controller, steps=steps, controller_files=files)
+        bodies = None if self.mask_bodies is None else ",".join(b.strip() for b in self.mask_bodies.split(","))
+        return dataclasses.replace(self, controller=controller, steps=steps, controller_files=files, mask_bodies=bodies)
 
 
 def trajectory_seed(seed: int, index: int) -> int:
@@ -257,12 +278,13 @@ def initial_state(env: Any, init: Any, spec: str, seed: int) -> np.ndarray:
 
 
 def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int, *, success: Any = None,
-            init: Any = None, init_spec: str = "") -> Trajectory:
+            init: Any = None, init_spec: str = "", segment: np.ndarray | None = None) -> Trajectory:
     """One trajectory: frames/states at t = 0..steps, the action applied after each (the last row is zero).
 
     ``init`` (the --init function) draws the initial state; ``success`` (a success.Predicate) labels it, else the
     env's ``is_success(final state)``. After a step that says ``terminated`` the last frame and state repeat and no
-    action is applied (module docstring)."""
+    action is applied (module docstring). ``segment`` (bool over the model's geoms, ``segmentation_geoms``): record
+    each frame's segmentation mask of those geoms too."""
     obs, _ = env.reset(seed=seed)
     if init is not None:
         obs, _ = env.reset(seed=seed, options={"state": initial_state(env, init, init_spec or "init", seed)})
@@ -275,13 +297,18 @@ def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int, *
     frames = np.empty((steps + 1, env.size, env.size, 3), dtype=np.uint8)
     states = np.empty((steps + 1, len(env.get_state())), dtype=np.float64)
     actions = np.zeros((steps + 1, m), dtype=np.float64)
+    segs = None if segment is None else np.zeros((steps + 1, env.size, env.size), dtype=bool)
     terminated_at: int | None = None
     for t in range(steps + 1):
         if terminated_at is not None and t > terminated_at:  # after termination: the last frame and state again
             frames[t], states[t] = frames[t - 1], states[t - 1]
+            if segs is not None:
+                segs[t] = segs[t - 1]
             continue
         frame = env.render()
         frames[t] = frame
+        if segs is not None:
+            segs[t] = _segmentation(env, segment)
         states[t] = env.get_state()
         if t == steps:
             break
@@ -312,7 +339,44 @@ def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int, *
     else:
         view = trajectory_view(states, actions, frames, terminated_at, tuple(getattr(env, "state_names", ())), seed)
         label = int(success(view))
-    return Trajectory(frames, states, actions, label, seed, f"traj_{index:05d}", terminated_at)
+    return Trajectory(frames, states, actions, label, seed, f"traj_{index:05d}", terminated_at, segs)
+
+
+def _segmentation(env: Any, geoms: np.ndarray) -> np.ndarray:
+    """The segmentation mask of ``geoms`` in the env's current view (a one-line PluginError for a malformed one)."""
+    from .envs.base import segmentation_mask
+
+    seg = np.asarray(env.render_segmentation())
+    if seg.shape != (env.size, env.size, 2):
+        raise PluginError(f"render_segmentation() gave {seg.dtype}{seg.shape}, expected ({env.size}, {env.size}, 2) "
+                          "(object id, object type) per pixel")
+    return segmentation_mask(seg, geoms)
+
+
+def segmentation_geoms(cfg: CollectConfig, env: Any) -> np.ndarray | None:
+    """bool over the env's geoms that make its segmentation masks (``--mask-bodies``, by default every body but the
+    world body), or None when none are recorded: ``--no-segmentation``, or an env without ``render_segmentation``
+    or a MuJoCo ``model`` (refused when ``--mask-bodies`` asks for them)."""
+    if not cfg.segmentation:
+        return None
+    from .envs.base import system_geoms
+
+    model = getattr(env, "model", None)
+    if not callable(getattr(env, "render_segmentation", None)) or not hasattr(model, "geom_bodyid"):
+        if cfg.mask_bodies is not None:
+            raise PluginError(f"environment {cfg.env!r} has no segmentation rendering (render_segmentation() and a "
+                              "MuJoCo model): leave out --mask-bodies")
+        return None
+    bodies = None if cfg.mask_bodies is None else cfg.mask_bodies.split(",")
+    try:
+        geoms = system_geoms(model, bodies)
+    except ValueError as exc:
+        raise UsageError(f"--mask-bodies: {exc}") from exc
+    if not geoms.any():
+        which = f"the bodies {cfg.mask_bodies}" if bodies else "no body but the world body"
+        raise UsageError(f"{which} of {cfg.env!r} have no geoms: the segmentation masks would be empty; name other "
+                         "--mask-bodies or pass --no-segmentation")
+    return geoms
 
 
 # --------------------------------------------------------------------------- workers
@@ -324,7 +388,7 @@ def _worker_init(cfg_dict: dict[str, Any], root: str) -> None:
     env = make_env(cfg.env, cfg.size, cfg.camera)
     ctrl = make_controller(cfg.controller, cfg.env, env, cfg.controller_options)
     _WORKER.update(cfg=cfg, env=env, ctrl=ctrl, project=Project(root), success=make_predicate(cfg.success, env),
-                   init=load_init(cfg.init) if cfg.init else None)
+                   init=load_init(cfg.init) if cfg.init else None, segment=segmentation_geoms(cfg, env))
 
 
 def _worker_close() -> None:
@@ -338,7 +402,7 @@ def _collect_one(index: int) -> tuple[int, int, int, int | None]:
     w = _WORKER
     cfg: CollectConfig = w["cfg"]
     traj = rollout(w["env"], w["ctrl"], cfg.controller, cfg.steps, trajectory_seed(cfg.seed, index), index,
-                   success=w["success"], init=w["init"], init_spec=cfg.init or "")
+                   success=w["success"], init=w["init"], init_spec=cfg.init or "", segment=w["segment"])
     save_trajectory(w["project"].traj_path(index), traj)
     return index, traj.label, len(traj), traj.terminated_at
 
@@ -431,7 +495,12 @@ def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None
 
         angles = [bool(a) for a in env_angle_mask(probe)]
         state_names = list(getattr(probe, "state_names", ()))
-        first = _probe_plugins(cfg, probe, ctrl)
+        segment = segmentation_geoms(cfg, probe)
+        if cfg.segmentation and segment is None:
+            cb.note(f"environment {cfg.env!r} has no segmentation rendering: no segmentation masks recorded (mask "
+                    "uses the colour method)")
+        seg_bodies = None if segment is None else _segmented_bodies(probe.model, segment)
+        first = _probe_plugins(cfg, probe, ctrl, segment)
     finally:
         probe.close()
     t_probe = time.perf_counter() - t_probe if first is not None else 0.0
@@ -480,12 +549,27 @@ def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None
     if any(v is not None for v in terminated.values()):  # an env that can terminate early
         figures["terminated_early"] = sum(1 for v in terminated.values() if v is not None and v >= 0)
     extra = {"state_names": state_names, "angles": angles}
+    if segment is not None:
+        lacking = [i for i in range(cfg.n) if not has_segmentation(paths[i])]
+        if not lacking:  # mask --method auto uses them
+            extra["segmentation"] = {"bodies": seg_bodies, "geoms": int(segment.sum())}
+        else:
+            cb.note(f"{len(lacking)} of {cfg.n} trajectories were collected without segmentation masks (e.g. "
+                    f"{paths[lacking[0]].name}): none recorded for the dataset, mask uses the colour method; collect "
+                    "into a new --project to record them")
     if cfg.controller_files:  # a changed policy file makes this dataset (and all after it) stale
         extra["sources"] = {project.relpath(p): h for p, h in cfg.controller_files.items()}
     return rec.finish(outputs=paths, figures=figures, command="collect", extra=extra)
 
 
-def _probe_plugins(cfg: CollectConfig, env: Any, ctrl: Any) -> Trajectory | None:
+def _segmented_bodies(model: Any, geoms: np.ndarray) -> list[str]:
+    from .envs.base import body_names
+
+    names = body_names(model)
+    return [names[b] for b in sorted(set(np.asarray(model.geom_bodyid)[geoms].tolist()))]
+
+
+def _probe_plugins(cfg: CollectConfig, env: Any, ctrl: Any, segment: np.ndarray | None = None) -> Trajectory | None:
     """Import --success / --init (a failure is one line, before anything is written). When either is code of the
     user's (module:fn), roll out trajectory 0 here, so that an init or predicate that fails or returns a non-bool
     stops collect before the dataset is touched; that trajectory is returned (and saved as trajectory 0)."""
@@ -495,4 +579,4 @@ def _probe_plugins(cfg: CollectConfig, env: Any, ctrl: Any) -> Trajectory | None
     if not user_code:
         return None
     return rollout(env, ctrl, cfg.controller, cfg.steps, trajectory_seed(cfg.seed, 0), 0, success=predicate,
-                   init=init, init_spec=cfg.init or "")
+                   init=init, init_spec=cfg.init or "", segment=segment)

@@ -11,6 +11,9 @@ Trajectory file ``data/traj_NNNNN.npz`` (written by collect and import)::
     terminated_at int64 ()         only for an env that can end early (gym:/dmc: ids): the index of the state the
                                    terminating step produced (after it states/frames repeat and the action rows are
                                    0), -1 when the env never terminated
+    segmentation  bool (T, H, W)   only where collect recorded segmentation masks: True where the frame shows a geom
+                                   of the system's bodies (MuJoCo segmentation rendering of the same view as the
+                                   frame, collect --mask-bodies); the frames are the same with or without it
 
 Mask file ``masks/traj_NNNNN.npz`` (written by mask)::
 
@@ -28,7 +31,7 @@ from .errors import DataError
 from .fileio import atomic_save_npz, load_npz
 
 __all__ = ["Trajectory", "save_trajectory", "load_trajectory", "save_masks", "load_masks", "load_label",
-           "load_terminated_at"]
+           "load_terminated_at", "has_segmentation"]
 
 TRAJ_KEYS = ("frames", "states", "actions", "label", "seed", "name")
 MASK_KEYS = ("masks", "label")
@@ -44,6 +47,8 @@ class Trajectory:
     name: str
     #: None: not recorded (an env that cannot end early); -1: it did not; t: state t came from the terminating step.
     terminated_at: int | None = None
+    #: None: not recorded; else bool (T, H, W), the exact mask of the system in each frame.
+    segmentation: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.frames.shape[0])
@@ -59,6 +64,11 @@ def save_trajectory(path: Path, traj: Trajectory) -> Path:
         if arr.ndim != 2 or arr.shape[0] != t:
             raise DataError(f"{key} of {traj.name} must have shape ({t}, n), got {arr.shape}")
     extra = {} if traj.terminated_at is None else {"terminated_at": np.int64(traj.terminated_at)}
+    if traj.segmentation is not None:
+        seg = np.asarray(traj.segmentation)
+        if seg.dtype != bool or seg.shape != traj.frames.shape[:3]:
+            raise DataError(f"segmentation of {traj.name} must be bool {traj.frames.shape[:3]}, got {seg.dtype}{seg.shape}")
+        extra["segmentation"] = seg
     return atomic_save_npz(
         path,
         frames=traj.frames,
@@ -80,7 +90,11 @@ def load_trajectory(path: Path) -> Trajectory:
     if label not in (0, 1):
         raise DataError(f"trajectory file {path} has label {label}, expected 0 or 1: delete it and re-run")
     term = int(d["terminated_at"]) if "terminated_at" in d else None
-    return Trajectory(frames, d["states"], d["actions"], label, int(d["seed"]), str(d["name"]), term)
+    seg = d.get("segmentation")
+    if seg is not None and (seg.dtype != bool or seg.shape != frames.shape[:3]):
+        raise DataError(f"trajectory file {path} has malformed segmentation masks {seg.dtype}{seg.shape} (frames "
+                        f"{frames.shape}): delete it and re-run `vmorals collect`")
+    return Trajectory(frames, d["states"], d["actions"], label, int(d["seed"]), str(d["name"]), term, seg)
 
 
 def save_masks(path: Path, masks: np.ndarray, label: int) -> Path:
@@ -112,5 +126,16 @@ def load_terminated_at(path: Path) -> int | None:
     try:
         with np.load(path, allow_pickle=False) as npz:
             return int(npz["terminated_at"]) if "terminated_at" in npz.files else None
+    except Exception as exc:
+        raise DataError(f"file {path} is corrupt or truncated ({type(exc).__name__}): delete it and re-run") from exc
+
+
+def has_segmentation(path: Path) -> bool:
+    """Whether a trajectory file holds segmentation masks (read from its member names, nothing decompressed)."""
+    import zipfile
+
+    try:
+        with zipfile.ZipFile(path) as zf:
+            return "segmentation.npy" in zf.namelist()
     except Exception as exc:
         raise DataError(f"file {path} is corrupt or truncated ({type(exc).__name__}): delete it and re-run") from exc

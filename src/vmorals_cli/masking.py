@@ -1,6 +1,13 @@
 """The ``mask`` stage (psi in the paper): RGB frames -> binary masks of the system, resized to ``size``.
 
-Per frame: crop (optional) -> Gaussian noise (optional, sigma in 0-255 intensity units, seeded per trajectory) ->
+Method (``--method``): ``segmentation`` takes the exact masks collect recorded with the frames (the trajectory
+files' ``segmentation`` arrays, MuJoCo segmentation rendering: collect.py), crops them (``--crop``) and resizes them
+as below; ``colour`` segments the frames by colour (below); ``auto`` (the default) is ``segmentation`` when the data
+record says collect recorded them (its ``segmentation`` entry) and no colour option is given (``--noise``,
+``--denoise``, ``--background``, ``--hsv-range``, ``--threshold`` other than the default, ``--otsu``), else ``colour``:
+data collected before the masks were recorded and imported videos mask by colour as before.
+
+Colour, per frame: crop (optional) -> Gaussian noise (optional, sigma in 0-255 intensity units, seeded per trajectory) ->
 denoise (optional: median blur, and the threshold raised to at least Otsu's) -> foreground = pixels whose colour is farther than ``threshold`` (max channel
 difference, 0-255) from the background colour (given, or the median of the frame border), or inside an HSV range
 when ``hsv_range`` is set, or Otsu's threshold on that distance when ``threshold`` is None -> morphological open
@@ -27,15 +34,18 @@ import numpy as np
 from . import callbacks as _callbacks
 from .callbacks import Callbacks
 from .config import check_finite, check_range, option
-from .data import load_trajectory, save_masks, load_masks
+from .data import has_segmentation, load_trajectory, save_masks, load_masks
 from .errors import DataError, UsageError
 from .fileio import atomic_write_bytes, atomic_write_json, kill_point, read_json
 from .project import Project
 
-__all__ = ["MaskConfig", "run", "mask_frames", "preview_image", "MAX_EMPTY_FRACTION"]
+__all__ = ["MaskConfig", "run", "mask_frames", "mask_segmentation", "preview_image", "resolve_method", "METHODS",
+           "MAX_EMPTY_FRACTION"]
 
 #: A mask set with more empty masks than this (a share of all frames) is refused: nothing can be learnt from it.
 MAX_EMPTY_FRACTION = 0.5
+#: ``--method`` values.
+METHODS = ("auto", "colour", "segmentation")
 
 
 def _ints(n: int, flag: str) -> Callable[[str], tuple[int, ...]]:
@@ -56,6 +66,10 @@ def _ints(n: int, flag: str) -> Callable[[str], tuple[int, ...]]:
 @dataclass
 class MaskConfig:
     size: int = option(32, "Output mask size in pixels (square).", "--size")
+    method: str = option("auto", "How the masks are made: segmentation (the exact masks collect recorded from "
+                         "MuJoCo's segmentation rendering), colour (the colour threshold: --threshold, --otsu, "
+                         "--hsv-range, --background) or auto (segmentation where collect recorded it and no colour "
+                         "option is given, else colour).", "--method")
     noise: float = option(0.0, "Standard deviation of the Gaussian noise added to the RGB frames before masking, "
                           "in 0-255 units (0 = none).", "--noise")
     denoise: bool = option(False, "Median-filter before segmenting and keep only the large connected components "
@@ -83,6 +97,11 @@ class MaskConfig:
             raise UsageError(f"--noise must be >= 0, got {self.noise}")
         check_range(self, "noise", 0, 255, "a standard deviation in 0-255 intensity units")
         check_range(self, "seed", 0, None)
+        if self.method not in METHODS:
+            raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.method == "segmentation" and colour_options(self):
+            raise UsageError(f"--method segmentation takes no {', '.join(colour_options(self))}: options of the colour "
+                             "method (the segmentation masks are exact); leave them out, or use --method colour")
         for flag, values, highs, what in (("--background", self.background, (255,) * 3, "R, G, B 0-255"),
                                           ("--hsv-range", self.hsv_range, (179, 255, 255) * 2,
                                            "H 0-179, S and V 0-255, OpenCV units")):
@@ -96,6 +115,59 @@ class MaskConfig:
                 raise UsageError(f"--crop {self.crop} must be x0,y0,x1,y1 with 0 <= x0 < x1 and 0 <= y0 < y1")
 
 
+def colour_options(cfg: MaskConfig) -> list[str]:
+    """The options given that only the colour method uses (their flags): auto picks colour when there are any."""
+    default = MaskConfig()
+    out = [flag for flag, on in (("--noise", cfg.noise > 0), ("--denoise", cfg.denoise),
+                                 ("--background", cfg.background is not None), ("--hsv-range", cfg.hsv_range is not None))
+           if on]
+    if cfg.threshold != default.threshold:
+        out.append("--otsu" if cfg.threshold is None else "--threshold")
+    return out
+
+
+def resolve_method(cfg: MaskConfig, data_rec: dict[str, Any]) -> str:
+    """``colour`` or ``segmentation``: ``cfg.method``, with ``auto`` resolved against the data record; a
+    segmentation request on data without recorded masks is a one-line UsageError saying why and what works."""
+    recorded = isinstance(data_rec.get("segmentation"), dict)
+    if cfg.method == "auto":
+        return "segmentation" if recorded and not colour_options(cfg) else "colour"
+    if cfg.method == "segmentation" and not recorded:
+        why = ("this data came from `vmorals import`" if data_rec.get("command") == "import" else
+               "this dataset was collected without them (before they were recorded, with --no-segmentation, or from "
+               "an env without segmentation rendering)")
+        raise UsageError(f"--method segmentation needs the segmentation masks `vmorals collect` records from a MuJoCo "
+                         f"env, and {why}: use --method colour or auto (--threshold, --otsu, --hsv-range, "
+                         "--background)")
+    return cfg.method
+
+
+def _crop(frames: np.ndarray, cfg: MaskConfig) -> np.ndarray:
+    if cfg.crop is None:
+        return frames
+    x0, y0, x1, y1 = cfg.crop
+    if x1 > frames.shape[2] or y1 > frames.shape[1]:
+        raise UsageError(f"--crop {cfg.crop} lies outside the {frames.shape[2]}x{frames.shape[1]} frames")
+    return frames[:, y0:y1, x0:x1]
+
+
+def _resize(fg: np.ndarray, size: int) -> np.ndarray:
+    """Foreground images (T, H, W) of 0/255 -> uint8 (T, size, size) {0, 1}: INTER_AREA, then binarised at 0.5."""
+    import cv2
+
+    out = np.empty((fg.shape[0], size, size), dtype=np.uint8)
+    for t in range(fg.shape[0]):
+        out[t] = cv2.resize(fg[t], (size, size), interpolation=cv2.INTER_AREA) >= 128
+    return out
+
+
+def mask_segmentation(segmentation: np.ndarray, frames: np.ndarray, cfg: MaskConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(masks uint8 (T, size, size) in {0,1}, the frames cropped) from recorded segmentation masks (bool (T, H, W)):
+    cropped and resized as the colour method's foreground is."""
+    fg = _crop(np.asarray(segmentation, dtype=bool), cfg).astype(np.uint8) * 255
+    return _resize(fg, cfg.size), _crop(np.asarray(frames), cfg)
+
+
 def _background(frame: np.ndarray) -> np.ndarray:
     border = np.concatenate([frame[0], frame[-1], frame[:, 0], frame[:, -1]], axis=0)
     return np.median(border, axis=0)
@@ -105,12 +177,7 @@ def mask_frames(frames: np.ndarray, cfg: MaskConfig, rng: np.random.Generator | 
     """(masks uint8 (T, size, size) in {0,1}, the frames as segmented (after crop and noise), uint8)."""
     import cv2
 
-    frames = np.asarray(frames)
-    if cfg.crop is not None:
-        x0, y0, x1, y1 = cfg.crop
-        if x1 > frames.shape[2] or y1 > frames.shape[1]:
-            raise UsageError(f"--crop {cfg.crop} lies outside the {frames.shape[2]}x{frames.shape[1]} frames")
-        frames = frames[:, y0:y1, x0:x1]
+    frames = _crop(np.asarray(frames), cfg)
     binary_input = frames.ndim == 3
     if cfg.noise > 0:
         rng = rng or np.random.default_rng(cfg.seed)
@@ -153,10 +220,7 @@ def mask_frames(frames: np.ndarray, cfg: MaskConfig, rng: np.random.Generator | 
             if cfg.denoise:
                 m = _keep_large_components(m)
             fg[t] = m
-    out = np.empty((fg.shape[0], cfg.size, cfg.size), dtype=np.uint8)
-    for t in range(fg.shape[0]):
-        out[t] = cv2.resize(fg[t], (cfg.size, cfg.size), interpolation=cv2.INTER_AREA) >= 128
-    return out, seen
+    return _resize(fg, cfg.size), seen
 
 
 def _keep_large_components(m: np.ndarray, fraction: float = 0.1) -> np.ndarray:
@@ -223,9 +287,12 @@ def _read_ident(path) -> Any:
     if not path.exists():
         return None
     try:
-        return read_json(path, "mask parameters")
+        ident = read_json(path, "mask parameters")
     except DataError:
         return None
+    if isinstance(ident, dict) and isinstance(ident.get("params"), dict):
+        ident["params"].setdefault("method", "auto")  # masks made before --method: auto (colour) is what they were
+    return ident
 
 
 def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
@@ -244,6 +311,13 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
     if not indices:
         raise DataError(f"no trajectory files in {project.data_dir}: run `vmorals collect` or `vmorals import` again")
     _check_frames(project, indices, cfg)
+    method = resolve_method(cfg, data_rec)
+    if method == "segmentation":
+        lacking = [i for i in indices if not has_segmentation(project.traj_path(i))]
+        if lacking:
+            raise DataError(f"{len(lacking)} trajectory files (e.g. {project.traj_path(lacking[0]).name}) hold no "
+                            "segmentation masks though the data record says they were recorded: re-run `vmorals "
+                            "collect`, or use --method colour")
     project.recover_swap("masks")
     rec = project.start("mask", params=dataclasses.asdict(cfg))
     ident = {"params": dataclasses.asdict(cfg), "data_run_id": data_rec.get("run_id")}
@@ -277,7 +351,13 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
             if masks is None or i in preview_ids:
                 traj = load_trajectory(project.traj_path(i))
                 rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, i]))
-                fresh, seen = mask_frames(traj.frames, cfg, rng)
+                if method == "segmentation":
+                    if traj.segmentation is None:
+                        raise DataError(f"trajectory file {project.traj_path(i)} holds no segmentation masks: re-run "
+                                        "`vmorals collect`, or use --method colour")
+                    fresh, seen = mask_segmentation(traj.segmentation, traj.frames, cfg)
+                else:
+                    fresh, seen = mask_frames(traj.frames, cfg, rng)
                 if masks is None:
                     masks = fresh
                     save_masks(mpath, masks, traj.label)
@@ -288,6 +368,12 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
                 preview_rows.append((seen, masks))
             task.advance()
             kill_point("mask")
+    if frames_total and empty > MAX_EMPTY_FRACTION * frames_total and method == "segmentation":
+        raise DataError(
+            f"{empty} of {frames_total} segmentation masks are empty (the system's bodies are out of view or too "
+            "small at this --size / --crop): collect larger frames (collect --size), another --camera or other "
+            "--mask-bodies, and run `vmorals mask` again"
+        )
     if frames_total and empty > MAX_EMPTY_FRACTION * frames_total:
         raise DataError(
             f"{empty} of {frames_total} masks are empty (no pixel of the system): the frames are too small or "
@@ -304,6 +390,7 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
     if skipped:
         cb.note(f"resumed: kept {skipped} masks already made with these parameters")
     figures = {
+        "method": method,
         "trajectories": len(indices),
         "frames": frames_total,
         "mean_foreground_fraction": round(float(np.mean(fg_fraction)), 4),

@@ -36,6 +36,9 @@ def report(project, rec: dict) -> None:
         rows.append(("success rule", p["success"]))
     if f.get("terminated_early") is not None:
         rows.append(("terminated early", f["terminated_early"]))
+    if p.get("segmentation") is not None:  # a collect (an import has no such option)
+        seg = rec.get("segmentation")
+        rows.append(("segmentation masks", f"recorded ({', '.join(seg['bodies'])})" if isinstance(seg, dict) else "not recorded"))
     rows += [
         ("collected now / resumed", f"{f['collected']} / {f['resumed']}"),
         ("frames/s", f["frames_per_s"] if f["frames_per_s"] is not None else "-"),

@@ -32,6 +32,7 @@ def report(project, rec: dict) -> None:
     print_kv_table(
         "mask",
         [
+            ("method", f.get("method", "colour")),
             ("trajectories", f["trajectories"]),
             ("frames", f["frames"]),
             ("mean foreground fraction", f["mean_foreground_fraction"]),

@@ -3,7 +3,9 @@
 The state is ``[qpos, qvel]`` with hinge angles wrapped to [-pi, pi) (``state_names`` gives the order; ``hinges``
 marks the hinge joints of qpos, ``angle_mask()`` the angle columns of the whole state); the observation is the
 state. One ``step`` holds the action for ``control_dt`` seconds of physics. Frames come from
-``mujoco.Renderer`` with the model's fixed ``side`` camera, shadows, reflections and skybox off.
+``mujoco.Renderer`` with the model's fixed ``side`` camera, shadows, reflections and skybox off;
+``render_segmentation()`` renders the same view through MuJoCo's segmentation rendering (per pixel: object id and
+type), from which ``segmentation_mask`` makes the exact mask of the system's geoms (``system_geoms``).
 """
 
 from __future__ import annotations
@@ -13,13 +15,14 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 from importlib import resources
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Sequence
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 
-__all__ = ["ControlEnv", "wrap_angle", "env_angle_mask", "mujoco_state_layout", "camera_id"]
+__all__ = ["ControlEnv", "wrap_angle", "env_angle_mask", "mujoco_state_layout", "camera_id", "system_geoms",
+           "segmentation_mask", "body_names", "decode_segmentation"]
 
 
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
@@ -120,8 +123,9 @@ class ControlEnv(gym.Env):
         s = self.get_state()
         return s, self.reward(s), False, False, {"success": bool(self.is_success(s))}
 
-    def render(self) -> np.ndarray:
-        """The current state as seen by the side camera: uint8 (size, size, 3)."""
+    def _scene(self) -> Any:
+        """The renderer (built once) with the current state's scene from the side camera, shadows, reflections and
+        skybox off."""
         if self._renderer is None:
             vis = self.model.vis.global_
             vis.offwidth = max(vis.offwidth, self.size)
@@ -131,7 +135,22 @@ class ControlEnv(gym.Env):
         r.update_scene(self.data, camera=self.camera)
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION, mujoco.mjtRndFlag.mjRND_SKYBOX):
             r.scene.flags[flag] = 0
-        return r.render().copy()
+        return r
+
+    def render(self) -> np.ndarray:
+        """The current state as seen by the side camera: uint8 (size, size, 3)."""
+        return self._scene().render().copy()
+
+    def render_segmentation(self) -> np.ndarray:
+        """The same view through MuJoCo's segmentation rendering: int32 (size, size, 2) of (object id, object type)
+        per pixel, (-1, -1) where nothing is drawn. The RGB frames do not change by it (the renderer's flags are
+        restored after each render)."""
+        r = self._scene()
+        r.enable_segmentation_rendering()
+        try:
+            return r.render().copy()
+        finally:
+            r.disable_segmentation_rendering()
 
     def close(self) -> None:
         if self._renderer is not None:
@@ -190,3 +209,44 @@ def camera_id(model: Any, camera: str | int, free: bool = False) -> int:
     if i < 0:
         raise ValueError(f"no camera named {text!r} (cameras: {listed})")
     return int(i)
+
+
+def body_names(model: Any) -> list[str]:
+    """The names of a MuJoCo model's bodies (``body<i>`` for an unnamed one), by id (0 = the world body)."""
+    return [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_BODY, i) or f"body{i}" for i in range(model.nbody)]
+
+
+def system_geoms(model: Any, bodies: Sequence[str] | None = None) -> np.ndarray:
+    """bool over the model's geoms: True at the geoms of ``bodies`` (names; exactly those bodies, not their
+    children), by default of every body but the world body (the moving system: the floor, walls and anything else
+    fixed in the worldbody are left out). An unknown name raises a one-line ValueError naming the bodies."""
+    body_of = np.asarray(model.geom_bodyid, dtype=np.int64)
+    if bodies is None:
+        return body_of != 0
+    names = body_names(model)
+    unknown = [b for b in bodies if b not in names]
+    if unknown:
+        raise ValueError(f"no body named {', '.join(map(repr, unknown))} (bodies: {', '.join(names)})")
+    return np.isin(body_of, [names.index(b) for b in bodies])
+
+
+def segmentation_mask(seg: np.ndarray, geoms: np.ndarray) -> np.ndarray:
+    """bool (H, W) from a segmentation render (H, W, 2) of (object id, object type): True where a pixel shows one
+    of the ``geoms`` (bool over the model's geoms)."""
+    seg = np.asarray(seg)
+    ids, types = seg[..., 0], seg[..., 1]
+    is_geom = (types == int(mujoco.mjtObj.mjOBJ_GEOM)) & (ids >= 0) & (ids < len(geoms))
+    return is_geom & np.asarray(geoms, dtype=bool)[np.where(is_geom, ids, 0)]
+
+
+def decode_segmentation(rgb: np.ndarray, scene: Any) -> np.ndarray:
+    """(H, W, 2) int32 of (object id, object type) from a frame rendered with ``mjRND_SEGMENT`` and
+    ``mjRND_IDCOLOR`` (uint8 (H, W, 3), top row first) of ``scene`` (an ``mjvScene``), as
+    ``mujoco.Renderer.render`` decodes it; (-1, -1) for the background."""
+    rgb = np.asarray(rgb, dtype=np.uint32)
+    segid = rgb[..., 0] + rgb[..., 1] * (1 << 8) + rgb[..., 2] * (1 << 16)
+    table = np.full((scene.ngeom + 1, 2), -1, dtype=np.int32)
+    for g in scene.geoms[:scene.ngeom]:
+        if g.segid != -1:
+            table[g.segid + 1] = (g.objid, g.objtype)
+    return table[np.where(segid <= scene.ngeom, segid, 0)]

@@ -15,7 +15,7 @@ The task is built once with ``dm_control.suite.load(domain, task, task_kwargs={"
   termination, there being no time limit) is ``terminated``.
 - frames: ``dm_control.mujoco.Camera`` (the physics' own offscreen renderer) at ``size`` x ``size``, camera 0 unless
   ``--camera`` names another, with shadows and reflections off (about 15x faster on a CPU renderer, and they carry
-  nothing about the state).
+  nothing about the state); ``render_segmentation()`` the same view through its segmentation rendering.
 """
 
 from __future__ import annotations
@@ -128,14 +128,22 @@ class DmcEnv:
         ts = self._env.step(np.asarray(action, dtype=np.float64))
         return self._flat(ts.observation), float(ts.reward or 0.0), bool(ts.last()), False, {}
 
-    def render(self) -> np.ndarray:
+    def _cam(self) -> Any:
         if self.render_mode is None:
             raise ValueError("render() needs render_mode='rgb_array'")
         if self._camera is None:
             from dm_control.mujoco import Camera
 
             self._camera = Camera(self.physics, self.size, self.size, camera_id=self.camera)
-        return np.array(self._camera.render(render_flag_overrides=RENDER_FLAGS), dtype=np.uint8)
+        return self._camera
+
+    def render(self) -> np.ndarray:
+        return np.array(self._cam().render(render_flag_overrides=RENDER_FLAGS), dtype=np.uint8)
+
+    def render_segmentation(self) -> np.ndarray:
+        """The same view through dm_control's segmentation rendering: int32 (size, size, 2) of (object id, object
+        type), (-1, -1) where nothing is drawn."""
+        return np.array(self._cam().render(segmentation=True), dtype=np.int32)
 
     def close(self) -> None:
         self._camera = None

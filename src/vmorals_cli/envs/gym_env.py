@@ -9,7 +9,8 @@ The gymnasium env is built with ``gymnasium.make(id, render_mode="rgb_array", wi
 - ``reset(seed=s)``: the env's own ``reset(seed=s)``, so the initial state is the env's own distribution, seeded.
 - ``step``: the env's ``step``; ``terminated`` is passed on (collect's early-termination rule), the time limit's
   ``truncated`` is ignored (a trajectory is as long as ``--steps`` says).
-- frames: the env's own ``render()`` (its offscreen MuJoCo renderer and default camera view).
+- frames: the env's own ``render()`` (its offscreen MuJoCo renderer and default camera view);
+  ``render_segmentation()`` the same view through MuJoCo's segmentation rendering.
 
 Which ids are accepted is decided in ``envs.ids`` (registered, MuJoCo, rgb_array rendering).
 """
@@ -26,7 +27,7 @@ import mujoco
 import numpy as np
 
 from ..errors import PluginError
-from .base import camera_id, mujoco_state_layout, wrap_angle
+from .base import camera_id, decode_segmentation, mujoco_state_layout, wrap_angle
 
 __all__ = ["GymEnv"]
 
@@ -128,6 +129,30 @@ class GymEnv:
             raise PluginError(f"{self.env_name}: render() gave {frame.dtype}{frame.shape}, expected uint8 "
                               f"({self.size}, {self.size}, 3)")
         return frame
+
+    def render_segmentation(self) -> np.ndarray:
+        """The view of the last ``render()`` through MuJoCo's segmentation rendering, on the env's own offscreen
+        viewer (its camera and scene options): int32 (size, size, 2) of (object id, object type), (-1, -1) where
+        nothing is drawn. (gymnasium's own ``segmentation=True`` swaps the two channels, and is not public.)"""
+        if self.render_mode is None:
+            raise ValueError("render_segmentation() needs render_mode='rgb_array'")
+        renderer = getattr(self.env.unwrapped, "mujoco_renderer", None)
+        viewer = renderer._get_viewer("rgb_array") if renderer is not None else None
+        if viewer is None or not all(hasattr(viewer, a) for a in ("scn", "con", "cam", "vopt", "pert", "viewport")):
+            raise PluginError(f"{self.env_name} has no MuJoCo offscreen viewer to render segmentation from")
+        viewer.make_context_current()
+        scn = viewer.scn
+        mujoco.mjv_updateScene(self.model, self.data, viewer.vopt, viewer.pert, viewer.cam, mujoco.mjtCatBit.mjCAT_ALL, scn)
+        flags = scn.flags.copy()
+        scn.flags[mujoco.mjtRndFlag.mjRND_SEGMENT] = 1
+        scn.flags[mujoco.mjtRndFlag.mjRND_IDCOLOR] = 1
+        try:
+            mujoco.mjr_render(viewer.viewport, scn, viewer.con)
+        finally:
+            np.copyto(scn.flags, flags)
+        rgb = np.zeros((viewer.viewport.height, viewer.viewport.width, 3), dtype=np.uint8)
+        mujoco.mjr_readPixels(rgb, None, viewer.viewport, viewer.con)
+        return decode_segmentation(np.flipud(rgb), scn)
 
     def close(self) -> None:
         env = getattr(self, "env", None)
