@@ -7,8 +7,11 @@ Per env, at its preset's collect settings (controller, steps, collect size 64, s
 bytes), then mask them both ways: `mask --method colour` (today's default: threshold 40 from the border colour, 2x2
 open/close, INTER_AREA resize) and `mask --method segmentation` (the recorded MuJoCo segmentation masks, the same
 resize). Prints per env: the mean IoU of the two masks over all frames (and its minimum), the mean foreground
-fraction of each, and collect's frames/s with and without segmentation (best of --repeats, the runs alternated, one
-worker; everything collect does per trajectory is in it: controller, the renders, compressing and writing the file).
+fraction of each, collect's frames/s with and without segmentation (best of --repeats, the runs alternated, one
+worker; everything collect does per trajectory is in it: controller, the renders, compressing and writing the file)
+and the time the two mask methods take (frames/s of mask_frames / mask_segmentation, the files already loaded).
+At the collect size (colour masks made at 64 px): "outside" counts the segmentation pixels outside the colour mask,
+"rim" is the share of the colour mask's pixels outside the segmentation mask.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ import argparse
 import os
 import platform
 import tempfile
+import time
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -50,7 +54,7 @@ def main() -> None:
     a = ap.parse_args()
     print(f"# {platform.node()}, {platform.processor() or platform.machine()}, MUJOCO_GL={os.environ['MUJOCO_GL']}")
     print(f"{'env':10s} {'frames':>6s} {'IoU mean':>8s} {'IoU min':>7s} {'fg colour':>9s} {'fg seg':>7s} "
-          f"{'fps seg':>8s} {'fps none':>8s} {'slowdown':>8s}")
+          f"{'fps seg':>8s} {'fps none':>8s} {'slowdown':>8s} {'mask colour fps':>15s} {'mask seg fps':>12s} {'outside':>7s} {'rim':>5s}")
     with tempfile.TemporaryDirectory() as tmp:
         for env in a.envs.split(","):
             p = preset(env)
@@ -66,21 +70,32 @@ def main() -> None:
                     fps[seg] = max(fps[seg], float(rec["figures"]["frames_per_s"]))
                     roots[seg] = root
             mcfg = MaskConfig(size=int(m.get("size", 32)))
-            ious, fg_c, fg_s, frames = [], [], [], 0
+            ious, fg_c, fg_s, frames, t_colour, t_seg = [], [], [], 0, 0.0, 0.0
+            outside, rim, colour_px = 0, 0, 0
+            full = MaskConfig(size=int(c.get("size", 64)))
             for i in range(a.n):
                 with_seg = load_trajectory(Project(roots[True]).traj_path(i))
                 without = load_trajectory(Project(roots[False]).traj_path(i))
                 assert without.segmentation is None and with_seg.segmentation is not None
                 assert with_seg.frames.tobytes() == without.frames.tobytes(), "frames differ with segmentation"
+                t0 = time.perf_counter()
                 colour, _ = mask_frames(with_seg.frames, mcfg)
+                t1 = time.perf_counter()
                 exact, _ = mask_segmentation(with_seg.segmentation, with_seg.frames, mcfg)
+                t_colour, t_seg = t_colour + t1 - t0, t_seg + time.perf_counter() - t1
                 ious.append(iou(colour.astype(bool), exact.astype(bool)))
                 fg_c.append(colour.mean())
                 fg_s.append(exact.mean())
                 frames += len(colour)
+                big, _ = mask_frames(with_seg.frames, full)
+                big = big.astype(bool)
+                outside += int((with_seg.segmentation & ~big).sum())
+                rim += int((big & ~with_seg.segmentation).sum())
+                colour_px += int(big.sum())
             all_iou = np.concatenate(ious)
             print(f"{env:10s} {frames:6d} {all_iou.mean():8.3f} {all_iou.min():7.3f} {np.mean(fg_c):9.4f} "
-                  f"{np.mean(fg_s):7.4f} {fps[True]:8.1f} {fps[False]:8.1f} {fps[False] / fps[True]:7.2f}x")
+                  f"{np.mean(fg_s):7.4f} {fps[True]:8.1f} {fps[False]:8.1f} {fps[False] / fps[True]:7.2f}x "
+                  f"{frames / t_colour:15.0f} {frames / t_seg:12.0f} {outside:7d} {rim / colour_px:5.3f}")
 
 
 if __name__ == "__main__":

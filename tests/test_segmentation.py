@@ -24,7 +24,8 @@ from vmorals_cli.project import Project
 from tiny_project import rehash
 
 #: The lowest mean IoU of segmentation vs colour masks (collect 64 px, mask 32 px) a built-in may show here:
-#: benchmarks/mask_iou.py measured 0.76 (pendulum), 0.91 (cartpole), 0.86 (acrobot) on 6 preset trajectories.
+#: benchmarks/mask_iou.py measured 0.804 (pendulum), 0.888 (cartpole), 0.865 (acrobot) on 40 preset trajectories
+#: each (lowest single frame 0.578); the one trajectory of each here: 0.867, 0.837, 0.858.
 MIN_IOU = 0.65
 
 

@@ -550,7 +550,7 @@ def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None
         figures["terminated_early"] = sum(1 for v in terminated.values() if v is not None and v >= 0)
     extra = {"state_names": state_names, "angles": angles}
     if segment is not None:
-        lacking = [i for i in range(cfg.n) if not has_segmentation(paths[i])]
+        lacking = [i for i in sorted(done) if not has_segmentation(paths[i])]  # the new ones have them
         if not lacking:  # mask --method auto uses them
             extra["segmentation"] = {"bodies": seg_bodies, "geoms": int(segment.sum())}
         else:
