@@ -199,3 +199,26 @@ def test_bad_segmentation_options_are_one_line(cli, tmp_path):
     one_line_error(cli("mask", "--method", "exact", project_dir=p), 2, "auto, colour, segmentation")
     res = cli("mask", "--noise", "5", "--no-progress", project_dir=p)  # a colour option under auto: colour
     assert res.exit_code == 0 and "colour" in res.output, res.output
+
+
+def test_gym_env_records_segmentation_masks_of_its_moving_bodies(cli, tmp_path):
+    from vmorals_cli.envs.ids import env_class
+
+    env = env_class("gym:InvertedPendulum-v5")(render_mode="rgb_array", size=48)
+    try:
+        env.reset(seed=0)
+        frame = env.render()
+        seg = env.render_segmentation()
+        assert seg.shape == (48, 48, 2) and seg.dtype == np.int32
+        assert set(np.unique(seg[..., 1])) <= {-1, 5}  # (id, type) in that order: types are geoms or nothing
+        assert np.array_equal(frame, env.render())
+        world = np.isin(seg[..., 0], np.flatnonzero(np.asarray(env.model.geom_bodyid) == 0))
+        mask = segmentation_mask(seg, system_geoms(env.model))
+        assert world.any() and mask.any() and not (mask & world).any()  # the rail is in view, not in the mask
+    finally:
+        env.close()
+    res = cli(*small("gym:InvertedPendulum-v5", "-c", "zero", "--success", "alive", steps=3, size=32))
+    assert res.exit_code == 0, res.output
+    assert Project(cli.project).record("data")["segmentation"]["bodies"] == ["cart", "pole"]
+    res = cli("mask", "--size", "16", "--no-progress")
+    assert res.exit_code == 0 and "segmentation" in res.output, res.output
