@@ -298,7 +298,7 @@ def truth_section(root: Path, systems: list[str], dims: list[int], seeds: list[i
                 done.append(r)
                 gr = r["graph"]
                 att = ", ".join(f"{a['outcome']} ({a['size']} cells{', trivial' if a.get('trivial') else ''}"
-                                f"{', closed' if a.get('closed') else ''})" for a in gr.get("attractors", []))
+                                f"{', closed' if a.get('closed') else ', paths leave the model'})" for a in gr.get("attractors", []))
                 rows.append(
                     f"| {system} | {d} | {s_} | {r['cells_per_axis'] or '–'} | {gr.get('morse_sets')} "
                     f"| {gr.get('nontrivial_morse_sets')} | {att} | {'yes' if gr.get('outcomes_as_attractors') else '**no**'} "
@@ -338,7 +338,8 @@ def truth_section(root: Path, systems: list[str], dims: list[int], seeds: list[i
     return [
         "", "## What the Morse graph itself says (per run)", "",
         "Morse sets all / non-trivial (Conley index test, docs/graph.md), the attractors with the outcome the "
-        "training final latents give them (*closed* = F maps it into itself), whether both outcomes are held by "
+        "training final latents give them (*closed* = F maps it into itself; else some of its paths leave the valid "
+        "cells), whether both outcomes are held by "
         "non-trivial attractors, how many data-held terminal sets the chosen rule added, coverage (validation "
         "starts in a unique basin), **basin-only F1** (ambiguous and outside starts count as wrong), F1 under the "
         "paper's fixed rules on the chosen graph, and the F1 with fallbacks beside the baselines.", "",
