@@ -223,8 +223,9 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
             "",
             "## Graph settings chosen on the training split (`graph --select`)",
             "",
-            "Per run: the candidate (subdiv, steps, δ, terminal rule, ambiguous rule) with the best F1 on the "
-            "TRAINING trajectories (docs/graph.md); the validation F1 is shown for reference and was not used.",
+            "Per run: the candidate (subdiv, steps, δ, terminal rule, ambiguous rule) `graph --select` chose on the "
+            "TRAINING trajectories (the preset's `--select-rank truth`, docs/graph.md; train F1 = its training F1 "
+            "with fallbacks); the validation F1 is shown for reference and was not used.",
             "",
             "| system | d | seed | subdiv | steps | δ | terminal sets | ambiguous | train F1 (selection) | val F1 |",
             "|---|---|---|---|---|---|---|---|---|---|",
@@ -265,7 +266,8 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
         lines.append("collect and mask are shared by the models of one project (the same trajectories), so they "
                      "are paid once per system and seed. train = the summed epoch times in losses.csv (a resumed or "
                      "extended training included; the epochs ran with 1 or 2 threads, see below); graph includes "
-                     "the 70 candidates of `--select`.")
+                     "every candidate of `--select` (28 with the presets: 2 grids x 7 R x 2 δ). Runs made two at a "
+                     "time share the 2 cores, so their times are not those of a quiet machine.")
     lines += ["", f"Machine: {', '.join(sorted(hosts)) or platform.node()} — {os.cpu_count()} CPU cores, no GPU "
               f"(Python {platform.python_version()})."]
     if target_rows:
