@@ -151,9 +151,12 @@ def _plot_3d(path, grid, cells, basin, morse_of_cell, attractors, success, z0, l
     hi = np.minimum(grid.upper[:3], pts.max(axis=0) + 2 * grid.h[:3])
     zoom = float(np.max((grid.upper[:3] - grid.lower[:3]) / (hi - lo)))
     size = max(2.0, 4000.0 * zoom ** 2 / grid.n ** 1.5)
+    # the basin cells' opacity: faint where many cells overlap along a line of sight, stronger where few do (so a
+    # basin stays visible when its Morse set is a single cell)
+    alpha = float(np.clip(2000.0 / max(1, int((~in_morse).sum())), 0.08, 0.3))
     for k, (elev, azim) in enumerate(((25, -60), (25, 30))):
         ax = fig.add_subplot(2, 3, k + 1, projection="3d")
-        ax.scatter(*centres[~in_morse].T, c=rgb[~in_morse], s=size, alpha=0.08, marker="s", linewidths=0)
+        ax.scatter(*centres[~in_morse].T, c=rgb[~in_morse], s=size, alpha=alpha, marker="s", linewidths=0)
         ax.scatter(*centres[in_morse].T, c=rgb[in_morse] * 0.5, s=size, alpha=0.9, marker="s", linewidths=0)
         ax.scatter(z0[:, 0], z0[:, 1], z0[:, 2], c=truth, s=10, depthshade=False, edgecolors="k", linewidths=0.3)
         ax.view_init(elev=elev, azim=azim)
