@@ -357,11 +357,17 @@ def build(
 ) -> GraphResult:
     """Vertices -> g once per vertex -> L, δ -> F -> Morse decomposition (no file I/O)."""
     t0 = time.perf_counter()
-    verts, corners, images = vertex_images(grid, cells, g, batch_size)
-    seconds = time.perf_counter() - t0
-    return build_from_images(grid, cells, verts, corners, images, seconds, delta=delta,
-                             lipschitz_factor=lipschitz_factor, lipschitz_quantile=lipschitz_quantile, engine=engine,
-                             g=g)
+    verts, corners = cell_vertices(grid, cells)
+    t1 = time.perf_counter()
+    try:
+        images = cg.evaluate_vertices(g, grid.vertex_coords(verts), batch_size)
+    except ValueError as exc:
+        raise DataError(f"the latent dynamics cannot be evaluated on the grid: {exc}") from exc
+    res = build_from_images(grid, cells, verts, corners, images, time.perf_counter() - t1, delta=delta,
+                            lipschitz_factor=lipschitz_factor, lipschitz_quantile=lipschitz_quantile, engine=engine,
+                            g=g)
+    res.timings = {"vertices": t1 - t0, **res.timings}
+    return res
 
 
 def build_from_images(
