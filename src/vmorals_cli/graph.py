@@ -300,11 +300,15 @@ def vertex_images(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(vertex lattice ids, corners, g at every vertex): the one LD^R evaluation of a cell graph."""
     verts, corners = cell_vertices(grid, cells)
+    return verts, corners, _evaluate(g, grid.vertex_coords(verts), batch_size)
+
+
+def _evaluate(g: Callable[[np.ndarray], np.ndarray], points: np.ndarray, batch_size: int) -> np.ndarray:
+    """g at ``points`` (cellgraph.evaluate_vertices); a map that fails there is a one-line DataError."""
     try:
-        images = cg.evaluate_vertices(g, grid.vertex_coords(verts), batch_size)
+        return cg.evaluate_vertices(g, points, batch_size)
     except ValueError as exc:
         raise DataError(f"the latent dynamics cannot be evaluated on the grid: {exc}") from exc
-    return verts, corners, images
 
 
 class VertexImages:
@@ -332,11 +336,7 @@ class VertexImages:
             return verts, corners, done[steps], 0.0
         start = max(r for r in done if r <= steps)
         t0 = time.perf_counter()
-        try:
-            images = cg.evaluate_vertices(latent_map(self.dynamics, steps - start, self.device), done[start],
-                                          self.batch_size)
-        except ValueError as exc:
-            raise DataError(f"the latent dynamics cannot be evaluated on the grid: {exc}") from exc
+        images = _evaluate(latent_map(self.dynamics, steps - start, self.device), done[start], self.batch_size)
         self.applications += steps - start
         done[steps] = images
         seconds = time.perf_counter() - t0
@@ -359,10 +359,7 @@ def build(
     t0 = time.perf_counter()
     verts, corners = cell_vertices(grid, cells)
     t1 = time.perf_counter()
-    try:
-        images = cg.evaluate_vertices(g, grid.vertex_coords(verts), batch_size)
-    except ValueError as exc:
-        raise DataError(f"the latent dynamics cannot be evaluated on the grid: {exc}") from exc
+    images = _evaluate(g, grid.vertex_coords(verts), batch_size)
     res = build_from_images(grid, cells, verts, corners, images, time.perf_counter() - t1, delta=delta,
                             lipschitz_factor=lipschitz_factor, lipschitz_quantile=lipschitz_quantile, engine=engine,
                             g=g)

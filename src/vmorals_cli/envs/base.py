@@ -21,7 +21,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-__all__ = ["ControlEnv", "wrap_angle", "env_angle_mask", "mujoco_state_layout", "camera_id", "system_geoms",
+__all__ = ["ControlEnv", "MujocoState", "check_render_args", "wrap_angle",
+           "env_angle_mask", "mujoco_state_layout", "camera_id", "system_geoms",
            "segmentation_mask", "body_names", "decode_segmentation"]
 
 
@@ -30,7 +31,33 @@ def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     return (np.asarray(a, dtype=np.float64) + np.pi) % (2 * np.pi) - np.pi
 
 
-class ControlEnv(gym.Env):
+def check_render_args(render_mode: str | None, size: int, modes: Sequence[str] = ("rgb_array",)) -> None:
+    """The ValueError every env gives for a render mode it does not have or a size that is not positive."""
+    if render_mode is not None and render_mode not in modes:
+        raise ValueError(f"render_mode must be one of {list(modes)} or None, got {render_mode!r}")
+    if int(size) <= 0:
+        raise ValueError(f"size must be positive, got {size}")
+
+
+class MujocoState:
+    """The state of a MuJoCo model as every vmorals env gives it: ``[qpos, qvel]`` with the hinge angles (``hinges``,
+    a bool mask over qpos) wrapped to [-pi, pi). Needs ``self.model``, ``self.data`` and ``self.hinges``."""
+
+    model: Any
+    data: Any
+    hinges: np.ndarray
+
+    def angle_mask(self) -> np.ndarray:
+        """bool over the state vector (qpos then qvel): True at the hinge angles, False elsewhere (all of qvel)."""
+        return np.concatenate([self.hinges, np.zeros(self.model.nv, dtype=bool)])
+
+    def get_state(self) -> np.ndarray:
+        qpos = np.array(self.data.qpos, dtype=np.float64)
+        qpos[self.hinges] = wrap_angle(qpos[self.hinges])
+        return np.concatenate([qpos, np.array(self.data.qvel, dtype=np.float64)])
+
+
+class ControlEnv(MujocoState, gym.Env):
     """Base class: subclasses set the class attributes and ``sample_initial_state`` / ``is_success``."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -51,10 +78,7 @@ class ControlEnv(gym.Env):
     background_rgb: ClassVar[tuple[int, int, int]] = (0, 0, 0)
 
     def __init__(self, render_mode: str | None = None, size: int = 64, camera: str | int | None = None, **kwargs: Any):
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
-        if int(size) <= 0:
-            raise ValueError(f"size must be positive, got {size}")
+        check_render_args(render_mode, size, self.metadata["render_modes"])
         if kwargs:
             raise TypeError(f"{type(self).__name__} got unexpected options {sorted(kwargs)}")
         self.render_mode = render_mode
@@ -78,15 +102,6 @@ class ControlEnv(gym.Env):
         self._renderer: Any = None
 
     # ------------------------------------------------------------------ state
-    def angle_mask(self) -> np.ndarray:
-        """bool over the state vector (qpos then qvel): True at the hinge angles, False elsewhere (all of qvel)."""
-        return np.concatenate([self.hinges, np.zeros(self.model.nv, dtype=bool)])
-
-    def get_state(self) -> np.ndarray:
-        qpos = np.array(self.data.qpos, dtype=np.float64)
-        qpos[self.hinges] = wrap_angle(qpos[self.hinges])
-        return np.concatenate([qpos, np.array(self.data.qvel, dtype=np.float64)])
-
     def set_state(self, state: np.ndarray) -> None:
         state = np.asarray(state, dtype=np.float64).reshape(-1)
         if state.shape[0] != self.observation_space.shape[0]:

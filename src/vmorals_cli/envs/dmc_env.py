@@ -30,7 +30,7 @@ import mujoco
 import numpy as np
 
 from ..errors import PluginError
-from .base import camera_id, mujoco_state_layout, wrap_angle
+from .base import MujocoState, camera_id, check_render_args, mujoco_state_layout
 
 __all__ = ["DmcEnv", "RENDER_FLAGS"]
 
@@ -38,7 +38,7 @@ __all__ = ["DmcEnv", "RENDER_FLAGS"]
 RENDER_FLAGS = {"shadow": False, "reflection": False}
 
 
-class DmcEnv:
+class DmcEnv(MujocoState):
     """Subclassed per task by ``envs.ids.env_class`` (``domain``, ``task`` set)."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"]}
@@ -52,10 +52,7 @@ class DmcEnv:
     def __init__(self, render_mode: str | None = None, size: int = 64, camera: str | int | None = None):
         from dm_control import suite
 
-        if render_mode is not None and render_mode != "rgb_array":
-            raise ValueError(f"render_mode must be 'rgb_array' or None, got {render_mode!r}")
-        if int(size) <= 0:
-            raise ValueError(f"size must be positive, got {size}")
+        check_render_args(render_mode, size)
         self.size = int(size)
         self.render_mode = render_mode
         try:
@@ -82,14 +79,6 @@ class DmcEnv:
         self.control_dt = float(self._env.control_timestep())
 
     # ------------------------------------------------------------------ state
-    def angle_mask(self) -> np.ndarray:
-        return np.concatenate([self.hinges, np.zeros(self.model.nv, dtype=bool)])
-
-    def get_state(self) -> np.ndarray:
-        qpos = np.array(self.data.qpos, dtype=np.float64)
-        qpos[self.hinges] = wrap_angle(qpos[self.hinges])
-        return np.concatenate([qpos, np.array(self.data.qvel, dtype=np.float64)])
-
     def set_state(self, state: np.ndarray) -> None:
         state = np.asarray(state, dtype=np.float64).reshape(-1)
         n, nq = len(self.state_names), self.model.nq
