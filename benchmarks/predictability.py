@@ -1,6 +1,7 @@
-"""How predictable is a task's outcome from its TRUE initial state at all? (physics only, no rendering)
+"""How predictable is a task's outcome from its TRUE initial state at all? (physics only, frames of 16 px)
 
-For an env + controller: roll out N starts from the env's initial distribution, then report
+For an env + controller: roll out N starts exactly as ``vmorals collect --seed SEED`` does (``collect.rollout``:
+trajectory i's seed, ``--init``, ``--success``, the early-termination rule), then report
 - the success fraction,
 - the F1 of a k-NN (k=5) on the standardised true initial state (angles as cos/sin), trained on the first
   trajectories and tested on the last ``--test`` ones, for several training sizes,
@@ -10,6 +11,9 @@ reach on that task.
 
     python benchmarks/predictability.py --env cartpole                 # the built-in controller
     python benchmarks/predictability.py --env cartpole --no-cutoff     # the same LQR without its cut-off
+    PYTHONPATH=examples/inverted_double_pendulum python benchmarks/predictability.py \
+        --env gym:InvertedDoublePendulum-v5 --controller sb3:idp/policies/idp_sac.zip \
+        --init idp_starts:wide --success alive --steps 100                  # the worked example (docs/your_env.md)
 """
 
 from __future__ import annotations
@@ -21,53 +25,53 @@ import time
 import numpy as np
 
 
-def final_success(env, ctrl, s0: np.ndarray, steps: int) -> bool:
-    """Roll the controller out from the state s0 for ``steps`` control steps (no frames); the final label."""
-    obs, _ = env.reset(seed=0, options={"state": s0})
-    ctrl.reset(np.array(obs))
-    for _ in range(steps):
-        obs, *_ = env.step(ctrl.act(np.array(obs), None))
-    return bool(env.is_success(env.get_state()))
-
-
 def main() -> None:
     from vmorals_cli import registry
-    from vmorals_cli.collect import make_controller
+    from vmorals_cli.collect import load_init, make_controller, make_env, rollout, trajectory_seed
+    from vmorals_cli.success import make_predicate
     from vmorals_cli.metrics import binary_metrics, knn_baseline
     from vmorals_cli.dataset import angle_features
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="cartpole")
-    ap.add_argument("--controller", default=None, help="default: the env's default controller")
+    ap.add_argument("--controller", default=None, help="as collect's (sb3:PATH.zip too); default: the env's default")
     ap.add_argument("--steps", type=int, default=None, help="default: the env's default horizon")
     ap.add_argument("-n", type=int, default=1200, help="starts in all")
     ap.add_argument("--test", type=int, default=240, help="the last starts, held out for the k-NN")
     ap.add_argument("--eps", type=float, nargs="+", default=[1e-4, 1e-3])
     ap.add_argument("--flip-n", type=int, default=300, help="starts re-run per eps")
     ap.add_argument("--no-cutoff", action="store_true", help="disable the controller's give-up cut-off")
-    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=1, help="collect's --seed: trajectory i starts where it would")
+    ap.add_argument("--init", default=None, help="collect's --init package.module:fn")
+    ap.add_argument("--success", default=None, help="collect's --success (required for gym:/dmc: envs)")
     a = ap.parse_args()
 
     cls = registry.load(registry.ENV_GROUP, a.env)
-    env = cls(render_mode=None, size=16)
+    env = make_env(a.env, 16)
     name = a.controller or cls.default_controller
     steps = a.steps or cls.default_steps
     ctrl = make_controller(name, a.env, env)
     if a.no_cutoff:
         ctrl.cutoff = None
+    success = make_predicate(a.success, env)
+    init = load_init(a.init) if a.init else None
 
-    def outcome(s0: np.ndarray) -> bool:
-        return final_success(env, ctrl, s0, steps)
+    def run(i: int, start: np.ndarray | None = None):
+        """Trajectory i as collect rolls it out, or from the state ``start`` (the same seed otherwise)."""
+        fn = init if start is None else (lambda rng, env: start)
+        return rollout(env, ctrl, name, steps, trajectory_seed(a.seed, i), i, success=success, init=fn,
+                       init_spec=a.init or "")
 
     t0 = time.perf_counter()
-    rng = np.random.default_rng(a.seed)
-    S = np.array([env.sample_initial_state(rng) for _ in range(a.n)])
-    y = np.array([outcome(s) for s in S])
+    trajs = [run(i) for i in range(a.n)]
+    S = np.array([t.states[0] for t in trajs])
+    y = np.array([bool(t.label) for t in trajs])
     X = angle_features(S, env.angle_mask())
     X = (X - X.mean(0)) / (X.std(0) + 1e-12)
     test = np.arange(a.n - a.test, a.n)
     cut = "no cut-off" if a.no_cutoff else f"cut-off {getattr(ctrl, 'cutoff', None)}"
-    print(f"{a.env} / {name} ({cut}), {steps} steps, {a.n} starts (seed {a.seed}): success {y.mean():.3f}")
+    extra = "".join(f", {k} {v}" for k, v in (("init", a.init), ("success", a.success)) if v)
+    print(f"{a.env} / {name} ({cut}{extra}), {steps} steps, {a.n} starts (seed {a.seed}): success {y.mean():.3f}")
     for ntr in sorted({min(n, a.n - a.test) for n in (a.n // 3, (a.n - a.test) // 2, a.n - a.test)}):
         m = binary_metrics(y[test], knn_baseline(X[:ntr], y[:ntr], X[test], k=5))
         f1 = float("nan") if m["f1"] is None else m["f1"]
@@ -75,7 +79,7 @@ def main() -> None:
               f"{m['accuracy']:.3f}")
     for eps in a.eps:
         m = min(a.flip_n, a.n)
-        flips = np.mean([outcome(S[i] + eps) != y[i] for i in range(m)])
+        flips = np.mean([bool(run(i, S[i] + eps).label) != y[i] for i in range(m)])
         print(f"  outcomes that flip when the start moves by {eps:g}: {flips:.3f} ({m} starts)")
     print(f"  ({time.perf_counter() - t0:.0f} s on {platform.node()})")
 

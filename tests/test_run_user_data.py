@@ -72,3 +72,28 @@ def test_preset_on_a_collect_with_other_settings_keeps_it_and_a_matching_one_ext
     plan = cli("run", "--preset", "pendulum", *LATER, *same, "--set", "collect.n=9", "--dry-run")
     assert plan.exit_code == 0 and "made by" not in plan.output, plan.output
     assert "to run" in plan.output.split("mask")[0]
+
+
+def test_preset_from_a_toml_file_of_ones_own(cli, tmp_path, monkeypatch):
+    """`run --preset FILE.toml`: a preset of the user's (the built-in presets' form), read from the current folder;
+    a missing file or bad TOML is one line."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "mine.toml").write_text('description = "mine"\n[collect]\nenv = "pendulum"\nn = 7\nsteps = 9\n'
+                                        '[train]\nlatent_dim = 2\nepochs = 3\n[graph_d2]\nsubdiv = 5\n')
+    res = cli("run", "--preset", "mine.toml", "--dry-run")
+    assert res.exit_code == 0, res.output
+    assert "preset mine.toml" in res.output
+    rows, stage = {}, ""
+    for line in res.output.splitlines():
+        cells = [c.strip() for c in line.split("│")[1:-1]]
+        if len(cells) >= 3 and cells[1]:
+            stage = cells[0] or stage
+            rows[(stage, cells[1])] = cells[2]
+    assert rows[("collect", "n")] == "7" and rows[("collect", "steps")] == "9" and rows[("train", "epochs")] == "3"
+    assert rows[("graph", "subdiv")] == "5"  # its [graph_d2] table applies at d = 2, as a built-in preset's does
+    for args, text in ((["--preset", "nothere.toml"], "preset file nothere.toml not found"),
+                       (["--preset", "bad.toml"], "is not valid TOML")):
+        (tmp_path / "bad.toml").write_text("[collect\nn = 3\n")
+        res = cli("run", *args, "--dry-run")
+        assert res.exit_code != 0 and "Traceback" not in res.output
+        assert len(res.output.strip().splitlines()) == 1 and text in res.output, res.output

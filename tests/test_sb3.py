@@ -28,6 +28,9 @@ from vmorals_cli.fileio import file_hash
 from vmorals_cli.project import Project
 
 runner = CliRunner()
+#: The worked example's start distribution (docs/your_env.md): a module a user puts on PYTHONPATH.
+EXAMPLE = pathlib.Path(__file__).resolve().parents[1] / "examples" / "inverted_double_pendulum"
+IDP = "gym:InvertedDoublePendulum-v5"
 
 
 def cli(*args):
@@ -327,3 +330,38 @@ def test_policy_train_cli_and_bad_input(tmp_path):
     assert "other parameters (steps=10)" in one_line_error(res)
     assert "--algo must be one of" in one_line_error(cli("-p", tmp_path, "policy", "train", "--algo", "dqn"))
     assert "--observations" in one_line_error(cli("-p", tmp_path, "policy", "train", "--observations", "pixels"))
+
+
+def test_policy_train_on_a_gym_env_with_init_and_success(tmp_path, monkeypatch):
+    """`policy train --env gym:... --init --success`: training episodes start from --init, and the success rate is
+    that of a collect with the same seed, init, success and policy (the evaluation is collect's own rollout)."""
+    monkeypatch.syspath_prepend(str(EXAMPLE))
+    import idp_starts
+
+    res = cli("-p", tmp_path, "policy", "train", "--env", IDP, "--timesteps", "50", "--no-progress")
+    assert "has no built-in success: pass --success" in one_line_error(res)
+    spec = ("--env", IDP, "--init", "idp_starts:wide", "--success", "alive")
+    res = cli("-p", tmp_path, "policy", "train", *spec, "--algo", "sac", "--timesteps", "120", "--eval-episodes",
+              "6", "--steps", "15", "--no-progress")
+    assert res.exit_code == 0, res.output
+    assert "--init idp_starts:wide --success alive" in res.output  # the next command keeps them
+    proj = Project(tmp_path)
+    name = "gym_InvertedDoublePendulum-v5_sac"
+    rate = proj.record(f"policy:{name}")["figures"]["success_rate"]
+    zip_path = proj.path("policy", name)
+    res = cli("-p", tmp_path / "c", "collect", *spec, "--controller", f"sb3:{zip_path}", "-n", "6", "--steps", "15",
+              "--size", "32", "--no-segmentation", "--no-progress")
+    assert res.exit_code == 0, res.output
+    labels = [load_trajectory(Project(tmp_path / "c").traj_path(i)).label for i in range(6)]
+    assert rate == pytest.approx(np.mean(labels))
+
+    cfg = policy_train.PolicyTrainConfig(env=IDP, init="idp_starts:wide", success="alive", steps=15).resolved()
+    starts = []
+    for _ in range(2):  # the same seed, the same sequence of training starts
+        env = policy_train.make_train_env(cfg)
+        starts.append([(env.reset(), env.unwrapped.get_state())[1] for _ in range(3)])
+        env.close()
+    np.testing.assert_array_equal(starts[0], starts[1])
+    first = np.asarray(starts[0])
+    assert np.all(np.abs(first) <= np.asarray(idp_starts.WIDE)) and len({tuple(s) for s in first}) == 3
+    assert np.any(np.abs(first[:, 1]) > 0.1)  # wider than the env's own reset (+-0.1)

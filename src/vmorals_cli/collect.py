@@ -131,18 +131,13 @@ class CollectConfig:
             value = getattr(self, name)
             if value is not None and (not isinstance(value, str) or not value.strip()):
                 raise UsageError(f"--{name} must be a non-empty string, got {value!r}")
-        check_spec(self.success)
         if self.mask_bodies is not None:
             if not self.segmentation:
                 raise UsageError("--mask-bodies chooses the bodies of the segmentation masks: leave it out with "
                                  "--no-segmentation")
             if not all(b.strip() for b in self.mask_bodies.split(",")):
                 raise UsageError(f"--mask-bodies {self.mask_bodies!r} must be comma-separated body names, e.g. cart,pole")
-        if self.init is not None and not all(self.init.partition(":")[::2]):
-            raise UsageError(f"--init {self.init!r} must look like package.module:fn")
-        if registry.is_env_id(self.env) and self.success is None:
-            raise UsageError(f"environment {self.env!r} has no built-in success: pass --success ({rules_text()}; "
-                             "docs/environments.md)")
+        check_init_success(self.env, self.init, self.success)
         if self.resolved().controller is None:
             names = ", ".join(sorted(registry.controller_names(env_scope(self.env)))) or "none registered"
             raise UsageError(f"environment {self.env!r} has no default controller: pass --controller ({names}, or "
@@ -157,6 +152,17 @@ class CollectConfig:
         files = {str(p): file_hash(p) for p in controller_sources(controller, self.controller_options)}
         bodies = None if self.mask_bodies is None else ",".join(b.strip() for b in self.mask_bodies.split(","))
         return dataclasses.replace(self, controller=controller, steps=steps, controller_files=files, mask_bodies=bodies)
+
+
+def check_init_success(env: str, init: str | None, success: str | None, need_success: bool = True) -> None:
+    """One-line UsageErrors for ``--init`` / ``--success`` specs (collect's and policy train's): the success spec's
+    form, the init's ``package.module:fn`` form, and an env by id without ``--success`` (when one is needed)."""
+    check_spec(success)
+    if init is not None and not all(init.partition(":")[::2]):
+        raise UsageError(f"--init {init!r} must look like package.module:fn")
+    if need_success and registry.is_env_id(env) and success is None:
+        raise UsageError(f"environment {env!r} has no built-in success: pass --success ({rules_text()}; "
+                         "docs/environments.md)")
 
 
 def trajectory_seed(seed: int, index: int) -> int:

@@ -12,6 +12,7 @@ import json
 import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
+from pathlib import Path
 from typing import Any, Callable
 
 from . import stages as stage_table
@@ -36,7 +37,17 @@ def available_presets() -> list[str]:
 
 
 def load_preset(name: str) -> dict[str, Any]:
-    """The preset's tables (a copy); an unknown name gets the list of presets."""
+    """The preset's tables (a copy): a built-in preset by name, or a TOML file of the same form (a name ending in
+    ``.toml``, read from the current folder); an unknown name gets the list of presets."""
+    if name.endswith(".toml"):
+        path = Path(name)
+        if not path.is_file():
+            raise UsageError(f"preset file {name} not found (a preset is a built-in name, "
+                             f"{', '.join(available_presets())}, or the path of a TOML file of the same form)")
+        try:
+            return tomllib.loads(path.read_text(encoding="utf-8"))
+        except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+            raise UsageError(f"preset file {name} is not valid TOML: {exc}".splitlines()[0]) from exc
     names = available_presets()
     if name not in names:
         import difflib

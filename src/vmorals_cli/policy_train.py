@@ -33,7 +33,7 @@ import numpy as np
 from . import callbacks as _callbacks
 from . import registry
 from .callbacks import Callbacks
-from .collect import make_env, trajectory_seed
+from .collect import check_init_success, initial_state, load_init, make_env, rollout, trajectory_seed
 from .config import check_range, option
 from .controllers import sb3
 from .errors import DataError, UsageError
@@ -46,7 +46,7 @@ ALGOS = ("sac", "td3", "ddpg", "ppo")
 OBSERVATIONS = ("state", "frames")
 #: A checkpoint is continued only when these match the run's parameters (else refused without --force); size and
 #: frame_stack only for frames.
-ARCH_FIELDS = ("env", "algo", "observations", "size", "steps", "frame_stack", "seed")
+ARCH_FIELDS = ("env", "algo", "observations", "size", "steps", "frame_stack", "seed", "init")
 
 
 def _arch(cfg: PolicyTrainConfig) -> dict[str, Any]:
@@ -67,6 +67,11 @@ class PolicyTrainConfig:
     steps: int | None = option(None, "Control steps per training episode.", "--steps", show_default="the env's default")
     name: str = option("", "Policy name: policies/NAME.zip.", "--name", show_default="ENV_ALGO (+ _frames)")
     seed: int = option(0, "Seed of the training (SB3's seed) and of the evaluation's starts.", "--seed")
+    init: str | None = option(None, "Initial states of the training and evaluation episodes from package.module:fn, "
+                              "as collect --init (fn(rng, env) -> state).", "--init", show_default="the env's own reset")
+    success: str | None = option(None, "How the evaluation labels an episode, as collect --success (alive, "
+                                 "upright:<joint>[:<tol>], package.module:fn). Required for gym:/dmc: envs when "
+                                 "--eval-episodes > 0.", "--success", show_default="the env's own is_success")
     eval_episodes: int = option(50, "Episodes of the final evaluation (success rate; 0 = none).", "--eval-episodes")
     checkpoint_every: int = option(5000, "Save the checkpoint every this many steps.", "--checkpoint-every")
     threads: int = option(1, "CPU threads for torch (SB3's small networks run fastest on 1).", "--threads")
@@ -87,6 +92,7 @@ class PolicyTrainConfig:
         check_range(self, "eval_episodes", 0, 100_000)
         check_range(self, "checkpoint_every", 1, None)
         check_range(self, "threads", 1, 256)
+        check_init_success(self.env, self.init, self.success, need_success=self.eval_episodes > 0)
         if self.name:
             Project(".").path("policy", self.name)  # a name the project layout accepts (one-line UsageError)
         self.resolved()
@@ -105,9 +111,12 @@ def make_train_env(cfg: PolicyTrainConfig, shaped: bool = True) -> Any:
     for frames the rendered frame as observation."""
     import gymnasium as gym
 
-    from .envs.rewards import FrameObservation, ShapedReward, shaped_reward_of
+    from .envs.rewards import FrameObservation, InitialStates, ShapedReward, shaped_reward_of
 
     env = make_env(cfg.env, cfg.size)
+    if cfg.init:
+        init, base = load_init(cfg.init), env
+        env = InitialStates(env, lambda seed: initial_state(base, init, cfg.init, seed), cfg.seed)
     if shaped and shaped_reward_of(env) is not None:
         env = ShapedReward(env)
     env = gym.wrappers.TimeLimit(env, max_episode_steps=int(cfg.steps))
@@ -263,19 +272,18 @@ def _progress_callback(task: Any, save: Any, checkpoint_every: int, every: int =
 
 
 def evaluate(cfg: PolicyTrainConfig, policy_zip: Any, episodes: int) -> float:
-    """Success rate of the saved policy over ``episodes`` starts of the env's own distribution (trajectory i's seed
-    is collect's ``trajectory_seed(cfg.seed, i)``), through the ``sb3:`` controller collect builds."""
+    """Success rate of the saved policy over ``episodes`` trajectories exactly as ``collect --seed SEED`` rolls
+    them out (``collect.rollout``: trajectory i's seed ``trajectory_seed(cfg.seed, i)``, ``--init``, ``--success``,
+    the early-termination rule), through the ``sb3:`` controller collect builds."""
+    from .success import make_predicate
+
     env = make_env(cfg.env, cfg.size)
     try:
         ctrl = sb3.SB3Controller(env, policy_zip)
-        wins = 0
-        for i in range(episodes):
-            obs, _ = env.reset(seed=trajectory_seed(cfg.seed, i))
-            ctrl.reset(np.array(obs))
-            for _ in range(int(cfg.steps)):
-                frame = env.render() if ctrl.uses_frames else None
-                obs, *_ = env.step(ctrl.act(np.array(obs), frame))
-            wins += int(bool(env.is_success(env.get_state())))
+        success = make_predicate(cfg.success, env)
+        init = load_init(cfg.init) if cfg.init else None
+        wins = sum(rollout(env, ctrl, "sb3", int(cfg.steps), trajectory_seed(cfg.seed, i), i, success=success,
+                           init=init, init_spec=cfg.init or "").label for i in range(episodes))
         return wins / episodes if episodes else float("nan")
     finally:
         env.close()

@@ -25,7 +25,9 @@ def train(ctx: typer.Context, cfg: PolicyTrainConfig, progress: bool) -> None:
     rec = run(project, cfg, callbacks_of(ctx, progress=progress))
     report(project, rec)
     zip_path = _typed_path(project.path("policy", rec["params"]["name"]))
-    console.print(f"next: vmorals collect --env {rec['params']['env']} --controller sb3:{zip_path}", highlight=False,
+    p = rec["params"]
+    same = "".join(f" --{k} {p[k]}" for k in ("init", "success") if p.get(k))
+    console.print(f"next: vmorals collect --env {p['env']} --controller sb3:{zip_path}{same}", highlight=False,
                   soft_wrap=True)
 
 

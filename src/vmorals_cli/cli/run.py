@@ -12,7 +12,7 @@ from .common import callbacks_of, command_errors, console, err_console, project_
 @command_errors
 def run(
     ctx: typer.Context,
-    preset: str = typer.Option("pendulum", "--preset", help="Tuned defaults for a system (see --list)."),
+    preset: str = typer.Option("pendulum", "--preset", help="Tuned defaults for a system (see --list), or a TOML file of the same form (NAME.toml)."),
     latent_dim: Optional[int] = typer.Option(None, "--latent-dim", "-d", help="Latent dimension (overrides the preset)."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Seed of collect, split and training (overrides the preset)."),
     observations: str = typer.Option("image", "--observations", help="image (V-MORALS) or state (MORALS reference)."),

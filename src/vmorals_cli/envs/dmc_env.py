@@ -26,6 +26,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from typing import Any, ClassVar
 
+import gymnasium as gym
 import mujoco
 import numpy as np
 
@@ -38,7 +39,7 @@ __all__ = ["DmcEnv", "RENDER_FLAGS"]
 RENDER_FLAGS = {"shadow": False, "reflection": False}
 
 
-class DmcEnv(MujocoState):
+class DmcEnv(MujocoState, gym.Env):
     """Subclassed per task by ``envs.ids.env_class`` (``domain``, ``task`` set)."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"]}
@@ -67,7 +68,6 @@ class DmcEnv(MujocoState):
         self.camera = 0 if camera is None and self.model.ncam > 0 else camera_id(self.model, -1 if camera is None else camera, free=True)
         self._camera: Any = None
         self.state_names, self.hinges = mujoco_state_layout(self.model)
-        import gymnasium as gym
 
         spec = self._env.action_spec()
         shape = tuple(spec.shape)

@@ -23,6 +23,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from typing import Any, ClassVar
 
+import gymnasium as gym
 import mujoco
 import numpy as np
 
@@ -33,7 +34,7 @@ from .base import (MujocoState, camera_id, check_render_args, decode_segmentatio
 __all__ = ["GymEnv"]
 
 
-class GymEnv(MujocoState):
+class GymEnv(MujocoState, gym.Env):
     """Subclassed per id by ``envs.ids.env_class`` (``env_id`` set); built as ``cls(render_mode, size, camera)``."""
 
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"]}
@@ -46,7 +47,6 @@ class GymEnv(MujocoState):
     signals_termination: ClassVar[bool] = True
 
     def __init__(self, render_mode: str | None = None, size: int = 64, camera: str | int | None = None):
-        import gymnasium as gym
 
         check_render_args(render_mode, size)
         self.size = int(size)

@@ -82,6 +82,22 @@ class ShapedReward(gym.Wrapper):
         return obs, self._reward(self.env.unwrapped, state, action), terminated, truncated, info
 
 
+class InitialStates(gym.Wrapper):
+    """Episodes start where ``draw(seed) -> state`` says (``policy train --init``): episode k's seed is the k-th
+    draw of a generator seeded by ``seed``; the env first does its own reset with that seed, then the state is set
+    (``reset(options={"state": ...})``, as collect does)."""
+
+    def __init__(self, env: gym.Env, draw: Callable[[int], np.ndarray], seed: int):
+        super().__init__(env)
+        self._draw = draw
+        self._seeds = np.random.default_rng([int(seed), 0x1D17])
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        episode_seed = int(self._seeds.integers(2**31 - 1))
+        self.env.reset(seed=episode_seed)
+        return self.env.reset(seed=episode_seed, options={**(options or {}), "state": self._draw(episode_seed)})
+
+
 class FrameObservation(gym.ObservationWrapper):
     """The observation is the rendered frame, uint8 (size, size, 3) (the env must render rgb_array)."""
 
