@@ -247,6 +247,32 @@ def test_camera_by_name_and_id_and_a_bad_camera(tmp_path):
     assert res.exit_code == 0, res.output
 
 
+def test_a_free_camera_placed_by_a_table(tmp_path):
+    """`--camera "{distance = .., lookat = [..], ..}"`: a free camera of the model placed as the table says, on a gym
+    env, a dm_control task and a built-in; closer means more of the system in the frame; an empty table is the
+    model's default free view (gym: the same frame as --camera -1); a bad table is one line."""
+    from vmorals_cli.envs.base import segmentation_mask, system_geoms
+
+    def seen(name, cam, state=None):
+        env = registry.load(registry.ENV_GROUP, name)(render_mode="rgb_array", size=32, camera=cam)
+        try:
+            env.reset(seed=0)
+            frame = env.render()
+            pixels = int(segmentation_mask(env.render_segmentation(), system_geoms(env.model)).sum())
+            return frame, pixels
+        finally:
+            env.close()
+
+    for name, lookat in (("gym:InvertedDoublePendulum-v5", "[0, 0, 0.5]"), (DMC, "[0, 0, 1]"), ("pendulum", "[0, 0, 0]")):
+        near = seen(name, f"{{distance = 1.5, lookat = {lookat}, elevation = 0, azimuth = 90}}")[1]
+        far = seen(name, f"{{distance = 4.5, lookat = {lookat}, elevation = 0, azimuth = 90}}")[1]
+        assert near > 2 * far > 0, (name, near, far)
+    assert np.array_equal(seen("gym:InvertedDoublePendulum-v5", "{}")[0], seen("gym:InvertedDoublePendulum-v5", "-1")[0])
+    for bad, text in (("{distance = -1}", "distance must be positive"), ("{zoom = 2}", "bad field zoom"),
+                      ("{distance = ", "is not a TOML table"), ("{lookat = [0, 1]}", "bad field lookat")):
+        one_line_error(cli("-p", tmp_path / "bad", *small("pendulum", "--camera", bad)), 1, text)
+
+
 # ------------------------------------------------------------------------------------------- success and init
 def test_builtin_success_rules_and_user_functions(tmp_path, rules):
     # upright:<joint> on a built-in env, by joint name of its model or by state name; the default rule's tolerance

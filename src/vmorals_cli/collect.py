@@ -89,7 +89,9 @@ class CollectConfig:
     seed: int = option(0, "Base seed of the initial states: trajectory i's is drawn from a seed derived from "
                        "(seed, i).", "--seed")
     camera: str | None = option(None, "Camera of the env's MuJoCo model to render from, by name or id (-1: the free "
-                                "camera of a gym: env).", "--camera", show_default="the env's default")
+                                "camera of a gym: env), or a free camera placed by a TOML table, e.g. \"{distance = "
+                                "2.2, lookat = [0, 0, 0.6], elevation = 0, azimuth = 90}\".", "--camera",
+                                show_default="the env's default")
     init: str | None = option(None, "Initial states from package.module:fn, called as fn(rng, env) -> state (qpos "
                               "then qvel), rng seeded per trajectory.", "--init", show_default="the env's own reset")
     success: str | None = option(None, "Success predicate: alive (never terminated), upright:<joint>[:<tol>] (the "

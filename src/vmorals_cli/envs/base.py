@@ -11,6 +11,7 @@ type), from which ``segmentation_mask`` makes the exact mask of the system's geo
 from __future__ import annotations
 
 import os
+import tomllib
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -97,8 +98,9 @@ class ControlEnv(MujocoState, gym.Env):
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64)
         lo, hi = self.model.actuator_ctrlrange.T
         self.action_space = gym.spaces.Box(lo.astype(np.float32), hi.astype(np.float32), dtype=np.float32)
-        if camera is not None:  # `collect --camera`: another camera of the model, by name or id
-            self.camera = camera_id(self.model, camera)
+        if camera is not None:  # `collect --camera`: another camera of the model (name or id), or a free camera
+            spec = free_camera_spec(camera)
+            self.camera = camera_id(self.model, camera) if spec is None else free_camera(self.model, spec)
         self._renderer: Any = None
 
     # ------------------------------------------------------------------ state
@@ -206,6 +208,54 @@ def mujoco_state_layout(model: Any) -> tuple[tuple[str, ...], np.ndarray]:
         qpos[pa:pa + len(pos)] = pos
         qvel[va:va + len(vel)] = vel
     return tuple(qpos + qvel), hinges
+
+
+#: The fields of a free camera's placement (``--camera "{distance = 2.2, lookat = [0, 0, 0.6]}"``), as in MuJoCo's
+#: ``mjvCamera`` and gymnasium's ``default_camera_config``, and how many numbers each takes.
+FREE_CAMERA_FIELDS = {"distance": 1, "azimuth": 1, "elevation": 1, "lookat": 3}
+
+
+def free_camera_spec(camera: str | int | None) -> dict[str, Any] | None:
+    """The placement of a free camera when ``camera`` is a TOML inline table of FREE_CAMERA_FIELDS (``{distance =
+    2.2, lookat = [0, 0, 0.6], elevation = -5, azimuth = 90}``; a field left out keeps the model's default free
+    view), else None (a camera name or id). A bad table raises a one-line ValueError."""
+    text = "" if camera is None else str(camera).strip()
+    if not text.startswith("{"):
+        return None
+    form = ("a free camera is a table of " + ", ".join(FREE_CAMERA_FIELDS)
+            + ', e.g. "{distance = 2.2, lookat = [0, 0, 0.6], elevation = 0}"')
+    try:
+        table = tomllib.loads(f"camera = {text}")["camera"]
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"--camera {text!r} is not a TOML table ({exc}): {form}".splitlines()[0]) from exc
+    spec: dict[str, Any] = {}
+    for key, value in table.items():
+        n = FREE_CAMERA_FIELDS.get(key)
+        values = value if isinstance(value, list) else [value]
+        if n is None or len(values) != n or not all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                                                     and np.isfinite(v) for v in values):
+            raise ValueError(f"--camera {text!r}: bad field {key} = {value!r}: {form}")
+        spec[key] = tuple(float(v) for v in values) if n > 1 else float(values[0])
+    if spec.get("distance", 1.0) <= 0:
+        raise ValueError(f"--camera {text!r}: distance must be positive")
+    return spec
+
+
+def free_camera(model: Any, spec: dict[str, Any]) -> Any:
+    """A free ``mujoco.MjvCamera`` of ``model`` (its default free view) placed as ``spec`` says."""
+    cam = mujoco.MjvCamera()
+    mujoco.mjv_defaultFreeCamera(model, cam)
+    place_camera(cam, spec)
+    return cam
+
+
+def place_camera(cam: Any, spec: dict[str, Any]) -> None:
+    """Set the fields ``spec`` gives on an mjvCamera (gymnasium's and dm_control's included)."""
+    for key, value in spec.items():
+        if key == "lookat":
+            cam.lookat[:] = value
+        else:
+            setattr(cam, key, value)
 
 
 def camera_id(model: Any, camera: str | int, free: bool = False) -> int:

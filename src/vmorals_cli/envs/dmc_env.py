@@ -31,7 +31,7 @@ import mujoco
 import numpy as np
 
 from ..errors import PluginError
-from .base import MujocoState, camera_id, check_render_args, mujoco_state_layout
+from .base import MujocoState, camera_id, check_render_args, free_camera_spec, mujoco_state_layout, place_camera
 
 __all__ = ["DmcEnv", "RENDER_FLAGS"]
 
@@ -65,7 +65,9 @@ class DmcEnv(MujocoState, gym.Env):
         self.data = self.physics.data.ptr
         vis = self.model.vis.global_  # the offscreen buffer must hold a frame (before the render contexts exist)
         vis.offwidth, vis.offheight = max(vis.offwidth, self.size), max(vis.offheight, self.size)
-        self.camera = 0 if camera is None and self.model.ncam > 0 else camera_id(self.model, -1 if camera is None else camera, free=True)
+        self._free = free_camera_spec(camera)
+        self.camera = (-1 if self._free is not None else 0 if camera is None and self.model.ncam > 0
+                       else camera_id(self.model, -1 if camera is None else camera, free=True))
         self._camera: Any = None
         self.state_names, self.hinges = mujoco_state_layout(self.model)
 
@@ -124,6 +126,8 @@ class DmcEnv(MujocoState, gym.Env):
             from dm_control.mujoco import Camera
 
             self._camera = Camera(self.physics, self.size, self.size, camera_id=self.camera)
+            if self._free is not None:
+                place_camera(self._camera._render_camera, self._free)
         return self._camera
 
     def render(self) -> np.ndarray:

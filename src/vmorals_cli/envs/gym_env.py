@@ -28,7 +28,7 @@ import mujoco
 import numpy as np
 
 from ..errors import PluginError
-from .base import (MujocoState, camera_id, check_render_args, decode_segmentation,
+from .base import (MujocoState, camera_id, check_render_args, decode_segmentation, free_camera_spec,
                    mujoco_state_layout)
 
 __all__ = ["GymEnv"]
@@ -55,7 +55,11 @@ class GymEnv(MujocoState, gym.Env):
         if render_mode is not None:
             kwargs.update(render_mode="rgb_array", width=self.size, height=self.size)
         self.camera = camera
-        if camera is not None:
+        spec = free_camera_spec(camera)
+        if spec is not None:  # gymnasium's free camera, placed by its default_camera_config
+            kwargs.update(camera_id=-1, default_camera_config={
+                k: np.asarray(v, dtype=np.float64) if k == "lookat" else v for k, v in spec.items()})
+        elif camera is not None:
             text = str(camera).strip()
             kwargs["camera_id" if text.lstrip("-").isdigit() else "camera_name"] = (
                 int(text) if text.lstrip("-").isdigit() else text)
@@ -68,7 +72,7 @@ class GymEnv(MujocoState, gym.Env):
         if render_mode is not None and "rgb_array" not in (u.metadata.get("render_modes") or ()):
             self.env.close()
             raise PluginError(no_rgb_message(self.env_name or f"gym:{self.env_id}", u.metadata.get("render_modes")))
-        if camera is not None:
+        if camera is not None and spec is None:
             camera_id(model, camera, free=True)  # gymnasium falls back to its free camera for an unknown name
         self.model, self.data = model, data
         self.state_names, self.hinges = mujoco_state_layout(model)
