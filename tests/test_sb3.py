@@ -365,3 +365,23 @@ def test_policy_train_on_a_gym_env_with_init_and_success(tmp_path, monkeypatch):
     first = np.asarray(starts[0])
     assert np.all(np.abs(first) <= np.asarray(idp_starts.WIDE)) and len({tuple(s) for s in first}) == 3
     assert np.any(np.abs(first[:, 1]) > 0.1)  # wider than the env's own reset (+-0.1)
+
+
+def test_the_worked_example_ships_a_policy_read_as_weights_only(tmp_path, monkeypatch):
+    """examples/inverted_double_pendulum: the shipped policy is the one its sidecar names (sha256), loads through
+    the weights-only path and acts inside the action space; its preset file resolves (from the repository root)."""
+    zip_path = EXAMPLE / "idp_sac.zip"
+    side = json.loads((EXAMPLE / "idp_sac.vmorals.json").read_text())
+    assert side["sha256"] == file_hash(zip_path) and side["env"] == IDP and side["algo"] == "sac"
+    env = collect.make_env(IDP, 32)
+    try:
+        ctrl = sb3.SB3Controller(env, zip_path)
+        obs, _ = env.reset(seed=0)
+        a = ctrl.act(np.asarray(obs), None)
+        assert a.shape == (1,) and -1 <= a[0] <= 1
+    finally:
+        env.close()
+    monkeypatch.chdir(EXAMPLE.parents[1])
+    monkeypatch.syspath_prepend(str(EXAMPLE))
+    res = cli("-p", tmp_path, "run", "--preset", str(EXAMPLE.relative_to(EXAMPLE.parents[1]) / "idp.toml"), "--dry-run")
+    assert res.exit_code == 0 and "idp_starts:wide" in res.output, res.output
