@@ -246,6 +246,14 @@ def test_refuses_a_different_dataset_unless_force(cli, tmp_path):
     res = cli("import", str(b), "--force")
     assert res.exit_code == 0, res.output
     assert [t.name for t in trajs(cli.project)] == ["clip0", "clip1"]
+    # a collect --force replaces the imported dataset, its import log included
+    proj = Project(cli.project)
+    assert proj.import_log_path.exists()
+    res = cli("collect", "-n", "2", "--steps", "3", "--size", "16", "--no-progress")
+    one_line_error(res, "vmorals import", "--force")
+    res = cli("collect", "-n", "2", "--steps", "3", "--size", "16", "--no-progress", "--force")
+    assert res.exit_code == 0, res.output
+    assert not proj.import_log_path.exists() and proj.record("data")["command"] == "collect"
 
 
 def test_failed_import_keeps_what_was_done_and_resumes(cli, tmp_path):

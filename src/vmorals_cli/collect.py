@@ -454,6 +454,8 @@ def _check_dataset(project: Project, cfg: CollectConfig, cb: Callbacks) -> None:
     if (differs or extra) and cfg.force:
         for i in existing if differs else extra:
             project.traj_path(i).unlink(missing_ok=True)
+        if differs:  # an imported dataset's log goes with it (it would let a later import "resume" into this one)
+            project.import_log_path.unlink(missing_ok=True)
         cb.note(f"--force: removed {len(existing) if differs else len(extra)} trajectories of the previous dataset")
     atomic_write_json(marker, mine)
 
