@@ -45,3 +45,22 @@ def test_projection_takes_the_majority_basin_and_greys_mixtures():
     assert np.allclose(img[0, 0], to_rgba(colour[0]))
     assert np.allclose(img[1, 0], to_rgba(AMBIGUOUS_COLOUR))
     assert img[0, 1, 3] == 0 and img[1, 1, 3] == 0  # nothing there: transparent
+
+
+def test_basin_colours_follow_the_outcome_in_every_picture():
+    """With outcomes known, a success attractor is drawn in a blue and a failure attractor in an orange/brown,
+    whatever the attractors' order (one run's success basin must not take the colour of another run's failure),
+    in the ROA picture and the DOT alike."""
+    from vmorals_cli.dot import FAILURE_PALETTE, SUCCESS_PALETTE, attractor_colours, morse_graph_dot
+
+    for order in ([3, 7], [7, 3]):
+        colours = attractor_colours(order, {3: False, 7: True})
+        assert colours[7] == SUCCESS_PALETTE[0] and colours[3] == FAILURE_PALETTE[0]
+    two_failures = attractor_colours([1, 2, 5], {1: False, 2: True, 5: False})
+    assert two_failures[2] == SUCCESS_PALETTE[0] and two_failures[1] != two_failures[5]
+    assert {two_failures[1], two_failures[5]} <= set(FAILURE_PALETTE)
+    mg = {"morse_sets": [{"id": 0, "size": 4}, {"id": 1, "size": 1}, {"id": 2, "size": 3}],
+          "edges": [[0, 1], [0, 2]], "attractors": [1, 2]}
+    dot = morse_graph_dot(mg, success={1: False, 2: True})
+    line = {int(ln.split()[0]): ln for ln in dot.splitlines() if ln.strip()[:1].isdigit() and "->" not in ln}
+    assert f'fillcolor="{SUCCESS_PALETTE[0]}"' in line[2] and f'fillcolor="{FAILURE_PALETTE[0]}"' in line[1]

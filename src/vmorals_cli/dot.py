@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-__all__ = ["PALETTE", "AMBIGUOUS_COLOUR", "NONE_COLOUR", "MORSE_COLOUR", "attractor_colours", "shown_morse_sets",
+__all__ = ["PALETTE", "SUCCESS_PALETTE", "FAILURE_PALETTE", "AMBIGUOUS_COLOUR", "NONE_COLOUR", "MORSE_COLOUR", "attractor_colours", "shown_morse_sets",
            "morse_graph_dot"]
 
 #: Attractor colours (matplotlib's tab10 without its grey), in attractor order; shared with the ROA plot.
@@ -14,9 +14,24 @@ NONE_COLOUR = "#7f7f7f"
 MORSE_COLOUR = "#ffffff"  # fill of Morse sets that are not attractors
 
 
-def attractor_colours(attractors: list[int]) -> dict[int, str]:
-    """Morse set id -> colour for each attractor (cycling through PALETTE)."""
-    return {int(a): PALETTE[i % len(PALETTE)] for i, a in enumerate(attractors)}
+#: With outcomes known, success attractors take blues and failure attractors oranges/browns (in attractor order),
+#: so that one outcome has one colour family in every run's pictures (the starts are drawn green / red on them).
+SUCCESS_PALETTE = ["#1f77b4", "#17becf", "#9467bd"]
+FAILURE_PALETTE = ["#ff7f0e", "#8c564b", "#e377c2", "#bcbd22"]
+
+
+def attractor_colours(attractors: list[int], success: dict[int, bool] | None = None) -> dict[int, str]:
+    """Morse set id -> colour for each attractor: by outcome when ``success`` is given (SUCCESS_PALETTE /
+    FAILURE_PALETTE), else cycling through PALETTE."""
+    if success is None:
+        return {int(a): PALETTE[i % len(PALETTE)] for i, a in enumerate(attractors)}
+    out, counts = {}, {True: 0, False: 0}
+    for a in attractors:
+        won = bool(success.get(int(a), False))
+        palette = SUCCESS_PALETTE if won else FAILURE_PALETTE
+        out[int(a)] = palette[counts[won] % len(palette)]
+        counts[won] += 1
+    return out
 
 
 def shown_morse_sets(morse_graph: dict[str, Any], terminals: list[int] | None = None,
@@ -51,7 +66,7 @@ def morse_graph_dot(
     not an attractor (`roa --terminals data`) is marked "terminal". Trivial Morse sets are hidden unless ``full``
     (:func:`shown_morse_sets`); the graph's label says how many."""
     atts = [int(a) for a in morse_graph.get("attractors", [])]
-    colours = attractor_colours(atts if terminals is None else [int(t) for t in terminals])
+    colours = attractor_colours(atts if terminals is None else [int(t) for t in terminals], success)
     keep, edges = shown_morse_sets(morse_graph, terminals, full)
     hidden = len(morse_graph.get("morse_sets", [])) - len(keep)
     lines = [f"digraph {name} {{", '  node [shape=ellipse, style=filled, fontname="Helvetica"];']

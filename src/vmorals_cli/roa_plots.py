@@ -28,13 +28,13 @@ __all__ = ["plot_roa"]
 SUCCESS_COLOUR, FAILURE_COLOUR = "#2ca02c", "#d62728"
 
 
-def _cell_rgb(basin: np.ndarray, attractors: list[int]) -> np.ndarray:
+def _cell_rgb(basin: np.ndarray, attractors: list[int], success: dict[int, bool] | None) -> np.ndarray:
     from matplotlib.colors import to_rgb
 
     rgb = np.empty((basin.size, 3))
     rgb[:] = to_rgb(AMBIGUOUS_COLOUR)
     rgb[basin == ms.NO_BASIN] = to_rgb(NONE_COLOUR)
-    for a, c in attractor_colours(attractors).items():
+    for a, c in attractor_colours(attractors, success).items():
         rgb[basin == a] = to_rgb(c)
     return rgb
 
@@ -44,7 +44,7 @@ def _legend(fig, attractors: list[int], success: dict[int, bool], extra: list) -
 
     handles = [Patch(color=c, label=f"basin of M{a}" + ("" if success is None else
                                                           f" ({'success' if success.get(a) else 'failure'})"))
-               for a, c in attractor_colours(attractors).items()]
+               for a, c in attractor_colours(attractors, success).items()]
     handles += [Patch(color=AMBIGUOUS_COLOUR, label="ambiguous"), Patch(color=NONE_COLOUR, label="no attractor")]
     handles += extra
     fig.legend(handles, [h.get_label() for h in handles], loc="lower center", ncol=4, fontsize=8)
@@ -85,7 +85,7 @@ def _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0
     import matplotlib.pyplot as plt
 
     d, n = grid.dim, grid.n
-    rgb = _cell_rgb(basin, attractors)
+    rgb = _cell_rgb(basin, attractors, success)
     rgb[morse_of_cell >= 0] *= 0.45  # Morse sets drawn darker in their basin's colour
     full = np.ones((grid.num_cells, 3))
     full[cells] = rgb
@@ -111,7 +111,8 @@ def _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0
     _save(fig, path)
 
 
-def _projection(grid: Grid, cells: np.ndarray, basin: np.ndarray, attractors: list[int], keep: tuple[int, int]):
+def _projection(grid: Grid, cells: np.ndarray, basin: np.ndarray, attractors: list[int], keep: tuple[int, int],
+                success: dict[int, bool] | None = None):
     """(n, n, 4) RGBA: per pixel of the (keep[0], keep[1]) plane, the basin most of the valid cells above it are
     in (a tie or a mixture of basins with no majority: ambiguous grey); transparent where no valid cell is."""
     from matplotlib.colors import to_rgba
@@ -127,7 +128,7 @@ def _projection(grid: Grid, cells: np.ndarray, basin: np.ndarray, attractors: li
     top = counts.argmax(axis=1)
     majority = counts[np.arange(n * n), top] * 2 > total
     out = np.zeros((n * n, 4))
-    colours = {int(a): to_rgba(c) for a, c in attractor_colours(attractors).items()}
+    colours = {int(a): to_rgba(c) for a, c in attractor_colours(attractors, success).items()}
     for j, code in enumerate(codes):
         sel = (total > 0) & (top == j) & majority
         out[sel] = colours.get(int(code), to_rgba(NONE_COLOUR if code == ms.NO_BASIN else AMBIGUOUS_COLOUR))
@@ -141,7 +142,7 @@ def _plot_3d(path, grid, cells, basin, morse_of_cell, attractors, success, z0, l
 
     d = grid.dim
     centres = grid.cell_centers(cells)[:, :3]
-    rgb = _cell_rgb(basin, attractors)
+    rgb = _cell_rgb(basin, attractors, success)
     in_morse = morse_of_cell >= 0
     truth = np.where(labels == 1, SUCCESS_COLOUR, FAILURE_COLOUR)
     fig = plt.figure(figsize=(15, 10))
@@ -174,7 +175,7 @@ def _plot_3d(path, grid, cells, basin, morse_of_cell, attractors, success, z0, l
                     f"  green = success, red = failure (true outcome)", fontsize=10, va="center")
     for k, (a, b) in enumerate(((0, 1), (0, 2), (1, 2))):
         ax = fig.add_subplot(2, 3, 4 + k)
-        ax.imshow(_projection(grid, cells, basin, attractors, (a, b)), origin="lower", interpolation="nearest",
+        ax.imshow(_projection(grid, cells, basin, attractors, (a, b), success), origin="lower", interpolation="nearest",
                   extent=(grid.lower[a], grid.upper[a], grid.lower[b], grid.upper[b]))
         ax.scatter(z0[:, a], z0[:, b], c=truth, s=8, edgecolors="k", linewidths=0.3)
         ax.set_xlim(lo[a], hi[a])
