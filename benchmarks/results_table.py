@@ -217,6 +217,8 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
                     f"| {r['rule'].get('terminals', 'attractors')} | {r['rule'].get('ambiguous', '–')} "
                     f"| {c['train_f1']:.3f} | {r['mg']['f1'] or 0:.3f} |" if c else
                     f"| {system} | {d} | {s_} | – | – | – | – | – | – | {r['mg']['f1'] or 0:.3f} |")
+            if system not in PAPER:  # a worked example: no issue-5 target (its own are in the closing notes)
+                continue
             med = statistics.median([r["mg"]["f1"] or 0.0 for r in done])
             goal = 0.95 if d == 3 else 0.90
             target_rows.append(f"| {system.capitalize()} d={d} ≥ {goal:.2f} | {med:.4f} ({_med(g('mg', 'f1'))}) "
