@@ -33,6 +33,7 @@ trajectory; ``mask --method auto`` then uses it. An env without ``render_segment
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import time
@@ -45,12 +46,13 @@ import numpy as np
 from . import callbacks as _callbacks
 from . import registry
 from .callbacks import Callbacks
-from .data import Trajectory, has_segmentation, load_label, load_terminated_at, load_trajectory, save_trajectory
+from .data import (Trajectory, has_segmentation, load_label, load_terminated_at, load_trajectory, save_trajectory,
+                   trajectory_bytes)
 from .config import check_range, option, parse_value
 from .controllers import sb3
 from .errors import DataError, PluginError, UsageError, VmoralsError
-from .executors import make_executor
-from .fileio import atomic_write_json, file_hash, kill_point, read_json
+from .executors import BACKENDS, make_executor
+from .fileio import atomic_write_bytes, atomic_write_json, file_hash, kill_point, read_json
 from .project import Project
 from .success import check_spec, make_predicate, rules_text, trajectory_view
 
@@ -67,6 +69,8 @@ IDENTITY_KEYS = ("env", "controller", "controller_options", "controller_files", 
 OPTIONAL_KEYS = ("camera", "init", "success", "mask_bodies")
 #: The smallest frame size: the built-in systems are 1-2 px wide below it and the masks come out empty.
 MIN_SIZE = 8
+#: The most --workers of --backend ray (actors on a cluster; local workers stop at 256).
+MAX_RAY_WORKERS = 100_000
 
 
 @dataclass
@@ -85,7 +89,14 @@ class CollectConfig:
     steps: int | None = option(None, "Control steps per trajectory (frames = steps + 1).", "--steps",
                                show_default="the env's default")
     size: int = option(64, "Frame size in pixels (square).", "--size")
-    workers: int = option(1, "Worker processes (each builds its env and renderer once).", "--workers", "-w")
+    workers: int = option(1, "Worker processes (each builds its env and renderer once); with --backend ray, Ray "
+                          "actors (one CPU each).", "--workers", "-w")
+    backend: str = option("local", "Where the workers run: local (processes on this machine) or ray (Ray actors, on a "
+                          "local Ray started for the run or on the cluster at --address; pip install "
+                          "'vmorals-cli[ray]'). The data are the same.", "--backend")
+    address: str | None = option(None, "The Ray cluster to run on (--backend ray): its head's HOST:PORT, "
+                                 "ray://HOST:PORT or auto; one that does not answer within VMORALS_RAY_TIMEOUT_S "
+                                 "(20 s) is an error.", "--address", show_default="a local Ray started for the run")
     seed: int = option(0, "Base seed of the initial states: trajectory i's is drawn from a seed derived from "
                        "(seed, i).", "--seed")
     camera: str | None = option(None, "Camera of the env's MuJoCo model to render from, by name or id (-1: the free "
@@ -123,7 +134,16 @@ class CollectConfig:
             raise UsageError(f"--workers must be positive, got {self.workers}")
         check_range(self, "n", 1, 1_000_000)
         check_range(self, "steps", 1, 100_000)
-        check_range(self, "workers", 1, 256)
+        if self.backend not in BACKENDS:
+            raise UsageError(f"--backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
+        check_range(self, "workers", 1, MAX_RAY_WORKERS if self.backend == "ray" else 256)
+        if self.address is not None and self.backend != "ray":
+            raise UsageError(f"--address {self.address} names a Ray cluster: pass --backend ray with it")
+        if self.backend == "ray":
+            from .executors_ray import check_address, import_ray
+
+            check_address(self.address)
+            import_ray()
         check_range(self, "seed", 0, None)
         if not isinstance(self.controller_options, dict) or not all(isinstance(k, str) for k in self.controller_options):
             raise UsageError(f"controller_options must be a table of named options, got {self.controller_options!r}")
@@ -329,6 +349,7 @@ def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int, *
             )
         actions[t] = a
         out = env.step(a.astype(space.dtype))
+        kill_point("rollout")
         obs = out[0]
         if len(out) >= 5 and bool(out[2]):
             terminated_at = t + 1
@@ -383,12 +404,15 @@ def segmentation_geoms(cfg: CollectConfig, env: Any) -> np.ndarray | None:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(cfg_dict: dict[str, Any], root: str) -> None:
+def _worker_init(cfg_dict: dict[str, Any], root: str, writes: bool = True) -> None:
+    """Build a worker's env and controller. ``writes``: it writes its trajectory files into the project at
+    ``root`` (a local worker); else it returns their bytes and the driver writes them (a Ray actor)."""
     cfg = CollectConfig(**cfg_dict)
     env = make_env(cfg.env, cfg.size, cfg.camera)
     ctrl = make_controller(cfg.controller, cfg.env, env, cfg.controller_options)
-    _WORKER.update(cfg=cfg, env=env, ctrl=ctrl, project=Project(root), success=make_predicate(cfg.success, env),
-                   init=load_init(cfg.init) if cfg.init else None, segment=segmentation_geoms(cfg, env))
+    _WORKER.update(cfg=cfg, env=env, ctrl=ctrl, project=Project(root) if writes else None,
+                   success=make_predicate(cfg.success, env), init=load_init(cfg.init) if cfg.init else None,
+                   segment=segmentation_geoms(cfg, env))
 
 
 def _worker_close() -> None:
@@ -398,13 +422,19 @@ def _worker_close() -> None:
         env.close()
 
 
-def _collect_one(index: int) -> tuple[int, int, int, int | None]:
+def _collect_one(index: int) -> tuple[int, int, int, int | None, bytes | None]:
+    """Roll out trajectory ``index``: (index, label, frames, terminated_at, the file's bytes where the driver writes
+    it, else None: written here)."""
     w = _WORKER
     cfg: CollectConfig = w["cfg"]
     traj = rollout(w["env"], w["ctrl"], cfg.controller, cfg.steps, trajectory_seed(cfg.seed, index), index,
                    success=w["success"], init=w["init"], init_spec=cfg.init or "", segment=w["segment"])
-    save_trajectory(w["project"].traj_path(index), traj)
-    return index, traj.label, len(traj), traj.terminated_at
+    data = None
+    if w["project"] is None:
+        data = trajectory_bytes(traj)
+    else:
+        save_trajectory(w["project"].traj_path(index), traj)
+    return index, traj.label, len(traj), traj.terminated_at, data
 
 
 def _identity(params: dict[str, Any]) -> dict[str, Any]:
@@ -483,7 +513,11 @@ def _valid_existing(project: Project, cfg: CollectConfig, cb: Callbacks) -> set[
 
 def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
     """Collect ``cfg.n`` trajectories into ``project`` (resuming), record stage ``data``, return the record."""
-    cb = _callbacks.of(callbacks)
+    with contextlib.ExitStack() as stack:  # closes a Ray executor made before the collect whatever happens
+        return _run(project, cfg, _callbacks.of(callbacks), stack)
+
+
+def _run(project: Project, cfg: CollectConfig, cb: Callbacks, stack: contextlib.ExitStack) -> dict[str, Any]:
     cfg.check()
     cfg = cfg.resolved()
     # build env and controller here first: a broken plugin fails with one line, before any worker starts
@@ -504,6 +538,8 @@ def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None
     finally:
         probe.close()
     t_probe = time.perf_counter() - t_probe if first is not None else 0.0
+    # --backend ray connects now: a cluster that does not answer stops collect before anything is written
+    remote = stack.enter_context(make_executor(cfg.workers, cfg.backend, cfg.address)) if cfg.backend != "local" else None
     rec = project.start("data", params=dataclasses.asdict(cfg) | {"force": False})
     project.data_dir.mkdir(parents=True, exist_ok=True)
     _check_dataset(project, cfg, cb)
@@ -523,10 +559,13 @@ def run(project: Project, cfg: CollectConfig, callbacks: Callbacks | None = None
         labels[0], terminated[0], frames_new = first.label, first.terminated_at, len(first)
         kill_point("collect")
     if rest:
-        with make_executor(min(cfg.workers, len(rest))) as executor, \
+        with remote or make_executor(min(cfg.workers, len(rest))) as executor, \
                 cb.task(f"collect {cfg.env}/{cfg.controller}", len(rest)) as task:
-            init_args = (dataclasses.asdict(cfg), str(project.root))
-            for i, label, t, term in executor.map_unordered(_worker_init, init_args, _collect_one, rest, _worker_close):
+            init_args = (dataclasses.asdict(cfg), str(project.root), executor.shared_files)
+            for i, label, t, term, data in executor.map_unordered(_worker_init, init_args, _collect_one, rest,
+                                                                  _worker_close):
+                if data is not None:  # a worker without this file system: the driver writes its file
+                    atomic_write_bytes(project.traj_path(i), data)
                 labels[i], terminated[i], frames_new = label, term, frames_new + t
                 task.advance()
                 kill_point("collect")

@@ -28,9 +28,9 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DataError
-from .fileio import atomic_save_npz, load_npz
+from .fileio import atomic_save_npz, atomic_write_bytes, load_npz, npz_bytes
 
-__all__ = ["Trajectory", "save_trajectory", "load_trajectory", "save_masks", "load_masks", "load_label",
+__all__ = ["Trajectory", "save_trajectory", "trajectory_bytes", "load_trajectory", "save_masks", "load_masks", "load_label",
            "load_terminated_at", "has_segmentation"]
 
 TRAJ_KEYS = ("frames", "states", "actions", "label", "seed", "name")
@@ -55,6 +55,13 @@ class Trajectory:
 
 
 def save_trajectory(path: Path, traj: Trajectory) -> Path:
+    """Write ``traj`` to ``path`` atomically (:func:`trajectory_bytes`)."""
+    return atomic_write_bytes(path, trajectory_bytes(traj))
+
+
+def trajectory_bytes(traj: Trajectory) -> bytes:
+    """The content of ``traj``'s trajectory file (checked first: a malformed one is a one-line DataError), the same
+    bytes wherever it is made (``fileio.npz_bytes``): a Ray worker returns them and the driver writes them."""
     if traj.frames.dtype != np.uint8:
         raise DataError(f"frames of {traj.name} must be uint8, got {traj.frames.dtype}")
     if traj.label not in (0, 1):
@@ -69,8 +76,7 @@ def save_trajectory(path: Path, traj: Trajectory) -> Path:
         if seg.dtype != bool or seg.shape != traj.frames.shape[:3]:
             raise DataError(f"segmentation of {traj.name} must be bool {traj.frames.shape[:3]}, got {seg.dtype}{seg.shape}")
         extra["segmentation"] = seg
-    return atomic_save_npz(
-        path,
+    return npz_bytes(
         frames=traj.frames,
         states=np.asarray(traj.states, dtype=np.float64),
         actions=np.asarray(traj.actions, dtype=np.float64),

@@ -7,7 +7,10 @@ in module-level state of the caller's module) and, where the worker is this proc
 the same call works in every executor. A result must not depend on the executor: whatever is random in an item is
 seeded from the item itself (collect seeds trajectory ``i`` from ``(seed, i)``).
 
-:func:`make_executor` picks one from a worker count. A distributed engine (Ray, say) is one more subclass.
+:func:`make_executor` picks one from a worker count and a backend: ``local`` (this process, or a process pool) or
+``ray`` (``executors_ray.RayExecutor``: one Ray actor per worker, on a local Ray or a cluster; imported only then).
+An executor's ``shared_files`` says whether its workers see this machine's files: where they do not (Ray), a worker
+function returns what it made and the caller writes it.
 """
 
 from __future__ import annotations
@@ -19,7 +22,11 @@ import sys
 import threading
 from typing import Any, Callable, Iterable, Iterator
 
-__all__ = ["Executor", "SerialExecutor", "ProcessPoolExecutor", "make_executor", "die_with", "alive"]
+__all__ = ["Executor", "SerialExecutor", "ProcessPoolExecutor", "make_executor", "die_with", "alive", "BACKENDS"]
+
+#: the values of a stage's --backend -> where the executor of a distributed one is (module:Class, imported only
+#: when that backend is asked for: executors_ray subclasses Executor, so this module does not import it)
+BACKENDS = {"local": None, "ray": "vmorals_cli.executors_ray:RayExecutor"}
 
 
 class Executor:
@@ -27,6 +34,8 @@ class Executor:
 
     #: the number of items it works on at once
     workers: int = 1
+    #: whether its workers write to this machine's file system (False: they return what they made)
+    shared_files: bool = True
 
     def map_unordered(
         self,
@@ -146,6 +155,15 @@ def die_with(main: tuple[int, str | None], poll_s: float = 0.05) -> None:
     threading.Thread(target=watch, name="die-with-main", daemon=True).start()
 
 
-def make_executor(workers: int) -> Executor:
-    """In this process for one worker, a process pool for more."""
+def make_executor(workers: int, backend: str = "local", address: str | None = None) -> Executor:
+    """``local``: in this process for one worker, a process pool for more. ``ray``: ``workers`` Ray actors, on the
+    cluster at ``address`` (None: a local Ray started for the run); it connects here (a one-line error when Ray is
+    not installed or the cluster does not answer)."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown backend {backend!r} (backends: {', '.join(BACKENDS)})")
+    if BACKENDS[backend] is not None:
+        import importlib
+
+        module, _, name = BACKENDS[backend].partition(":")
+        return getattr(importlib.import_module(module), name)(workers, address)
     return SerialExecutor() if workers <= 1 else ProcessPoolExecutor(workers)

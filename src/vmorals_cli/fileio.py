@@ -14,6 +14,7 @@ import os
 import re
 import signal
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import Any, Iterator
 
@@ -28,6 +29,7 @@ __all__ = [
     "atomic_write_text",
     "atomic_write_json",
     "atomic_save_npz",
+    "npz_bytes",
     "load_npz",
     "file_hash",
     "hash_files",
@@ -137,11 +139,24 @@ def read_json(path: str | os.PathLike, what: str = "file") -> Any:
         raise DataError(f"{what} {path} is not valid JSON (line {exc.lineno}): restore or delete it") from exc
 
 
-def atomic_save_npz(target: str | os.PathLike, compress: bool = True, **arrays: Any) -> Path:
-    """Save arrays as one .npz atomically (numpy would otherwise append '.npz' to the temporary name)."""
+def npz_bytes(compress: bool = True, **arrays: Any) -> bytes:
+    """The bytes of an .npz of ``arrays`` (what ``np.savez[_compressed]`` writes), the same for the same arrays: the
+    members' zip timestamps are fixed (1980-01-01) instead of the time of writing, so that a file's hash depends only
+    on its content (a trajectory written by a Ray worker's driver or a local worker hashes the same)."""
     buf = io.BytesIO()
-    (np.savez_compressed if compress else np.savez)(buf, **arrays)
-    return atomic_write_bytes(target, buf.getvalue())
+    method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
+    with zipfile.ZipFile(buf, mode="w", compression=method, allowZip64=True) as zf:
+        for key, value in arrays.items():
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = method
+            with zf.open(info, "w", force_zip64=True) as fh:
+                np.lib.format.write_array(fh, np.asanyarray(value), allow_pickle=False)
+    return buf.getvalue()
+
+
+def atomic_save_npz(target: str | os.PathLike, compress: bool = True, **arrays: Any) -> Path:
+    """Save arrays as one .npz atomically (:func:`npz_bytes`)."""
+    return atomic_write_bytes(target, npz_bytes(compress, **arrays))
 
 
 def load_npz(path: str | os.PathLike, keys: tuple[str, ...] = (), what: str = "file") -> dict[str, np.ndarray]:
@@ -216,7 +231,10 @@ def kill_point(name: str) -> None:
     ``write`` (every atomic write, after the temporary file is written and before it is renamed), ``collect``,
     ``import``, ``mask`` (after each trajectory), ``swap`` (between the two renames of Project.swap_in),
     ``train.batch``, ``train.epoch`` (after each batch, each epoch's checkpoint), ``stage`` (`vmorals run`, after
-    each stage). See docs/reliability.md."""
+    each stage), ``rollout`` (after each step of a collect rollout, in the worker that runs it). With
+    ``VMORALS_KILL_ONCE=<path>`` too, only the first process to get there dies (it creates ``path`` first; one that
+    finds ``path`` there goes on): a Ray worker restarted after the kill does not die again. See
+    docs/reliability.md."""
     spec = os.environ.get("VMORALS_KILL_AT")
     if not spec:
         return
@@ -225,4 +243,10 @@ def kill_point(name: str) -> None:
         return
     _KILL_COUNTS[name] = _KILL_COUNTS.get(name, 0) + 1
     if str(_KILL_COUNTS[name]) == k.strip():
+        once = os.environ.get("VMORALS_KILL_ONCE")
+        if once:
+            try:
+                os.close(os.open(once, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+            except FileExistsError:
+                return
         os.kill(os.getpid(), signal.SIGKILL)

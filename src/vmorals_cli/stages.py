@@ -54,7 +54,7 @@ class Stage:
 
 STAGES: tuple[Stage, ...] = (
     Stage("collect", "data", "vmorals_cli.collect", "CollectConfig", "vmorals collect` or `vmorals import",
-          "trajectories", run_only=frozenset({"workers"})),
+          "trajectories", run_only=frozenset({"workers", "backend", "address"})),
     Stage("mask", "mask", "vmorals_cli.masking", "MaskConfig", "vmorals mask", "masks", needs=("data",),
           images_only=True),
     Stage("train", "train", "vmorals_cli.train", "TrainConfig", "vmorals train", "trained model '{model}'",

@@ -1,0 +1,231 @@
+"""`collect --backend ray` (issue 16): the same files as local workers, resume, a lost worker retried, bad input.
+
+One local Ray of 2 CPUs serves the module (a ``ray.init`` costs seconds); collect finds it connected and uses it.
+The cases that need a process with no Ray in it (joining a cluster at --address) run `vmorals` in a subprocess.
+Skipped where Ray is not installed (`make test` installs it: pip install 'vmorals-cli[ray]').
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import pytest
+from test_collect import cli, one_line_error
+
+from vmorals_cli.fileio import TEMP_RE, file_hash
+from vmorals_cli.project import Project
+
+N = 4
+SMALL = ["--env", "pendulum", "-n", str(N), "--steps", "6", "--size", "16", "--no-progress"]
+RAY = ["--backend", "ray", "--workers", "2"]
+
+
+def hashes(root: Path) -> dict[str, str]:
+    """file name -> sha256 of every trajectory file of the project."""
+    return {p.name: file_hash(p) for p in sorted((root / "data").glob("traj_*.npz"))}
+
+
+def leftovers(root: Path) -> list[str]:
+    return [str(p) for p in root.rglob("*") if p.is_file() and TEMP_RE.match(p.name)]
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    ray = pytest.importorskip("ray")
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+    yield ray
+    ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory) -> dict[str, str]:
+    """The hashes of an uninterrupted `--workers 2` collect."""
+    root = tmp_path_factory.mktemp("reference")
+    res = cli("-p", root, "collect", *SMALL, "--workers", "2")
+    assert res.exit_code == 0, res.output
+    assert len(hashes(root)) == N
+    return hashes(root)
+
+
+def _cpus_back(ray, timeout_s: float = 10.0) -> bool:
+    """Whether the cluster's 2 CPUs are free again (the run's actors ended) within ``timeout_s``."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if ray.available_resources().get("CPU", 0) >= 2:
+            return True
+        time.sleep(0.2)
+    return False
+
+
+# ------------------------------------------------------------------------------------------ the same data
+def test_ray_writes_the_files_of_workers_2(ray_local, reference, tmp_path):
+    res = cli("-p", tmp_path, "collect", *SMALL, *RAY)
+    assert res.exit_code == 0, res.output
+    assert hashes(tmp_path) == reference  # byte for byte: the driver writes what the actors made
+    rec = Project(tmp_path).record("data")
+    assert rec["params"]["backend"] == "ray" and rec["figures"]["collected"] == N
+    assert _cpus_back(ray_local)
+    # the backend is not part of the dataset: a local collect into it resumes everything, refuses nothing
+    res = cli("-p", tmp_path, "collect", *SMALL, "--workers", "2")
+    assert res.exit_code == 0, res.output
+    assert f"resuming: {N} of {N}" in res.output and hashes(tmp_path) == reference
+
+
+def test_ray_executor_yields_results_and_raises_a_workers_error_as_itself(ray_local):
+    from vmorals_cli.executors import make_executor
+    from vmorals_cli.executors_ray import RayExecutor
+
+    with make_executor(2, "ray") as ex:
+        assert isinstance(ex, RayExecutor) and not ex.shared_files
+        assert sorted(ex.map_unordered(None, (), abs, [-1, -2, -3, 4, -5])) == [1, 2, 3, 4, 5]
+        with pytest.raises(ValueError, match="invalid literal"):  # not a RayTaskError: the worker's own error
+            list(ex.map_unordered(None, (), int, ["1", "x"]))
+    assert ray_local.is_initialized()  # a Ray it did not start is left running
+    assert _cpus_back(ray_local)
+
+
+# ------------------------------------------------------------------------------------- resume, lost workers
+def test_ray_resumes_an_interrupted_collect(ray_local, reference, tmp_path):
+    import contextlib
+
+    from vmorals_cli.callbacks import Callbacks, Task
+    from vmorals_cli.collect import CollectConfig, run
+
+    class StopAfter2(Callbacks):  # Ctrl-C after the second trajectory is written
+        def task(self, description, total, **fields):
+            class T(Task):
+                done = 0
+
+                def advance(self, n=1, **f):
+                    T.done += n
+                    if T.done == 2:
+                        raise KeyboardInterrupt
+
+            return contextlib.nullcontext(T())
+
+    cfg = CollectConfig(env="pendulum", n=N, steps=6, size=16, backend="ray", workers=2)
+    with pytest.raises(KeyboardInterrupt):
+        run(Project(tmp_path), cfg, StopAfter2())
+    kept = hashes(tmp_path)
+    assert len(kept) == 2 and all(reference[k] == v for k, v in kept.items()) and leftovers(tmp_path) == []
+    assert _cpus_back(ray_local)  # the interrupted run's actors were ended
+    res = cli("-p", tmp_path, "collect", *SMALL, *RAY)
+    assert res.exit_code == 0, res.output
+    assert f"resuming: 2 of {N}" in res.output and hashes(tmp_path) == reference
+
+
+def test_ray_retries_the_trajectory_of_a_worker_killed_mid_trajectory(ray_local, reference, tmp_path, monkeypatch):
+    marker = tmp_path / "killed"
+    # the first actor to reach its 9th control step (in its second trajectory of 6 steps) is killed with SIGKILL,
+    # once: the actor Ray restarts in its place goes on
+    monkeypatch.setenv("VMORALS_KILL_AT", "rollout:9")
+    monkeypatch.setenv("VMORALS_KILL_ONCE", str(marker))
+    proj = tmp_path / "proj"
+    res = cli("-p", proj, "collect", *SMALL, *RAY)
+    assert res.exit_code == 0, res.output
+    assert marker.exists()  # a worker did die
+    assert hashes(proj) == reference and leftovers(proj) == []
+    assert _cpus_back(ray_local)
+
+
+def test_ray_gives_up_on_a_worker_that_always_dies(ray_local, tmp_path, monkeypatch):
+    from vmorals_cli.executors_ray import RETRIES
+
+    monkeypatch.setenv("VMORALS_KILL_AT", "rollout:3")  # every actor, every time it starts
+    res = cli("-p", tmp_path, "collect", *SMALL, "--backend", "ray", "--workers", "1")
+    out = one_line_error(res, 1)
+    assert f"a Ray worker was lost {RETRIES + 1} times" in out
+    assert hashes(tmp_path) == {} and leftovers(tmp_path) == []  # nothing half-written
+    assert _cpus_back(ray_local)
+
+
+# ----------------------------------------------------------------------------------------------- bad input
+def test_ray_not_installed_is_one_line_with_the_pip_command(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` fails
+    out = one_line_error(cli("-p", tmp_path, "collect", *SMALL, "--backend", "ray"), 2)
+    assert "pip install 'vmorals-cli[ray]'" in out
+    assert not tmp_path.joinpath("data").exists()
+
+
+@pytest.mark.parametrize("args, expected", [
+    (["--address", "127.0.0.1:6379"], "pass --backend ray with it"),
+    (["--backend", "ray", "--address", "nowhere"], "must look like HOST:PORT"),
+    (["--backend", "spark"], "--backend must be one of local, ray"),
+])
+def test_bad_backend_options_are_one_line(tmp_path, args, expected):
+    assert expected in one_line_error(cli("-p", tmp_path, "collect", *SMALL, *args), 2)
+    assert not tmp_path.joinpath("data").exists()
+
+
+def _vmorals(project: Path, *args: str, timeout_s: float) -> tuple[subprocess.CompletedProcess, float]:
+    env = {**os.environ, "VMORALS_RAY_TIMEOUT_S": "3"}
+    t0 = time.monotonic()
+    proc = subprocess.run([sys.executable, "-m", "vmorals_cli", "-p", str(project), *args], env=env,
+                          capture_output=True, text=True, timeout=timeout_s)
+    return proc, time.monotonic() - t0
+
+
+def _error_lines(proc: subprocess.CompletedProcess) -> list[str]:
+    return [ln for ln in (proc.stdout + proc.stderr).splitlines() if ln.strip()]
+
+
+def test_unreachable_address_is_one_line_within_the_timeout(tmp_path):
+    pytest.importorskip("ray")
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc, took = _vmorals(tmp_path, "collect", *SMALL, "--backend", "ray", "--address", f"127.0.0.1:{port}",
+                          timeout_s=60)
+    lines = _error_lines(proc)
+    assert proc.returncode == 1 and len(lines) == 1 and "cannot reach a Ray cluster" in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr and not tmp_path.joinpath("data").exists()
+    assert took < 30
+
+
+def _serve(server: socket.socket, reply: bytes, stop: threading.Event) -> None:
+    """Take connections, send ``reply`` on each, then say nothing more (until ``stop``)."""
+    server.settimeout(0.2)
+    conns = []
+    while not stop.is_set():
+        try:
+            conn, _ = server.accept()
+        except OSError:
+            continue
+        conns.append(conn)
+        if reply:
+            conn.sendall(reply)
+    for conn in conns:
+        conn.close()
+
+
+@pytest.mark.parametrize("reply", [b"", b"\x00\x00\x00\x04\x00\x00\x00\x00\x00"], ids=["silent", "http2-then-silent"])
+def test_an_address_that_is_not_ray_is_one_line_within_the_timeout(tmp_path, reply):
+    """Something listens at the address: it never answers (the probe waits 3 s), or it answers like an HTTP/2 server
+    and then never again (ray.init waits, bounded at 3 s)."""
+    pytest.importorskip("ray")
+    stop = threading.Event()
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        port = server.getsockname()[1]
+        thread = threading.Thread(target=_serve, args=(server, reply, stop), daemon=True)
+        thread.start()
+        try:
+            proc, took = _vmorals(tmp_path, "collect", *SMALL, "--backend", "ray", "--address",
+                                  f"127.0.0.1:{port}", timeout_s=90)
+        finally:
+            stop.set()
+            thread.join()
+    lines = _error_lines(proc)
+    assert proc.returncode == 1 and len(lines) == 1 and "no Ray cluster answer" in lines[0], proc.stdout + proc.stderr
+    assert "within 3 s" in lines[0] and "Traceback" not in proc.stderr and not tmp_path.joinpath("data").exists()
+    assert took < 40
