@@ -80,6 +80,13 @@ def test_ray_writes_the_files_of_workers_2(ray_local, reference, tmp_path):
     assert f"resuming: {N} of {N}" in res.output and hashes(tmp_path) == reference
 
 
+def test_more_workers_than_cpus_do_not_hold_trajectories_back(ray_local, reference, tmp_path):
+    res = cli("-p", tmp_path, "collect", *SMALL, "--backend", "ray", "--workers", "4")  # 4 actors, 2 CPUs
+    assert res.exit_code == 0, res.output
+    assert hashes(tmp_path) == reference
+    assert _cpus_back(ray_local)
+
+
 def test_ray_executor_yields_results_and_raises_a_workers_error_as_itself(ray_local):
     from vmorals_cli.executors import make_executor
     from vmorals_cli.executors_ray import RayExecutor

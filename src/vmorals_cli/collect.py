@@ -36,6 +36,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import platform
 import time
 from dataclasses import MISSING, dataclass
 from pathlib import Path
@@ -408,6 +409,10 @@ def _worker_init(cfg_dict: dict[str, Any], root: str, writes: bool = True) -> No
     """Build a worker's env and controller. ``writes``: it writes its trajectory files into the project at
     ``root`` (a local worker); else it returns their bytes and the driver writes them (a Ray actor)."""
     cfg = CollectConfig(**cfg_dict)
+    for path, digest in cfg.controller_files.items():  # a Ray node reads its own copy: it must be the same file
+        if not Path(path).is_file() or file_hash(path) != digest:
+            raise PluginError(f"controller file {path} is not the one collect started with on the worker at "
+                              f"{platform.node()}: every node needs the same file at the same path")
     env = make_env(cfg.env, cfg.size, cfg.camera)
     ctrl = make_controller(cfg.controller, cfg.env, env, cfg.controller_options)
     _WORKER.update(cfg=cfg, env=env, ctrl=ctrl, project=Project(root) if writes else None,

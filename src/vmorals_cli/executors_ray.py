@@ -10,8 +10,8 @@ without Ray installed; without it, asking for the backend is one line with the p
   :func:`connect_timeout_s` seconds (``VMORALS_RAY_TIMEOUT_S``, default 20); past that it is a one-line
   ResourceError (``ray.init`` on an address where no Ray answers would otherwise retry for minutes).
 - Workers: ``workers`` actors (one CPU each), each running ``fn_init(*init_args)`` once when it starts; items are
-  sent to them as they free up (two in flight per actor), and results come back through the object store in the
-  order they finish. The actors' environment variables are set through the runtime env (:func:`worker_env`:
+  sent to the actors that have started, as they free up (two in flight per actor; an actor the cluster has no CPU
+  for yet gets none), and results come back through the object store in the order they finish. The actors' environment variables are set through the runtime env (:func:`worker_env`:
   ``MUJOCO_GL``, egl unless set, and the test hooks of ``fileio.kill_point``).
 - A lost worker (its process or its node died): Ray restarts the actor (``fn_init`` again) and retries its items,
   :data:`RETRIES` times per actor; past that, a one-line ResourceError. An exception raised by ``fn`` or ``fn_init``
@@ -49,6 +49,8 @@ IN_FLIGHT = 2
 FORWARDED_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "VMORALS_KILL_AT", "VMORALS_KILL_ONCE")
 #: the default of connect_timeout_s
 DEFAULT_TIMEOUT_S = 20.0
+#: no item left
+_NONE = object()
 
 
 def import_ray() -> Any:
@@ -244,6 +246,9 @@ class _Worker:
         except Exception as exc:  # raised by run()
             self._error = exc
 
+    def ready(self) -> bool:
+        return True
+
     def run(self, item: Any) -> Any:
         if self._error is not None:
             raise self._error
@@ -271,23 +276,36 @@ class RayExecutor(Executor):
         actor_class = ray.remote(_Worker)
         actors = [actor_class.options(**options).remote(fn_init, init_args, fn)
                   for _ in range(min(self.workers, len(items)))]
+        # an actor gets items once it has started: one the cluster has no CPU for yet (more --workers than CPUs,
+        # or nodes an autoscaler is still adding) holds none back meanwhile
+        starting = {actor.ready.remote(): a for a, actor in enumerate(actors)}
         queue = iter(items)
         pending: dict[Any, tuple[int, Any]] = {}
+        left = len(items)
 
         def submit(a: int) -> None:
-            for item in queue:
+            """Send actor ``a`` the next item, if one is left."""
+            item = next(queue, _NONE)
+            if item is not _NONE:
                 pending[actors[a].run.remote(item)] = (a, item)
-                return
 
         try:
-            for _ in range(IN_FLIGHT):
-                for a in range(len(actors)):
+            while left:
+                refs = [*pending, *starting]
+                ready, rest = ray.wait(refs, num_returns=1)
+                if rest:  # and every other one finished by now: one pass over the refs in flight per batch
+                    ready += ray.wait(rest, num_returns=len(rest), timeout=0)[0]
+                for ref in ready:
+                    if ref in starting:
+                        a = starting.pop(ref)
+                        self._result(ref, "(starting)")
+                        for _ in range(IN_FLIGHT):
+                            submit(a)
+                        continue
+                    a, item = pending.pop(ref)
+                    left -= 1
+                    yield self._result(ref, item)
                     submit(a)
-            while pending:
-                (ref,), _ = ray.wait(list(pending), num_returns=1)
-                a, item = pending.pop(ref)
-                yield self._result(ref, item)
-                submit(a)
         finally:
             for actor in actors:
                 try:
