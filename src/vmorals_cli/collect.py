@@ -11,9 +11,10 @@ The controller is built as ``factory(env, **cfg.controller_options)`` (``factory
 options are part of the dataset's identity, as the controller's name is. ``--controller sb3:PATH`` is a
 stable-baselines3 policy (controllers/sb3.py, read without unpickling); the sha256 of the files it reads is part of
 the identity too (``controller_files``), and the record lists them as ``sources``, so a changed policy marks the data
-and every later stage stale. The rollouts run through an executor
-(``executors.make_executor(workers)``); the data stage record names the state columns (``state_names``) and marks
-the angles among them (``angles``).
+and every later stage stale. The rollouts run through an executor (``executors.make_executor(workers, backend,
+address)``; ``--backend ray``: Ray actors, which return each trajectory file's bytes for this process to write,
+docs/scale.md; the backend is not part of the identity); the data stage record names the state columns
+(``state_names``) and marks the angles among them (``angles``).
 
 Environments by id (``gym:<id>``, ``dmc:<domain>-<task>``, envs.ids) go through the same loop. ``--init
 module:fn`` draws the initial state as ``fn(numpy.random.default_rng(seed_i), env)`` (after the env's own seeded

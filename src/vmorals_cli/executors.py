@@ -1,4 +1,4 @@
-"""Where a stage's independent work items run: in this process, or in a pool of worker processes.
+"""Where a stage's independent work items run: in this process, in a pool of worker processes, or on Ray actors.
 
 An :class:`Executor` maps ``fn`` over ``items`` and yields the results as they finish (in any order). Each worker
 first runs ``fn_init(*init_args)`` once (to build what every item needs: an env, a renderer, a controller, kept
