@@ -1,6 +1,6 @@
 """collect with the Ray backend on 2 local CPUs vs ``--workers 2``, in one run, on the same trajectories.
 
-    MUJOCO_GL=egl python benchmarks/bench_ray.py [--env pendulum] [-n 200] [--size 64] [--workers 2] [--costs]
+    MUJOCO_GL=egl python benchmarks/bench_ray.py [--env pendulum] [-n 200] [--size 64] [--workers 2] [--rounds 1] [--costs]
 
 Target: Ray >= 0.9 of ``--workers 2``. Two figures each: frames/s of the collect record (from the first rollout on:
 worker start-up included, the start of the local Ray not) and the wall time of the whole ``collect.run`` (the start
@@ -95,25 +95,32 @@ def main() -> None:
     ap.add_argument("-n", type=int, default=200)
     ap.add_argument("--size", type=int, default=64)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=1, help="local then ray, this many times")
     ap.add_argument("--costs", action="store_true", help="also measure the per-trajectory costs of docs/scale.md "
                     "(pendulum, cartpole, acrobot)")
     args = ap.parse_args()
     if args.costs:
         costs(["pendulum", "cartpole", "acrobot"], args.size)
     steps = registry.load(registry.ENV_GROUP, args.env).default_steps
-    local, local_wall, local_files = collect("local", args)
-    ray, ray_wall, ray_files = collect("ray", args)
-    rate_l, rate_r = local["figures"]["frames_per_s"], ray["figures"]["frames_per_s"]
     print(f"env {args.env}, {args.n} trajectories x {steps + 1} frames at {args.size}px, {args.workers} workers, "
-          f"{os.cpu_count()} CPUs")
-    print(f"same files             : {ray_files == local_files} ({len(ray_files)} trajectories)")
-    print(f"--workers {args.workers} (local)    : {rate_l:8.1f} frames/s, {local_wall:6.1f} s in all")
-    print(f"--backend ray          : {rate_r:8.1f} frames/s, {ray_wall:6.1f} s in all (a local Ray started for it)")
-    print(f"ray / local, frames/s  : {rate_r / rate_l:.2f}  (target >= 0.9)")
-    print(f"ray / local, wall time : {local_wall / ray_wall:.2f}  (target >= 0.9)")
-    per_traj = args.workers * ray["timings_s"]["rollout"] / args.n if "timings_s" in ray else None
-    if per_traj is not None:
-        print(f"per trajectory (ray)   : {per_traj:.3f} worker-s ({args.workers} workers x rollout time / n)")
+          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} before")
+    rates, walls = [], []
+    for r in range(args.rounds):  # local then ray, alternately: the machine's load drifts
+        local, local_wall, local_files = collect("local", args)
+        ray, ray_wall, ray_files = collect("ray", args)
+        rate_l, rate_r = local["figures"]["frames_per_s"], ray["figures"]["frames_per_s"]
+        rates.append(rate_r / rate_l)
+        walls.append(local_wall / ray_wall)
+        print(f"round {r + 1}: same files: {ray_files == local_files} ({len(ray_files)} trajectories)")
+        print(f"  --workers {args.workers} (local) : {rate_l:8.1f} frames/s, {local_wall:6.1f} s in all")
+        print(f"  --backend ray       : {rate_r:8.1f} frames/s, {ray_wall:6.1f} s in all (a local Ray started for it)")
+        print(f"  ray / local         : {rates[-1]:.2f} in frames/s, {walls[-1]:.2f} in wall time  (target >= 0.9)")
+    if args.rounds > 1:
+        print(f"median ray / local    : {sorted(rates)[len(rates) // 2]:.2f} in frames/s, "
+              f"{sorted(walls)[len(walls) // 2]:.2f} in wall time  (target >= 0.9); load average "
+              f"{os.getloadavg()[0]:.1f} after")
+    print(f"per trajectory (last ray run): {args.workers * ray['timings_s']['rollout'] / args.n:.3f} worker-s "
+          f"({args.workers} workers x rollout time / n, actor start-up included)")
 
 
 if __name__ == "__main__":

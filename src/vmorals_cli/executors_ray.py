@@ -3,8 +3,8 @@
 Imported only when the backend is asked for (``executors.make_executor(workers, "ray", address)``), so vmorals runs
 without Ray installed; without it, asking for the backend is one line with the pip command (:data:`INSTALL`).
 
-- Where: ``address`` None starts a local Ray for the run (``num_cpus=workers``, no dashboard) and stops it at the
-  end; ``HOST:PORT`` (the head's GCS port, 6379 by default), ``ray://HOST:PORT`` (Ray Client) or ``auto`` joins a
+- Where: ``address`` None starts a local Ray for the run (``num_cpus=workers``, no dashboard, its workers at nice
+  0 like local workers instead of Ray's 15) and stops it at the end; ``HOST:PORT`` (the head's GCS port, 6379 by default), ``ray://HOST:PORT`` (Ray Client) or ``auto`` joins a
   running cluster. A process already connected to Ray (``ray.init`` called before, as the tests do) uses that one.
   Joining is bounded: a TCP connect to ``HOST:PORT`` first, then ``ray.init`` in a thread, each waited for at most
   :func:`connect_timeout_s` seconds (``VMORALS_RAY_TIMEOUT_S``, default 20); past that it is a one-line
@@ -113,7 +113,10 @@ def connect(address: str | None, workers: int) -> bool:
     quiet = {"log_to_driver": False, "logging_level": logging.WARNING, "runtime_env": {"env_vars": worker_env()}}
     if address is None:
         try:
-            ray.init(address="local", num_cpus=int(workers), include_dashboard=False, **quiet)
+            # its workers at nice 0, as --workers' processes are (Ray's default, 15, puts them below every other
+            # job of a shared machine: measured here, 0.78 of --workers 2 instead of about 0.9)
+            ray.init(address="local", num_cpus=int(workers), include_dashboard=False,
+                     _system_config={"worker_niceness": 0}, **quiet)
         except Exception as exc:
             raise ResourceError(f"could not start a local Ray: {_first_line(exc)}") from exc
         return True
