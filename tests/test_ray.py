@@ -236,3 +236,30 @@ def test_an_address_that_is_not_ray_is_one_line_within_the_timeout(tmp_path, rep
     assert proc.returncode == 1 and len(lines) == 1 and "no Ray cluster answer" in lines[0], proc.stdout + proc.stderr
     assert "within 3 s" in lines[0] and "Traceback" not in proc.stderr and not tmp_path.joinpath("data").exists()
     assert took < 40
+
+
+HEAD = """
+import logging, sys, ray
+ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING)
+print(ray.get_runtime_context().gcs_address, flush=True)
+sys.stdin.read()  # until the test closes it
+ray.shutdown()
+"""
+
+
+@pytest.mark.slow
+def test_ray_joins_a_running_cluster_at_its_address(reference, tmp_path):
+    """A Ray head in another process (as `ray start --head` would be), joined with --address HOST:PORT."""
+    pytest.importorskip("ray")
+    head = subprocess.Popen([sys.executable, "-c", HEAD], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.DEVNULL, text=True)
+    try:
+        address = head.stdout.readline().strip()
+        assert address, "the head did not start"
+        proc, _ = _vmorals(tmp_path, "collect", *SMALL, "--backend", "ray", "--workers", "2", "--address", address,
+                           timeout_s=180)
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert hashes(tmp_path) == reference
+    finally:
+        head.stdin.close()
+        head.wait(timeout=60)
