@@ -25,6 +25,7 @@ test-all: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) benchmarks/bench_collect.py
+	$(PY) benchmarks/bench_ray.py
 	$(PY) benchmarks/bench_graph.py
 	$(PY) benchmarks/bench_train.py
 

@@ -1,6 +1,7 @@
 """collect with the Ray backend on 2 local CPUs vs ``--workers 2``, in one run, on the same trajectories.
 
-    MUJOCO_GL=egl python benchmarks/bench_ray.py [--env pendulum] [-n 200] [--size 64] [--workers 2] [--rounds 1] [--costs]
+    MUJOCO_GL=egl python benchmarks/bench_ray.py [--env pendulum] [-n 200] [--size 64] [--workers 2] [--rounds 1]
+        [--costs]
 
 Target: Ray >= 0.9 of ``--workers 2``. Two figures each: frames/s of the collect record (from the first rollout on:
 worker start-up included, the start of the local Ray not) and the wall time of the whole ``collect.run`` (the start

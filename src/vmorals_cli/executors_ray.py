@@ -4,15 +4,18 @@ Imported only when the backend is asked for (``executors.make_executor(workers, 
 without Ray installed; without it, asking for the backend is one line with the pip command (:data:`INSTALL`).
 
 - Where: ``address`` None starts a local Ray for the run (``num_cpus=workers``, no dashboard, its workers at nice
-  0 like local workers instead of Ray's 15) and stops it at the end; ``HOST:PORT`` (the head's GCS port, 6379 by default), ``ray://HOST:PORT`` (Ray Client) or ``auto`` joins a
-  running cluster. A process already connected to Ray (``ray.init`` called before, as the tests do) uses that one.
-  Joining is bounded: a TCP connect to ``HOST:PORT`` first, then ``ray.init`` in a thread, each waited for at most
-  :func:`connect_timeout_s` seconds (``VMORALS_RAY_TIMEOUT_S``, default 20); past that it is a one-line
-  ResourceError (``ray.init`` on an address where no Ray answers would otherwise retry for minutes).
+  0 like local workers instead of Ray's 15) and stops it at the end; ``HOST:PORT`` (the head's GCS port, 6379 by
+  default), ``ray://HOST:PORT`` (Ray Client) or ``auto`` joins a running cluster. A process already connected to
+  Ray (``ray.init`` called before, as the tests do) uses that one. Joining is bounded: a TCP connect to
+  ``HOST:PORT`` and an HTTP/2 greeting first (a Ray head's ports speak gRPC), then ``ray.init`` in a thread, each
+  waited for at most :func:`connect_timeout_s` seconds (``VMORALS_RAY_TIMEOUT_S``, default 20); past that it is a
+  one-line ResourceError (``ray.init`` on an address where no Ray answers would otherwise retry for minutes), and
+  what Ray's client logged to stderr meanwhile is dropped (shown when it joins).
 - Workers: ``workers`` actors (one CPU each), each running ``fn_init(*init_args)`` once when it starts; items are
   sent to the actors that have started, as they free up (two in flight per actor; an actor the cluster has no CPU
-  for yet gets none), and results come back through the object store in the order they finish. The actors' environment variables are set through the runtime env (:func:`worker_env`:
-  ``MUJOCO_GL``, egl unless set, and the test hooks of ``fileio.kill_point``).
+  for yet gets none), and results come back through the object store in the order they finish. The actors'
+  environment variables are set through the runtime env (:func:`worker_env`: ``MUJOCO_GL``, egl unless set, and
+  the test hooks of ``fileio.kill_point``).
 - A lost worker (its process or its node died): Ray restarts the actor (``fn_init`` again) and retries its items,
   :data:`RETRIES` times per actor; past that, a one-line ResourceError. An exception raised by ``fn`` or ``fn_init``
   is raised here as itself (a VmoralsError stays one line), not retried.
@@ -37,7 +40,8 @@ from typing import Any, Callable, Iterator
 from .errors import ResourceError, UsageError
 from .executors import Executor
 
-__all__ = ["RayExecutor", "import_ray", "check_address", "connect", "connect_timeout_s", "worker_env", "INSTALL", "RETRIES"]
+__all__ = ["RayExecutor", "import_ray", "check_address", "connect", "connect_timeout_s", "worker_env", "INSTALL",
+           "RETRIES"]
 
 #: how to install what --backend ray needs
 INSTALL = "pip install 'vmorals-cli[ray]'"
@@ -114,7 +118,7 @@ def connect(address: str | None, workers: int) -> bool:
     if address is None:
         try:
             # its workers at nice 0, as --workers' processes are (Ray's default, 15, puts them below every other
-            # job of a shared machine: measured here, 0.78 of --workers 2 instead of about 0.9)
+            # job of a shared machine: measured here, 0.78 of --workers 2 in frames/s, and about the same at 0)
             ray.init(address="local", num_cpus=int(workers), include_dashboard=False,
                      _system_config={"worker_niceness": 0}, **quiet)
         except Exception as exc:
@@ -142,7 +146,8 @@ def connect(address: str | None, workers: int) -> bool:
         raise ResourceError(f"no Ray cluster answered at {address} within {timeout:g} s (something listens there, "
                             "but not a Ray head's GCS port?): check --address, or raise VMORALS_RAY_TIMEOUT_S")
     if "error" in box:
-        raise ResourceError(f"could not join the Ray cluster at {address}: {_first_line(box['error'])}") from box["error"]
+        error = box["error"]
+        raise ResourceError(f"could not join the Ray cluster at {address}: {_first_line(error)}") from error
     return True
 
 
