@@ -51,6 +51,8 @@ __all__ = [
     "MAX_PARAMETERS",
     "contrastive_loss",
     "pair_losses",
+    "PairLoss",
+    "BatchShard",
     "LOSS_TERMS",
 ]
 
@@ -328,6 +330,7 @@ def pair_losses(
     margin: float,
     x_more: list[torch.Tensor] | None = None,
     noise: float = 0.0,
+    shard: BatchShard | None = None,
 ) -> dict[str, torch.Tensor]:
     """The four losses of one batch of pairs (x_k, x_{k+τ}, y) and their weighted total.
 
@@ -339,6 +342,11 @@ def pair_losses(
     neighbourhood of the data back onto the data's next latents, so the data are attracting for LD: the cells
     around the training latents (which the graph stage evaluates, off the data) map inward instead of drifting
     out of the model. docs/training.md says why and what it did.
+
+    ``shard`` (train under torchrun): the batch is this process's rows of a global batch; the contrastive term is
+    the global batch's (over the latents of every process's rows, :meth:`BatchShard.gather`) and the noise is this
+    process's rows of the global batch's, so that the processes together compute the global batch's losses and
+    gradient (the per-row terms are this process's means; their mean over processes is the global one).
     """
     b = x.shape[0]
     x_more = list(x_more or [])
@@ -356,10 +364,16 @@ def pair_losses(
         "recon": model.recon_from(logits[:b], x),
         "dynamics": dyn,
         "recon_pred": model.recon_from(logits[b:], x_next),
-        "contrast": contrastive_loss(torch.cat([z, z_next]), torch.cat([labels, labels]), margin),
     }
+    if shard is not None:  # the latents and labels of every process's rows, in the global batch's order
+        both, labels = shard.gather(torch.cat([z, z_next], dim=1)), shard.gather(labels)
+        zc, zc_next = both[:, : z.shape[1]], both[:, z.shape[1] :]
+    else:
+        zc, zc_next = z, z_next
+    terms["contrast"] = contrastive_loss(torch.cat([zc, zc_next]), torch.cat([labels, labels]), margin)
     if noise > 0:
-        z_in = z.detach() + noise * torch.randn_like(z)
+        eps = torch.randn_like(z) if shard is None else shard.randn_like(z)
+        z_in = z.detach() + noise * eps
         terms["denoise"] = F.mse_loss(model.dynamics(z_in), z_next.detach())
     else:
         terms["denoise"] = z.new_zeros(())
@@ -367,3 +381,59 @@ def pair_losses(
     terms["total"] = (l1 * terms["recon"] + l2 * (terms["dynamics"] + terms["denoise"]) + l3 * terms["recon_pred"]
                       + l4 * terms["contrast"])
     return terms
+
+
+class PairLoss(nn.Module):
+    """:func:`pair_losses` of ``model`` as a module's forward: DistributedDataParallel averages the gradients of
+    what its wrapped module's forward ran, so train under torchrun wraps this (the networks are ``self.model``)."""
+
+    def __init__(self, model: LatentModel):
+        super().__init__()
+        self.model = model
+
+    def forward(self, *args, **kwargs) -> dict[str, torch.Tensor]:  # type: ignore[override]
+        return pair_losses(self.model, *args, **kwargs)
+
+
+class _ScaleGrad(torch.autograd.Function):
+    """The identity; the gradient multiplied by ``scale``."""
+
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, scale: float) -> torch.Tensor:  # type: ignore[override]
+        ctx.scale = scale
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):  # type: ignore[override]
+        return grad * ctx.scale, None
+
+
+class BatchShard:
+    """Process ``rank`` of ``world`` holds rows ``[rank*n, (rank+1)*n)`` of each global batch of ``world*n`` rows
+    (train under torchrun; ``distributed.Dist.shard``).
+
+    The per-row loss terms are means, so the mean over processes of each process's means is the global batch's,
+    and DistributedDataParallel's mean of the gradients is the global batch's gradient. The contrastive loss is over
+    *pairs* of rows: each process computes it on the gathered latents of all rows, with the gradient of its own rows
+    multiplied by ``world`` (:meth:`gather`), so that the mean over processes is again the global batch's gradient.
+    """
+
+    def __init__(self, rank: int, world: int):
+        self.rank, self.world = rank, world
+
+    def gather(self, t: torch.Tensor) -> torch.Tensor:
+        """Every process's rows of ``t`` in rank order (= the global batch's order); this process's rows keep their
+        gradient, multiplied by ``world``; the other rows are constants."""
+        import torch.distributed as dist
+
+        parts = [torch.empty_like(t) for _ in range(self.world)]
+        dist.all_gather(parts, t.detach().contiguous())
+        parts[self.rank] = _ScaleGrad.apply(t, float(self.world)) if t.requires_grad else t
+        return torch.cat(parts)
+
+    def randn_like(self, t: torch.Tensor) -> torch.Tensor:
+        """This process's rows of standard normal noise drawn for the whole global batch: the numbers a single
+        process draws with ``torch.randn_like`` on the whole batch, and the same RNG state afterwards."""
+        n = t.shape[0]
+        noise = torch.randn((self.world * n, *t.shape[1:]), dtype=t.dtype, device=t.device)
+        return noise[self.rank * n : (self.rank + 1) * n]

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from . import callbacks as cbs
+from . import distributed
 from .artifacts import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint, save_latents
 from .config import check_finite, check_range, option
 from .dataset import PairData, balanced_batches, load_pair_data, spaced
@@ -90,6 +91,11 @@ class TrainConfig:
     val_pairs: int = option(2048, "At most this many validation pairs (evenly spaced) are scored per epoch.",
                             "--val-pairs")
     preview: int = option(6, "Validation examples in recon_preview.png.", "--preview")
+    ddp: bool = option(False, "Distributed data parallel over the processes torchrun started (`torchrun "
+                       "--nproc-per-node N -m vmorals_cli train ...` sets it; refused without torchrun); "
+                       "--batch-size is the global batch.", "--ddp")
+    ddp_backend: str = option("auto", "Under torchrun: auto (nccl on CUDA, gloo on the CPU), gloo or nccl.",
+                              "--ddp-backend")
 
     @property
     def weights(self) -> tuple[float, float, float, float]:
@@ -142,6 +148,7 @@ class TrainConfig:
             (c.val_fraction is None or 0 <= c.val_fraction < 1,
              f"--val-fraction must be in [0, 1), got {c.val_fraction}"),
             (c.device in DEVICES, f"--device must be auto, cpu or cuda, got {c.device!r}"),
+            (c.ddp_backend in distributed.BACKENDS, f"--ddp-backend must be auto, gloo or nccl, got {c.ddp_backend!r}"),
         ]
         for ok, msg in checks:
             if not ok:
@@ -166,13 +173,37 @@ class Trainer:
         self.history: list[dict[str, Any]] = []
         self.epoch_done = 0
         self.stop_reason = ""
+        self.dist = distributed.SINGLE
 
     # ----------------------------------------------------------------------------------------------- learn
     def learn(self) -> dict[str, Any]:
-        """Train (or resume, or extend), then encode every stack and record the stage; returns the record."""
+        """Train (or resume, or extend), then encode every stack and record the stage; returns the record. Under
+        torchrun (or ``--ddp``) every process runs this; see :meth:`_join` for who does what."""
+        self._join()
+        try:
+            return self._learn()
+        finally:
+            self.dist.close()
+
+    def _join(self) -> None:
+        """Under torchrun: join the process group before anything else (the checks that can fail come first, so
+        that no process waits for one that stopped). Rank 0 alone writes files and reports progress; every rank
+        reads the same data and checkpoint and takes ``batch_size / world`` rows of each global batch; what decides
+        the course of the run (the validation losses, a time stop, a callback's stop) is rank 0's, broadcast."""
         cfg = self.cfg
+        if not distributed.requested(cfg.ddp):
+            return
+        distributed.check_batch(cfg.batch_size, distributed.env_world_size())
+        self.dist = distributed.start(cfg.ddp_backend, _pick_device(cfg))
+        self.cfg = replace(cfg, ddp=True)  # recorded: this run was distributed (the record says how: "distributed")
+        if not self.dist.is_main:
+            self.callbacks = cbs.Callbacks()  # silent: no progress bars or notes from the other ranks
+
+    def _learn(self) -> dict[str, Any]:
+        cfg, dist = self.cfg, self.dist
         self._setup()
         self._resume()
+        self.step = self._step_module()
         budget_s = cfg.max_minutes * 60.0 if cfg.max_minutes > 0 else math.inf
         self._t_train0 = time.perf_counter()
         self._deadline = self._t_train0 + budget_s
@@ -182,16 +213,31 @@ class Trainer:
                 self._back_to_last_epoch(epoch)
                 break
             self.history.append(row)
-            self._save_checkpoint(epoch)
+            dist.on_main(lambda: self._save_checkpoint(epoch))
             self.epoch_done = epoch
             kill_point("train.epoch")
+            reason = ""
             if self.callbacks.on_epoch_end(epoch, row) is False:
-                self.stop_reason = f"{epoch} of {cfg.epochs} epochs done: stopped by a callback"
+                reason = f"{epoch} of {cfg.epochs} epochs done: stopped by a callback"
             elif time.perf_counter() > self._deadline and epoch < cfg.epochs:
-                self.stop_reason = f"{epoch} of {cfg.epochs} epochs done: the {cfg.max_minutes:g} min time budget ran out"
+                reason = f"{epoch} of {cfg.epochs} epochs done: the {cfg.max_minutes:g} min time budget ran out"
+            self.stop_reason = dist.agree(reason)
             if self.stop_reason:
                 break
-        return self._outputs()
+        return dist.on_main(self._outputs)
+
+    def _step_module(self):
+        """What a training step calls: the loss module of the networks, wrapped in DistributedDataParallel under
+        torchrun (its construction broadcasts rank 0's parameters; every rank loaded the same ones anyway)."""
+        from .model import PairLoss
+
+        module = PairLoss(self.model)
+        if not self.dist.active:
+            return module
+        from torch.nn.parallel import DistributedDataParallel
+
+        ids = [self.dist.local_rank] if self.device == "cuda" else None
+        return DistributedDataParallel(module, device_ids=ids)
 
     def _back_to_last_epoch(self, epoch: int) -> None:
         """After a time stop inside ``epoch``: the networks, optimiser and history of the last whole epoch (its
@@ -230,11 +276,14 @@ class Trainer:
                 f"all {len(labels)} trajectories are {only}s: the contrastive loss (and the regions of attraction) "
                 "need both successes and failures; collect more varied initial states"
             )
-        self.rec = project.start("train", cfg.model, params=asdict(cfg))
-        self.split, self.split_new = resolve_split(
-            project, labels, val_fraction=cfg.val_fraction, split_seed=cfg.split_seed, seed=cfg.seed,
-            resplit=cfg.resplit,
-        )
+        self.rec = None
+
+        def start_and_split() -> tuple[dict[str, Any], bool]:  # rank 0 alone writes (the split, the temporaries)
+            self.rec = project.start("train", cfg.model, params=asdict(cfg))
+            return resolve_split(project, labels, val_fraction=cfg.val_fraction, split_seed=cfg.split_seed,
+                                 seed=cfg.seed, resplit=cfg.resplit)
+
+        self.split, self.split_new = self.dist.on_main(start_and_split)
         self.train_ids = [int(i) for i in self.split["train"]]
         self.val_ids = [int(i) for i in self.split["val"]]
         if len({labels[i] for i in self.train_ids}) < 2:
@@ -304,49 +353,56 @@ class Trainer:
 
     def _train_epoch(self, epoch: int) -> dict[str, Any] | None:
         """One epoch of class-balanced batches; returns its row of the loss history, or None when the time budget
-        ran out before its last batch."""
+        ran out before its last batch. Under torchrun every rank draws the same global batches and takes its
+        ``batch_size / world`` rows of each (``on_batch`` sees those); the losses are the global batch's."""
         import torch
 
-        from .model import LOSS_TERMS, pair_losses
+        from .model import LOSS_TERMS
 
-        cfg, data, device, cb = self.cfg, self.data, self.device, self.callbacks
+        cfg, data, device, cb, dist = self.cfg, self.data, self.device, self.callbacks, self.dist
         rng = np.random.default_rng([cfg.seed, epoch])
         batches = balanced_batches(self.train_g, self.train_lab, cfg.batch_size, rng)
+        share = cfg.batch_size // dist.world
+        shard = dist.shard()
+        timed = math.isfinite(self._deadline)
         sums = {k: 0.0 for k in LOSS_TERMS}
         n_pairs = 0
         t0 = time.perf_counter()
         with cb.task(f"epoch {epoch}/{cfg.epochs}", total=len(batches), status="") as task:
-            for g in batches:
+            for g_all in batches:
+                g = g_all[dist.rank * share : (dist.rank + 1) * share]
                 cb.on_batch(epoch, data.frame_traj[g])
                 x = torch.from_numpy(data.batch(g)).to(device, non_blocking=True)
                 xn = torch.from_numpy(data.batch(g + cfg.tau)).to(device, non_blocking=True)
                 more = [torch.from_numpy(data.batch(g + j * cfg.tau)).to(device, non_blocking=True)
                         for j in range(2, cfg.rollout + 1)]
                 y = torch.from_numpy(data.frame_label[g]).to(device)
-                terms = pair_losses(self.model, x, xn, y, cfg.weights, cfg.margin, more, cfg.dyn_noise)
-                loss = terms["total"]
-                if not torch.isfinite(loss):
+                terms = self.step(x, xn, y, cfg.weights, cfg.margin, more, cfg.dyn_noise, shard=shard)
+                # the global batch's terms (every rank the same numbers, so the same decisions)
+                batch_sums = dist.all_sum(torch.stack([terms[k].detach() for k in LOSS_TERMS]).double() * g.size)
+                if not math.isfinite(batch_sums[LOSS_TERMS.index("total")]):
                     kept = f"the last good checkpoint (epoch {epoch - 1}) is kept" if epoch > 1 else "no checkpoint yet"
                     raise TrainingError(
-                        f"the loss became {float(loss.detach())} in epoch {epoch}: {kept}; "
-                        "lower --lr or the loss weights and run again"
+                        f"the loss became {batch_sums[LOSS_TERMS.index('total')] / g_all.size} in epoch {epoch}: "
+                        f"{kept}; lower --lr or the loss weights and run again"
                     )
                 self.opt.zero_grad(set_to_none=True)
-                loss.backward()
+                terms["total"].backward()
                 self.opt.step()
-                for k, v in terms.items():
-                    sums[k] += float(v.detach()) * g.size
-                n_pairs += g.size
+                for k, v in zip(LOSS_TERMS, batch_sums):
+                    sums[k] += v
+                n_pairs += g_all.size
                 task.advance(status=" ".join(f"{k}={sums[k] / n_pairs:.4f}"
                                              for k in ("total", "recon", "dynamics", "contrast")))
                 kill_point("train.batch")
-                if time.perf_counter() > self._deadline and n_pairs < len(batches) * cfg.batch_size:
+                late = time.perf_counter() > self._deadline and n_pairs < len(batches) * cfg.batch_size
+                if timed and dist.agree(late):
                     return None  # the epoch is cut short: learn() goes back to the last whole one
         seconds = time.perf_counter() - t0
         row: dict[str, Any] = {"epoch": epoch, "seconds": round(seconds, 3), "pairs": n_pairs}
         row["pairs_per_s"] = round(n_pairs / seconds, 1) if seconds > 0 else 0.0
         row["train"] = {k: v / max(n_pairs, 1) for k, v in sums.items()}
-        row["val"] = self._evaluate()
+        row["val"] = dist.agree(self._evaluate())  # every rank computes it (the RNG stays in step), rank 0's counts
         if not all(math.isfinite(v) for part in ("train", "val") for v in row[part].values()):
             raise TrainingError(
                 f"the losses of epoch {epoch} are not finite: the last good checkpoint (epoch {epoch - 1}) is "
@@ -406,6 +462,8 @@ class Trainer:
             "versions": library_versions(),
             "device": self.device,
         }
+        if self.dist.active:
+            payload["distributed"] = self.dist.describe(cfg.batch_size)
         save_checkpoint(self.ck_path, payload)
 
     def _outputs(self) -> dict[str, Any]:
@@ -435,6 +493,10 @@ class Trainer:
         self.rec.timings["train"] = time.perf_counter() - self._t_train0
         files = [self.ck_path, losses_csv, curve, preview, latents, project.split_path]
         paths = project.mask_path if self.upstream == "mask" else project.traj_path
+        split = {"train": len(self.train_ids), "val": len(self.val_ids), "new": self.split_new}
+        extra: dict[str, Any] = {"split": split}
+        if self.dist.active:
+            extra["distributed"] = self.dist.describe(cfg.batch_size)
         return self.rec.finish(
             inputs=[paths(i) for i in data.ids],
             outputs=files,
@@ -442,7 +504,7 @@ class Trainer:
             upstream=[self.upstream],
             device=self.device,
             command="train",
-            extra={"split": {"train": len(self.train_ids), "val": len(self.val_ids), "new": self.split_new}},
+            extra=extra,
         )
 
 
@@ -458,8 +520,9 @@ def _pick_device(cfg: TrainConfig) -> str:
     if cfg.device == "cuda" and not torch.cuda.is_available():
         raise UsageError("--device cuda: no CUDA device is available here (use --device auto or cpu)")
     dev = "cuda" if cfg.device == "cuda" or (cfg.device == "auto" and torch.cuda.is_available()) else "cpu"
-    if dev == "cpu":
-        threads = cfg.threads if cfg.threads > 0 else min(os.cpu_count() or 1, 8)
+    if dev == "cpu":  # under torchrun the processes of a node share its cores
+        cores = (os.cpu_count() or 1) // distributed.local_world_size()
+        threads = cfg.threads if cfg.threads > 0 else max(1, min(cores, 8))
         torch.set_num_threads(threads)
     return dev
 

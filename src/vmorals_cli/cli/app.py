@@ -10,7 +10,8 @@ import typer
 from .. import __version__
 from ..project import Project
 from . import collect, export_dot, graph, importer, listing, mask, policy, report, roa, run, score, status, train
-from .common import AppState
+from ..distributed import launched
+from .common import AppState, fail
 
 app = typer.Typer(
     name="vmorals",
@@ -40,6 +41,9 @@ def main_callback(
         None, "--version", callback=_version, is_eager=True, help="Show the version and exit."
     ),
 ) -> None:
+    if launched() and ctx.invoked_subcommand != "train":  # N copies of another stage would write the same files
+        fail(f"only `vmorals train` runs under torchrun (RANK, WORLD_SIZE and LOCAL_RANK are set here): run "
+             f"`vmorals {ctx.invoked_subcommand}` without torchrun", 2)
     ctx.obj = AppState(project=Project(project), verbose=verbose)
 
 
