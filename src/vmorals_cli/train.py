@@ -16,6 +16,10 @@ true state at ``k`` (normalised with the training split's mean and std, kept in 
 * Progress and hooks go through the injected :class:`~vmorals_cli.callbacks.Callbacks`: a task per epoch (with
   the running losses as its ``status``), ``on_batch(epoch, traj_ids)`` and ``on_epoch_end(epoch, row)``
   (returning False stops after that epoch's checkpoint, recorded like the time budget as ``figures["stopped"]``).
+* Under torchrun (:mod:`vmorals_cli.distributed`): DistributedDataParallel over the processes; ``batch_size`` is the
+  global batch and each rank computes its ``batch_size / world`` rows, with the global batch's contrastive loss and
+  noise (``model.BatchShard``), so the losses are the single process's up to the order of float sums. Rank 0
+  alone writes files and reports; the record's ``distributed`` and ``params["ddp"]`` say how it ran.
 """
 
 from __future__ import annotations
@@ -180,10 +184,9 @@ class Trainer:
         """Train (or resume, or extend), then encode every stack and record the stage; returns the record. Under
         torchrun (or ``--ddp``) every process runs this; see :meth:`_join` for who does what."""
         self._join()
-        try:
-            return self._learn()
-        finally:
-            self.dist.close()
+        rec = self._learn()
+        self.dist.close()  # on success only: leaving the group while another rank raises aborts that one (SIGABRT)
+        return rec
 
     def _join(self) -> None:
         """Under torchrun: join the process group before anything else (the checks that can fail come first, so
