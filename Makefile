@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 DEMO_DIR ?= demo-pendulum
 export MUJOCO_GL ?= egl
 
-.PHONY: setup demo test test-all bench results clean
+.PHONY: setup demo test test-all test-ddp bench results clean
 
 $(STAMP): pyproject.toml constraints.txt scripts/setup.sh
 	VENV=$(VENV) ./scripts/setup.sh
@@ -23,10 +23,15 @@ test: $(STAMP)
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m ""
 
+# the DDP tests alone (also part of `make test`): train on 2 gloo processes under torchrun against 1 process
+test-ddp: $(STAMP)
+	$(PY) -m pytest -q tests/test_train_ddp.py
+
 bench: $(STAMP)
 	$(PY) benchmarks/bench_collect.py
 	$(PY) benchmarks/bench_graph.py
 	$(PY) benchmarks/bench_train.py
+	$(PY) benchmarks/bench_ddp.py
 
 results: $(STAMP)
 	$(PY) benchmarks/results_table.py

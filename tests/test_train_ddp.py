@@ -59,6 +59,7 @@ def test_two_gloo_processes_match_one_process_with_the_same_global_batch_and_res
 
     want, got = _checkpoint(ref), _checkpoint(proj)
     assert [r["epoch"] for r in got["history"]] == [1, 2, 3]
+    assert [r.get("world_size") for r in got["history"]] == [2, 2, 2] and "world_size" not in want["history"][0]
     for a, b in zip(want["history"], got["history"]):
         for part in ("train", "val"):
             for k, v in a[part].items():

@@ -183,12 +183,14 @@ class Dist:
         return t.tolist()
 
     def close(self) -> None:
-        """Leave the process group (after the last collective; idempotent)."""
+        """Leave the process group after the last collective, every rank together (a barrier first: a rank that
+        left while another still finished a broadcast aborted it with SIGABRT); idempotent."""
         if not self.active:
             return
         import torch.distributed as dist
 
         if dist.is_initialized():
+            dist.barrier()
             dist.destroy_process_group()
 
 

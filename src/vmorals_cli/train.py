@@ -404,6 +404,8 @@ class Trainer:
         seconds = time.perf_counter() - t0
         row: dict[str, Any] = {"epoch": epoch, "seconds": round(seconds, 3), "pairs": n_pairs}
         row["pairs_per_s"] = round(n_pairs / seconds, 1) if seconds > 0 else 0.0
+        if dist.active:  # the epochs of a history resumed across engines each say how they ran
+            row["world_size"] = dist.world
         row["train"] = {k: v / max(n_pairs, 1) for k, v in sums.items()}
         row["val"] = dist.agree(self._evaluate())  # every rank computes it (the RNG stays in step), rank 0's counts
         if not all(math.isfinite(v) for part in ("train", "val") for v in row[part].values()):
