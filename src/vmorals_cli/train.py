@@ -367,7 +367,7 @@ class Trainer:
         batches = balanced_batches(self.train_g, self.train_lab, cfg.batch_size, rng)
         share = cfg.batch_size // dist.world
         shard = dist.shard()
-        timed = math.isfinite(self._deadline)
+        timed = self._deadline < math.inf  # a time budget (every rank has one, or none)
         sums = {k: 0.0 for k in LOSS_TERMS}
         n_pairs = 0
         t0 = time.perf_counter()
