@@ -152,7 +152,8 @@ class TrainConfig:
             (c.val_fraction is None or 0 <= c.val_fraction < 1,
              f"--val-fraction must be in [0, 1), got {c.val_fraction}"),
             (c.device in DEVICES, f"--device must be auto, cpu or cuda, got {c.device!r}"),
-            (c.ddp_backend in distributed.BACKENDS, f"--ddp-backend must be auto, gloo or nccl, got {c.ddp_backend!r}"),
+            (c.ddp_backend in distributed.BACKENDS,
+             f"--ddp-backend must be auto, gloo or nccl, got {c.ddp_backend!r}"),
         ]
         for ok, msg in checks:
             if not ok:
