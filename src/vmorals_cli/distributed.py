@@ -194,5 +194,20 @@ class Dist:
             dist.destroy_process_group()
 
 
+def leave(code: int = 0) -> None:
+    """End a torchrun process that has finished its work (files written, group left): flush stdio and exit at once.
+    The interpreter's teardown is skipped on purpose: under load, gloo's C++ threads were seen to abort one rank at
+    exit ("terminate called without an active exception", SIGABRT) after a successful run, which torchrun then
+    reports as a failure of the whole job."""
+    import sys
+
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
 #: The single process: no process group, every collective is the identity.
 SINGLE = Dist()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from ..distributed import env_rank
+from ..distributed import env_rank, launched, leave
 from ..errors import VmoralsError
 from ..train import TrainConfig
 from .common import callbacks_of, err_console, print_kv_table, project_of
@@ -26,8 +26,10 @@ def train(ctx: typer.Context, cfg: TrainConfig) -> None:
             if getattr(ctx.find_root().obj, "verbose", False):
                 err_console.print(f"rank {env_rank()}: {exc}", highlight=False, markup=False, soft_wrap=True)
             raise typer.Exit(exc.exit_code)
-        return
+        leave(0)
     report(project, run(project, cfg, callbacks_of(ctx)))
+    if launched():
+        leave(0)
 
 
 def report(project, rec: dict) -> None:
