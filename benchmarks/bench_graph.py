@@ -8,8 +8,8 @@ the trained one of a project (`--project DIR [--model NAME]`).
 "graph + roa" is what the graph stage computes for the configured graph (`graph.build`: vertices, evaluate,
 lipschitz, edges, morse) plus the Conley index test the stage runs after it (`conley`: the Betti numbers and exit
 cells of every Morse set) plus the basin search of roa (`roa`: `morse.basins` of the attractors). Usage:
-    python benchmarks/bench_graph.py [--steps 4,12] [--repeat 3] [--only 2d|3d] [--cmgdb-max-s 300]
-(`--cmgdb-max-s 0` skips CMGDB).
+    python benchmarks/bench_graph.py [--steps 4,12] [--repeat 3] [--only 2d|3d] [--cmgdb-max-s 300] [--threads 2]
+(`--cmgdb-max-s 0` skips CMGDB; `--threads`: torch's threads for LD, default 2; numpy's steps run on one).
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ CASES = {"2d": (2, 10), "3d": (3, 7)}  # dim, K (2^K cells per axis)
 STEPS = ("vertices", "evaluate", "lipschitz", "edges", "morse", "conley", "roa")
 
 
-def _dynamics(dim: int, project: str | None, model: str):
+def _dynamics(dim: int, project: str | None, model: str, threads: int = 2):
     import torch
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(threads)
     if project:
         from vmorals_cli.project import Project
         from vmorals_cli.artifacts import load_latent_dynamics
@@ -41,7 +41,7 @@ def _dynamics(dim: int, project: str | None, model: str):
                                torch.nn.Linear(32, dim), torch.nn.Tanh()).eval()
 
 
-def part(name: str, dim: int, k: int, steps: int, project: str | None, model: str) -> dict:
+def part(name: str, dim: int, k: int, steps: int, project: str | None, model: str, threads: int = 2) -> dict:
     from vmorals_cli.graph import build, latent_map
     from vmorals_cli.morse import cellgraph as cg
     from vmorals_cli.morse import morse as ms
@@ -50,7 +50,7 @@ def part(name: str, dim: int, k: int, steps: int, project: str | None, model: st
 
     grid = unit_grid(dim, k)
     cells = np.arange(grid.num_cells)
-    g = latent_map(_dynamics(dim, project, model), steps)
+    g = latent_map(_dynamics(dim, project, model, threads), steps)
     out: dict = {"part": name, "dim": dim, "cells_per_axis": grid.n}
     if name == "bare":
         verts, _ = cell_vertices(grid, cells)
@@ -93,7 +93,8 @@ def part(name: str, dim: int, k: int, steps: int, project: str | None, model: st
 
 def _sub(name, dim, k, steps, args, timeout):
     cmd = [sys.executable, __file__, "--part", name, "--dim", str(dim), "--k", str(k), "--steps", str(steps),
-           "--model", args.model] + (["--project", args.project] if args.project else [])
+           "--model", args.model, "--threads", str(args.threads)]
+    cmd += ["--project", args.project] if args.project else []
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -162,9 +163,10 @@ def main() -> None:
     ap.add_argument("--model", default="vmorals")
     ap.add_argument("--only", choices=list(CASES))
     ap.add_argument("--cmgdb-max-s", type=float, default=300.0)
+    ap.add_argument("--threads", type=int, default=2, help="torch threads of LD (1 on a machine shared with others)")
     args = ap.parse_args()
     if args.part:
-        print(json.dumps(part(args.part, args.dim, args.k, int(args.steps), args.project, args.model)))
+        print(json.dumps(part(args.part, args.dim, args.k, int(args.steps), args.project, args.model, args.threads)))
         return
     summary = []
     for steps in [int(s) for s in str(args.steps).split(",") if s.strip()]:

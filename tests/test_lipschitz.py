@@ -44,3 +44,35 @@ def test_config_rejects_a_quantile_outside_0_1():
 
     with pytest.raises(UsageError, match="lipschitz-quantile"):
         GraphConfig(lipschitz_quantile=0.0).check()
+
+
+def _old_estimate(grid, verts, images, q):
+    """The estimate as it was before the lattice path: the gathered ratios, np.quantile on them."""
+    r = cg._gathered_ratios(grid, verts, images)
+    if r.size == 0:
+        return 0.0
+    return float(r.max()) if q >= 1.0 else float(np.quantile(r, q))
+
+
+def test_the_lattice_path_gives_the_gathered_ratios_bit_for_bit():
+    # every vertex (the all-valid grid) and valid subsets that fill at least half the lattice take the lattice
+    # path; the ratios (values and order) and every quantile must be exactly those of the gathered path
+    from vmorals_cli.morse.grid import Grid
+
+    rng = np.random.default_rng(7)
+    taken = 0
+    for dim, subdiv in [(1, 5), (2, 4), (2, 6), (3, 3), (3, 4), (4, 2)]:
+        lower = rng.uniform(-2, 0, dim)
+        grid = Grid(lower, lower + rng.uniform(0.5, 3, dim), subdiv)  # a different h on each axis
+        for keep in (1.0, 0.97, 0.8):
+            cells = np.flatnonzero(rng.random(grid.num_cells) < keep) if keep < 1 else np.arange(grid.num_cells)
+            verts, _ = cell_vertices(grid, cells)
+            taken += 2 * verts.size >= grid.num_lattice_vertices
+            x = grid.vertex_coords(verts)
+            for images in (np.tanh(x @ rng.normal(size=(dim, dim)) * 3) + 1e-3 * rng.normal(size=x.shape),
+                           rng.normal(size=x.shape).astype(np.float32)):
+                new, old = cg.lipschitz_ratios(grid, verts, images), cg._gathered_ratios(grid, verts, images)
+                assert new.dtype == old.dtype and np.array_equal(new, old)
+                for q in (0.5, 0.37, 0.9, 1.0, 1e-9):
+                    assert cg.lipschitz_estimate(grid, verts, images, q) == _old_estimate(grid, verts, images, q)
+    assert taken >= 12  # the lattice path was exercised, not only the fallback

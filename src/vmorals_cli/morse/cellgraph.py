@@ -20,7 +20,9 @@ position in the sorted array of valid cell ids.
 
 Speed: the steps work one axis at a time on contiguous (·,) arrays (the images of one axis, one corner's column
 of ``corners``), never on (·, d) row gathers; the cells a box meets are enumerated with np.repeat, one axis at a
-time, in C order (no integer division), a chunk of ``PAIRS_PER_CHUNK`` pairs at a time.
+time, in C order (no integer division), a chunk of ``PAIRS_PER_CHUNK`` pairs at a time. The Lipschitz ratios of a
+vertex set that fills at least half the lattice (all of it when every cell is valid) are slice differences of the
+images laid out on the lattice, no neighbour look-up; the quantile partitions the ratios in place.
 """
 
 from __future__ import annotations
@@ -76,7 +78,60 @@ def evaluate_vertices(g: Callable[[np.ndarray], np.ndarray], points: np.ndarray,
 
 def lipschitz_ratios(grid: Grid, vertices: np.ndarray, images: np.ndarray) -> np.ndarray:
     """|g(v) - g(w)| / |v - w| for every lattice-adjacent pair (v, w) of the vertex set (see module doc), axis by
-    axis (the order of the ratios is not part of the contract: the quantile and the max do not depend on it)."""
+    axis, by the id of v within an axis (the order of the ratios is not part of the contract: the quantile and the
+    max do not depend on it). Each ratio is ``sqrt(einsum("ij,ij->i", diff, diff)) / h_k`` of the difference rows
+    ``g(w) - g(v)``, whichever path computes it.
+
+    Two paths, the same ratios in the same order: when the vertices are at least half the lattice (the whole of
+    it when every cell is valid) and the images are floats, the images are laid out on the lattice and each axis's
+    differences are one slice subtraction (:func:`_lattice_ratios`); else the neighbours are looked up vertex by
+    vertex (:func:`_gathered_ratios`)."""
+    vertices = np.asarray(vertices, dtype=np.int64)
+    images = np.asarray(images)
+    size = grid.num_lattice_vertices
+    if images.ndim == 2 and images.shape == (vertices.size, grid.dim) and np.issubdtype(images.dtype, np.floating):
+        if vertices.size == size:  # sorted unique ids: the whole lattice, in lattice order
+            return _lattice_ratios(grid, images, None)
+        if size <= DENSE_LIMIT and 2 * vertices.size >= size:
+            lattice = np.zeros((size, grid.dim), dtype=images.dtype)
+            lattice[vertices] = images
+            present = np.zeros(size, dtype=bool)
+            present[vertices] = True
+            return _lattice_ratios(grid, lattice, present)
+    return _gathered_ratios(grid, vertices, images)
+
+
+def _lattice_ratios(grid: Grid, lattice: np.ndarray, present: np.ndarray | None) -> np.ndarray:
+    """:func:`lipschitz_ratios` from the images of every lattice vertex ((n+1)^d, d), C order; ``present`` marks
+    the vertices of the set (None: all). Along axis k the pairs are the lattice without its last layer (lower
+    vertex v) against it without its first (v + e_k): one subtraction into a reused (pairs, d) buffer, the einsum
+    of the gathered path into the output, sqrt and / h_k in place; pairs with an absent end are dropped after."""
+    d, n, n1 = grid.dim, grid.n, grid.n + 1
+    shape = (n1,) * d
+    img = lattice.reshape(shape + (d,))
+    per_axis = n * n1 ** (d - 1)
+    buf = np.empty(per_axis * d, dtype=lattice.dtype)
+    rows = buf.reshape(per_axis, d)
+    out = np.empty(d * per_axis, dtype=lattice.dtype)
+    keep = None if present is None else np.empty(d * per_axis, dtype=bool)
+    mask = None if present is None else present.reshape(shape)
+    for k in range(d):
+        upper = (slice(None),) * k + (slice(1, None),)
+        lower = (slice(None),) * k + (slice(None, -1),)
+        pair_shape = shape[:k] + (n,) + shape[k + 1 :]
+        np.subtract(img[upper], img[lower], out=buf.reshape(pair_shape + (d,)))
+        r = out[k * per_axis : (k + 1) * per_axis]
+        np.einsum("ij,ij->i", rows, rows, out=r)
+        np.sqrt(r, out=r)
+        r /= float(grid.h[k])
+        if keep is not None:
+            np.logical_and(mask[upper], mask[lower], out=keep[k * per_axis : (k + 1) * per_axis].reshape(pair_shape))
+    return out if keep is None else out[keep]
+
+
+def _gathered_ratios(grid: Grid, vertices: np.ndarray, images: np.ndarray) -> np.ndarray:
+    """:func:`lipschitz_ratios` by looking up each vertex's neighbour along each axis (a lattice table, or a
+    binary search above ``DENSE_LIMIT``)."""
     d, n1 = grid.dim, grid.n + 1
     vertices = np.asarray(vertices, dtype=np.int64)
     images = np.asarray(images)
@@ -114,7 +169,9 @@ def lipschitz_estimate(grid: Grid, vertices: np.ndarray, images: np.ndarray, qua
     ratios = lipschitz_ratios(grid, vertices, images)
     if ratios.size == 0:
         return 0.0
-    return float(ratios.max()) if quantile >= 1.0 else float(np.quantile(ratios, quantile))
+    if quantile >= 1.0:
+        return float(ratios.max())
+    return float(np.quantile(ratios, quantile, overwrite_input=True))  # ratios is ours: partitioned in place
 
 
 def delta_from_lipschitz(grid: Grid, lipschitz: float, factor: float = 1.0) -> float:
