@@ -56,3 +56,25 @@ def test_morse_graph_is_transitively_reduced_through_trivial_cells():
     assert d.reachable == {0: {1, 2}, 1: {2}, 2: set()}
     assert d.edges == [(0, 1), (1, 2)]
     assert d.attractors == [2]
+
+
+def test_the_transitive_reduction_is_networkx_s():
+    """reduced_morse_graph (plain Python) against networkx.transitive_reduction on random DAGs: transitively
+    closed (as morse_decomposition passes them) and not; a cycle raises as networkx does."""
+    import networkx as nx
+    import pytest
+
+    rng = np.random.default_rng(5)
+    for trial in range(60):
+        num = int(rng.integers(1, 25))
+        rank = rng.permutation(num)  # a random topological order
+        p = rng.uniform(0.02, 0.5)
+        reachable = {i: {j for j in range(num) if rank[j] > rank[i] and rng.random() < p} for i in range(num)}
+        dag = nx.DiGraph()
+        dag.add_nodes_from(range(num))
+        dag.add_edges_from((i, j) for i, js in reachable.items() for j in js)
+        if trial % 2:  # closed, as the Morse sets' reachability
+            reachable = {i: set(nx.descendants(dag, i)) for i in range(num)}
+        assert ms.reduced_morse_graph(num, reachable) == sorted(nx.transitive_reduction(dag).edges())
+    with pytest.raises(nx.NetworkXError):
+        ms.reduced_morse_graph(3, {0: {1}, 1: {2}, 2: {0}})

@@ -91,3 +91,31 @@ def test_edges_match_a_brute_force_box_check(scale):
         meets = np.all((centers - grid.h / 2 <= hi[i]) & (centers + grid.h / 2 >= lo[i]), axis=1)
         row = g.adjacency.indices[g.adjacency.indptr[i]:g.adjacency.indptr[i + 1]]
         assert sorted(row) == list(np.flatnonzero(meets)), i
+
+
+@pytest.mark.parametrize("dim,subdiv", [(1, 4), (2, 3), (3, 2), (4, 1)])
+def test_the_every_cell_paths_give_the_general_vertices_and_boxes(dim, subdiv, monkeypatch):
+    """Every cell valid: cell_vertices' identity positions and the lattice-slice boxes of build_cell_graph are
+    exactly the general paths' (the marked-lattice ranks; the corner gathers of image_boxes)."""
+    from vmorals_cli.morse import grid as grid_module
+
+    rng = np.random.default_rng(dim)
+    lower = rng.uniform(-2, 0, dim)
+    grid = Grid(lower, lower + rng.uniform(0.5, 3, dim), subdiv)
+    every = np.arange(grid.num_cells)
+    verts, corners = cell_vertices(grid, every)
+    one_less_v, one_less_c = cell_vertices(grid, every[1:])  # the marked-lattice path, same cells but the first
+    assert np.array_equal(verts, np.arange(grid.num_lattice_vertices)) and corners.dtype == one_less_c.dtype
+    assert np.array_equal(verts[corners[1:]], one_less_v[one_less_c])  # the same corner vertices
+    monkeypatch.setattr(grid_module, "DENSE_LIMIT", 0)  # the sorted (compact_ids) path on every cell
+    sv, sc = cell_vertices(grid, every)
+    assert np.array_equal(sv, verts) and np.array_equal(sc, corners)
+    images = np.tanh(grid.vertex_coords(verts) @ rng.normal(size=(dim, dim)))
+    images[rng.random(images.shape) < 0.1] = 0.0
+    images[rng.random(images.shape) < 0.1] = -0.0  # signed zeros: min / max in the same order either way
+    for imgs in (images, images.astype(np.float32)):
+        for delta in (0.0, 0.07):
+            lo, hi = cg._lattice_boxes(grid, imgs, delta)
+            glo, ghi = cg.image_boxes(imgs, corners, delta)
+            assert lo.dtype == glo.dtype and lo.shape == glo.shape
+            assert lo.tobytes() == glo.tobytes() and hi.tobytes() == ghi.tobytes()  # bit for bit, zeros' signs too

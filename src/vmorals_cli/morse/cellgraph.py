@@ -27,6 +27,7 @@ images laid out on the lattice, no neighbour look-up; the quantile partitions th
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import Callable
 
@@ -204,6 +205,28 @@ def image_boxes(images: np.ndarray, corners: np.ndarray, delta: float) -> tuple[
     return lo.T, hi.T
 
 
+def _lattice_boxes(grid: Grid, images: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`image_boxes` of every cell of the grid from the images of every lattice vertex: corner j of all the
+    cells at once is a slice of the lattice (offset ``((j >> (d-1-i)) & 1)_i``, the corner order of
+    ``cell_vertices``), not a gather; the same running min / max, corner by corner."""
+    d, n, n1 = grid.dim, grid.n, grid.n + 1
+    offsets = list(itertools.product((0, 1), repeat=d))
+    lo = np.empty((d, n**d), dtype=images.dtype)
+    hi = np.empty((d, n**d), dtype=images.dtype)
+    for k in range(d):
+        axis = np.ascontiguousarray(images[:, k]).reshape((n1,) * d)
+        lk, hk = lo[k].reshape((n,) * d), hi[k].reshape((n,) * d)
+        views = [axis[tuple(slice(o, o + n) for o in off)] for off in offsets]
+        np.copyto(lk, views[0])
+        np.copyto(hk, views[0])
+        for view in views[1:]:
+            np.minimum(lk, view, out=lk)
+            np.maximum(hk, view, out=hk)
+    lo -= delta
+    hi += delta
+    return lo.T, hi.T
+
+
 def _target_lookup(grid: Grid, cells: np.ndarray) -> Callable[[np.ndarray], np.ndarray]:
     if grid.num_cells <= DENSE_LIMIT:
         if cells.size == grid.num_cells:  # every cell is valid (sorted unique ids): the position is the id
@@ -247,7 +270,10 @@ def build_cell_graph(
         raise ValueError("delta must be >= 0")
     d, n = grid.dim, grid.n
     C = cells.size
-    lo, hi = image_boxes(images, corners, delta)
+    if C == grid.num_cells and np.shape(images) == (grid.num_lattice_vertices, d):  # every cell and vertex
+        lo, hi = _lattice_boxes(grid, np.asarray(images), delta)
+    else:
+        lo, hi = image_boxes(images, corners, delta)
     lower, upper, h = grid.lower, grid.upper, grid.h
     # Closed-box intersection: cell j = [a + j h, a + (j+1) h] meets [lo, hi] iff (lo-a)/h - 1 <= j <= (hi-a)/h.
     # One axis at a time over the (d, C) layout of the boxes.

@@ -233,13 +233,17 @@ def cell_vertices(grid: Grid, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray
     if size > DENSE_LIMIT:
         verts, pos = compact_ids((base[:, None] + np.array(corner_off)[None, :]).reshape(-1), size)
         return verts, pos.reshape(base.size, len(corner_off))
+    corners = np.empty((len(corner_off), base.size), dtype=np.int64)
+    if base.size == grid.num_cells:  # every cell (sorted unique ids): every vertex, its position is its id
+        for j, off in enumerate(corner_off):
+            np.add(base, off, out=corners[j])
+        return np.arange(size, dtype=np.int64), corners.T
     mark = np.zeros(size, dtype=bool)
     for off in corner_off:
         mark[base + off] = True
     verts = np.flatnonzero(mark)
     table = np.cumsum(mark, dtype=np.int64)
     table -= 1  # the rank of each marked lattice vertex
-    corners = np.empty((len(corner_off), base.size), dtype=np.int64)
     for j, off in enumerate(corner_off):
         np.take(table, base + off, out=corners[j])
     return verts, corners.T

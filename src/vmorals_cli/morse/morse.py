@@ -2,8 +2,9 @@
 
 - Morse sets: strongly connected components of F that hold a cycle (more than one cell, or one cell with a
   self-loop), numbered by their smallest cell position (a stable order, the same for every engine).
-- Morse graph: i -> j when Morse set j is reachable from Morse set i in F, transitively reduced (networkx on the
-  small DAG). Attractors: Morse sets from which no other Morse set is reachable (the leaves).
+- Morse graph: i -> j when Morse set j is reachable from Morse set i in F, transitively reduced (the small DAG's
+  transitive reduction, the same edges as networkx's). Attractors: Morse sets from which no other Morse set is
+  reachable (the leaves).
 - Basins: for each attractor, the cells with a path in F to it (one reverse breadth-first search per attractor on
   F transposed). A cell is in the basin of A when A is the only attractor it reaches, ambiguous when it reaches
   several, and has none when it reaches no attractor (all its paths leave the model). The same search runs for
@@ -95,13 +96,49 @@ def strong_components(adj: sp.spmatrix) -> tuple[int, np.ndarray, np.ndarray]:
 
 
 def reduced_morse_graph(num: int, reachable: dict[int, set[int]]) -> list[tuple[int, int]]:
-    """The transitive reduction of the reachability order among ``num`` Morse sets, as sorted edges."""
-    import networkx as nx
+    """The transitive reduction of the reachability order among ``num`` Morse sets, as sorted edges: i -> j for
+    each j reachable from i but from none of i's other successors (networkx's ``transitive_reduction``, here in
+    plain Python: no networkx import in the graph stage). A cycle is not an order: networkx raises on it."""
+    succ: dict[int, set[int]] = {i: set() for i in range(num)}
+    for i, js in reachable.items():
+        succ.setdefault(i, set()).update(js)
+        for j in js:
+            succ.setdefault(j, set())
+    below = _descendants(succ)
+    if below is None:
+        import networkx as nx
 
-    dag = nx.DiGraph()
-    dag.add_nodes_from(range(num))
-    dag.add_edges_from((i, j) for i, js in reachable.items() for j in js)
-    return sorted(nx.transitive_reduction(dag).edges())
+        dag = nx.DiGraph()
+        dag.add_nodes_from(range(num))
+        dag.add_edges_from((i, j) for i, js in reachable.items() for j in js)
+        return sorted(nx.transitive_reduction(dag).edges())
+    edges = []
+    for i, js in succ.items():
+        direct = set(js)
+        for j in js:
+            direct -= below[j]
+        edges.extend((i, j) for j in direct)
+    return sorted(edges)
+
+
+def _descendants(succ: dict[int, set[int]]) -> dict[int, set[int]] | None:
+    """The nodes reachable from each node of a directed graph by one edge or more; None when it has a cycle."""
+    indegree = dict.fromkeys(succ, 0)
+    for js in succ.values():
+        for j in js:
+            indegree[j] += 1
+    order = [i for i, k in indegree.items() if k == 0]  # Kahn's topological order
+    for i in order:
+        for j in succ[i]:
+            indegree[j] -= 1
+            if indegree[j] == 0:
+                order.append(j)
+    if len(order) < len(succ):
+        return None
+    below: dict[int, set[int]] = {}
+    for i in reversed(order):
+        below[i] = set(succ[i]).union(*(below[j] for j in succ[i]))
+    return below
 
 
 def collapsed_edges(edges: list[tuple[int, int]], keep: set[int]) -> list[tuple[int, int]]:
