@@ -55,12 +55,12 @@ def part(name: str, dim: int, k: int, steps: int, project: str | None, model: st
     if name == "bare":
         verts, _ = cell_vertices(grid, cells)
         pts = grid.vertex_coords(verts).astype(np.float32)
-        t0 = time.perf_counter()
+        c0, t0 = _cpu(), time.perf_counter()
         cg.evaluate_vertices(g, pts, 65536)
-        out["seconds"] = time.perf_counter() - t0
+        out.update(seconds=time.perf_counter() - t0, cpu_s=_cpu() - c0)
         out["vertices"] = int(verts.size)
     elif name == "graph_roa":
-        t0 = time.perf_counter()
+        c0, t0 = _cpu(), time.perf_counter()
         res = build(grid, cells, g)
         t1 = time.perf_counter()
         adj = res.graph.adjacency  # as graph.run after build: every Morse set's index pair
@@ -70,7 +70,7 @@ def part(name: str, dim: int, k: int, steps: int, project: str | None, model: st
         b = ms.basins(adj, res.morse.morse_sets, res.morse.attractors)
         t3 = time.perf_counter()
         steps_s = dict(res.timings, conley=t2 - t1, roa=t3 - t2)
-        out.update(seconds=t3 - t0, steps_s=steps_s, edges=res.graph.num_edges, morse_sets=res.morse.num_morse_sets,
+        out.update(seconds=t3 - t0, cpu_s=_cpu() - c0, steps_s=steps_s, edges=res.graph.num_edges, morse_sets=res.morse.num_morse_sets,
                    nontrivial=sum(not is_trivial(x) for x in betti), exit_cells=sum(exits),
                    attractors=len(res.morse.attractors), delta=res.delta, lipschitz=res.lipschitz,
                    ambiguous=int((b.basin == ms.AMBIGUOUS).sum()))
@@ -89,6 +89,13 @@ def part(name: str, dim: int, k: int, steps: int, project: str | None, model: st
         out.update(seconds=time.perf_counter() - t0, morse_sets=len(r.morse_sets), attractors=len(r.attractors))
     out["peak_gb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e9
     return out
+
+
+def _cpu() -> float:
+    """This process's user + system CPU seconds (all its threads): on a machine shared with other jobs, less
+    disturbed by them than the wall clock when LD runs on one thread."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
 
 
 def _sub(name, dim, k, steps, args, timeout):
@@ -111,6 +118,7 @@ def _fastest(runs: list[dict]) -> dict:
         return runs[-1]
     best = dict(min(ok, key=lambda r: r["seconds"]))
     best["runs_s"] = [round(r["seconds"], 2) for r in ok]
+    best["cpu_min_s"] = min(r["cpu_s"] for r in ok)
     if "steps_s" in best:
         best["steps_min_s"] = {s: min(r["steps_s"][s] for r in ok) for s in best["steps_s"]}
     return best
@@ -135,7 +143,7 @@ def _print_case(case, dim, k, steps, bare, gr, cmgdb_rows) -> str | None:
     for r in [bare, gr] + cmgdb_rows:
         s = "-" if r.get("seconds") is None else f"{r['seconds']:.2f} s"
         extra = {kk: v for kk, v in r.items()
-                 if kk not in ("part", "dim", "cells_per_axis", "seconds", "steps_s", "steps_min_s")}
+                 if kk not in ("part", "dim", "cells_per_axis", "seconds", "steps_s", "steps_min_s", "cpu_s")}
         print(f"  {r['part']:<10} {r['cells_per_axis']:>5}/axis  {s:>10}  {json.dumps(extra)}")
     if not (bare.get("seconds") and gr.get("seconds")):
         return None
@@ -148,6 +156,8 @@ def _print_case(case, dim, k, steps, bare, gr, cmgdb_rows) -> str | None:
     line = (f"{case} R={steps}: graph+roa / bare LD^R = {ratio:.2f} (target <= 2); evaluate in build / bare = "
             f"{st['evaluate'] / bare['seconds']:.2f}; all but evaluate / bare = {other / bare['seconds']:.2f}")
     print("  " + line)
+    print(f"  CPU seconds (user + sys, least of the runs): graph+roa / bare = "
+          f"{gr['cpu_min_s'] / bare['cpu_min_s']:.2f} (with --threads 1 the load of other jobs counts less)")
     sys.stdout.flush()
     return line
 

@@ -110,6 +110,8 @@ def test_the_every_cell_paths_give_the_general_vertices_and_boxes(dim, subdiv, m
     monkeypatch.setattr(grid_module, "DENSE_LIMIT", 0)  # the sorted (compact_ids) path on every cell
     sv, sc = cell_vertices(grid, every)
     assert np.array_equal(sv, verts) and np.array_equal(sc, corners)
+    # every vertex in order: broadcast coordinates, bit for bit the per-vertex ones (reversed ids take that path)
+    assert grid.vertex_coords(verts).tobytes() == grid.vertex_coords(verts[::-1])[::-1].tobytes()
     images = np.tanh(grid.vertex_coords(verts) @ rng.normal(size=(dim, dim)))
     images[rng.random(images.shape) < 0.1] = 0.0
     images[rng.random(images.shape) < 0.1] = -0.0  # signed zeros: min / max in the same order either way

@@ -281,10 +281,20 @@ def build_cell_graph(
     width: list[np.ndarray] = []
     leaves = np.zeros(C, dtype=bool)
     empty = np.zeros(C, dtype=bool)
+    t = np.empty(C, dtype=np.result_type(lo.dtype, lower.dtype))
     for k in range(d):
         lk, hk = lo.T[k], hi.T[k]
-        a = np.ceil(np.clip((lk - lower[k]) / h[k] - 1.0, -2.0, n + 1.0)).astype(np.int64)
-        b = np.floor(np.clip((hk - lower[k]) / h[k], -2.0, n + 1.0)).astype(np.int64)
+        # a = ceil(clip((lk - lower) / h - 1, -2, n + 1)), b = floor(clip((hk - lower) / h, -2, n + 1)), as ints:
+        # the same operations in place in one buffer
+        np.subtract(lk, lower[k], out=t)
+        t /= h[k]
+        t -= 1.0
+        np.clip(t, -2.0, n + 1.0, out=t)
+        a = np.ceil(t, out=t).astype(np.int64)
+        np.subtract(hk, lower[k], out=t)
+        t /= h[k]
+        np.clip(t, -2.0, n + 1.0, out=t)
+        b = np.floor(t, out=t).astype(np.int64)
         leaves |= (a < 0) | (b > n - 1)
         np.clip(a, 0, n - 1, out=a)
         np.clip(b, 0, n - 1, out=b)

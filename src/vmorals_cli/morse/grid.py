@@ -113,6 +113,12 @@ class Grid:
         _check_ids(v, self.num_lattice_vertices, "vertex")
         d, n1, h = self.dim, self.n + 1, self.h
         out = np.empty((v.size, d), dtype=np.float64)
+        if v.size == self.num_lattice_vertices and np.all(v[1:] > v[:-1]):  # every vertex in order: broadcast
+            lattice = out.reshape((n1,) * d + (d,))  # the same values: lower + i * h of each axis's n + 1 indices
+            for j in range(d):
+                lattice[..., j] = (self.lower[j] + np.arange(n1, dtype=np.int64) * h[j]).reshape(
+                    (1,) * j + (n1,) + (1,) * (d - 1 - j))
+            return out
         for j in range(d):
             q = v // n1 ** (d - 1 - j) if j < d - 1 else v
             if j:
