@@ -95,12 +95,13 @@ def test_edges_match_a_brute_force_box_check(scale):
 
 @pytest.mark.parametrize("dim,subdiv", [(1, 4), (2, 3), (3, 2), (4, 1)])
 def test_the_every_cell_paths_give_the_general_vertices_and_boxes(dim, subdiv, monkeypatch):
-    """Every cell valid: cell_vertices' identity positions and the lattice-slice boxes of build_cell_graph are
-    exactly the general paths' (the marked-lattice ranks; the corner gathers of image_boxes)."""
+    """Every cell valid: cell_vertices' identity positions, the broadcast vertex coordinates and the lattice-slice
+    boxes of build_cell_graph are exactly the general paths' (the marked-lattice ranks; the per-vertex coordinates;
+    the corner gathers of image_boxes, and the same graph from them)."""
     from vmorals_cli.morse import grid as grid_module
 
     rng = np.random.default_rng(dim)
-    lower = rng.uniform(-2, 0, dim)
+    lower = rng.uniform(-2, 0, dim) if dim != 2 else np.zeros(dim)  # 2D: images ±0 on the grid's lower face
     grid = Grid(lower, lower + rng.uniform(0.5, 3, dim), subdiv)
     every = np.arange(grid.num_cells)
     verts, corners = cell_vertices(grid, every)
@@ -114,10 +115,18 @@ def test_the_every_cell_paths_give_the_general_vertices_and_boxes(dim, subdiv, m
     assert grid.vertex_coords(verts).tobytes() == grid.vertex_coords(verts[::-1])[::-1].tobytes()
     images = np.tanh(grid.vertex_coords(verts) @ rng.normal(size=(dim, dim)))
     images[rng.random(images.shape) < 0.1] = 0.0
-    images[rng.random(images.shape) < 0.1] = -0.0  # signed zeros: min / max in the same order either way
+    images[rng.random(images.shape) < 0.1] = -0.0
+    images[rng.random(images.shape) < 0.2] = 0.25  # ties
     for imgs in (images, images.astype(np.float32)):
         for delta in (0.0, 0.07):
             lo, hi = cg._lattice_boxes(grid, imgs, delta)
             glo, ghi = cg.image_boxes(imgs, corners, delta)
             assert lo.dtype == glo.dtype and lo.shape == glo.shape
-            assert lo.tobytes() == glo.tobytes() and hi.tobytes() == ghi.tobytes()  # bit for bit, zeros' signs too
+            assert np.array_equal(lo, glo) and np.array_equal(hi, ghi)  # equal values (a zero's sign may differ)
+            graphs = [cg.build_cell_graph(grid, every, corners, imgs, delta)]  # the lattice boxes
+            with monkeypatch.context() as m:
+                m.setattr(cg, "_lattice_boxes", lambda grid, images, delta: cg.image_boxes(images, corners, delta))
+                graphs.append(cg.build_cell_graph(grid, every, corners, imgs, delta))  # the gathered ones
+            (a, b), (fa, fb) = [x.adjacency for x in graphs], graphs
+            assert all(np.array_equal(getattr(a, f), getattr(b, f)) for f in ("indptr", "indices", "data"))
+            assert np.array_equal(fa.leaves_grid, fb.leaves_grid) and fa.dropped_targets == fb.dropped_targets

@@ -22,12 +22,12 @@ Speed: the steps work one axis at a time on contiguous (·,) arrays (the images 
 of ``corners``), never on (·, d) row gathers; the cells a box meets are enumerated with np.repeat, one axis at a
 time, in C order (no integer division), a chunk of ``PAIRS_PER_CHUNK`` pairs at a time. The Lipschitz ratios of a
 vertex set that fills at least half the lattice (all of it when every cell is valid) are slice differences of the
-images laid out on the lattice, no neighbour look-up; the quantile partitions the ratios in place.
+images laid out on the lattice, no neighbour look-up; the quantile partitions the ratios in place. When every cell
+is valid the boxes are lattice-slice minima and maxima, one axis at a time, no corner gathers.
 """
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 from typing import Callable
 
@@ -206,22 +206,20 @@ def image_boxes(images: np.ndarray, corners: np.ndarray, delta: float) -> tuple[
 
 
 def _lattice_boxes(grid: Grid, images: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`image_boxes` of every cell of the grid from the images of every lattice vertex: corner j of all the
-    cells at once is a slice of the lattice (offset ``((j >> (d-1-i)) & 1)_i``, the corner order of
-    ``cell_vertices``), not a gather; the same running min / max, corner by corner."""
+    """:func:`image_boxes` of every cell of the grid from the images of every lattice vertex, no corner gathers:
+    the min (max) over a cell's 2^d corners is taken one lattice axis at a time (the two layers of axis j, then
+    the next axis: d slice minima instead of 2^d - 1 gathers and minima). The same values as image_boxes' (a min
+    over the same corners; only the sign of a zero may come from another corner, and ±0 give the same cells)."""
     d, n, n1 = grid.dim, grid.n, grid.n + 1
-    offsets = list(itertools.product((0, 1), repeat=d))
     lo = np.empty((d, n**d), dtype=images.dtype)
     hi = np.empty((d, n**d), dtype=images.dtype)
     for k in range(d):
-        axis = np.ascontiguousarray(images[:, k]).reshape((n1,) * d)
-        lk, hk = lo[k].reshape((n,) * d), hi[k].reshape((n,) * d)
-        views = [axis[tuple(slice(o, o + n) for o in off)] for off in offsets]
-        np.copyto(lk, views[0])
-        np.copyto(hk, views[0])
-        for view in views[1:]:
-            np.minimum(lk, view, out=lk)
-            np.maximum(hk, view, out=hk)
+        low = high = np.ascontiguousarray(images[:, k]).reshape((n1,) * d)
+        for j in range(d):
+            first, second = (slice(None),) * j + (slice(None, -1),), (slice(None),) * j + (slice(1, None),)
+            last = j == d - 1
+            low = np.minimum(low[first], low[second], out=lo[k].reshape((n,) * d) if last else None)
+            high = np.maximum(high[first], high[second], out=hi[k].reshape((n,) * d) if last else None)
     lo -= delta
     hi += delta
     return lo.T, hi.T
