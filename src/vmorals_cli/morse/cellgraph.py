@@ -213,13 +213,22 @@ def _lattice_boxes(grid: Grid, images: np.ndarray, delta: float) -> tuple[np.nda
     d, n, n1 = grid.dim, grid.n, grid.n + 1
     lo = np.empty((d, n**d), dtype=images.dtype)
     hi = np.empty((d, n**d), dtype=images.dtype)
+    axis = np.empty((n1,) * d, dtype=images.dtype)
+    # the partial minima / maxima, ping-pong between two buffers each, reused for every axis (fresh memory costs)
+    scratch = np.empty((2, 2, n * n1 ** (d - 1)), dtype=images.dtype) if d > 1 else None
     for k in range(d):
-        low = high = np.ascontiguousarray(images[:, k]).reshape((n1,) * d)
+        np.copyto(axis, images[:, k].reshape((n1,) * d))
+        low = high = axis
         for j in range(d):
             first, second = (slice(None),) * j + (slice(None, -1),), (slice(None),) * j + (slice(1, None),)
-            last = j == d - 1
-            low = np.minimum(low[first], low[second], out=lo[k].reshape((n,) * d) if last else None)
-            high = np.maximum(high[first], high[second], out=hi[k].reshape((n,) * d) if last else None)
+            shape = (n,) * (j + 1) + (n1,) * (d - 1 - j)
+            size = n ** (j + 1) * n1 ** (d - 1 - j)
+            if j == d - 1:
+                out_low, out_high = lo[k].reshape(shape), hi[k].reshape(shape)
+            else:
+                out_low, out_high = scratch[0, j % 2, :size].reshape(shape), scratch[1, j % 2, :size].reshape(shape)
+            low = np.minimum(low[first], low[second], out=out_low)
+            high = np.maximum(high[first], high[second], out=out_high)
     lo -= delta
     hi += delta
     return lo.T, hi.T
