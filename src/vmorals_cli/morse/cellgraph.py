@@ -20,7 +20,10 @@ position in the sorted array of valid cell ids.
 
 Speed: the steps work one axis at a time on contiguous (·,) arrays (the images of one axis, one corner's column
 of ``corners``), never on (·, d) row gathers; the cells a box meets are enumerated with np.repeat, one axis at a
-time, in C order (no integer division), a chunk of ``PAIRS_PER_CHUNK`` pairs at a time.
+time, in C order (no integer division), a chunk of ``PAIRS_PER_CHUNK`` pairs at a time. The Lipschitz ratios of a
+vertex set that fills at least half the lattice (all of it when every cell is valid) are slice differences of the
+images laid out on the lattice, no neighbour look-up; the quantile partitions the ratios in place. When every cell
+is valid the boxes are lattice-slice minima and maxima, one axis at a time, no corner gathers.
 """
 
 from __future__ import annotations
@@ -76,7 +79,60 @@ def evaluate_vertices(g: Callable[[np.ndarray], np.ndarray], points: np.ndarray,
 
 def lipschitz_ratios(grid: Grid, vertices: np.ndarray, images: np.ndarray) -> np.ndarray:
     """|g(v) - g(w)| / |v - w| for every lattice-adjacent pair (v, w) of the vertex set (see module doc), axis by
-    axis (the order of the ratios is not part of the contract: the quantile and the max do not depend on it)."""
+    axis, by the id of v within an axis (the order of the ratios is not part of the contract: the quantile and the
+    max do not depend on it). Each ratio is ``sqrt(einsum("ij,ij->i", diff, diff)) / h_k`` of the difference rows
+    ``g(w) - g(v)``, whichever path computes it.
+
+    Two paths, the same ratios in the same order: when the vertices are at least half the lattice (the whole of
+    it when every cell is valid) and the images are floats, the images are laid out on the lattice and each axis's
+    differences are one slice subtraction (:func:`_lattice_ratios`); else the neighbours are looked up vertex by
+    vertex (:func:`_gathered_ratios`)."""
+    vertices = np.asarray(vertices, dtype=np.int64)
+    images = np.asarray(images)
+    size = grid.num_lattice_vertices
+    if images.ndim == 2 and images.shape == (vertices.size, grid.dim) and np.issubdtype(images.dtype, np.floating):
+        if vertices.size == size:  # sorted unique ids: the whole lattice, in lattice order
+            return _lattice_ratios(grid, images, None)
+        if size <= DENSE_LIMIT and 2 * vertices.size >= size:
+            lattice = np.zeros((size, grid.dim), dtype=images.dtype)
+            lattice[vertices] = images
+            present = np.zeros(size, dtype=bool)
+            present[vertices] = True
+            return _lattice_ratios(grid, lattice, present)
+    return _gathered_ratios(grid, vertices, images)
+
+
+def _lattice_ratios(grid: Grid, lattice: np.ndarray, present: np.ndarray | None) -> np.ndarray:
+    """:func:`lipschitz_ratios` from the images of every lattice vertex ((n+1)^d, d), C order; ``present`` marks
+    the vertices of the set (None: all). Along axis k the pairs are the lattice without its last layer (lower
+    vertex v) against it without its first (v + e_k): one subtraction into a reused (pairs, d) buffer, the einsum
+    of the gathered path into the output, sqrt and / h_k in place; pairs with an absent end are dropped after."""
+    d, n, n1 = grid.dim, grid.n, grid.n + 1
+    shape = (n1,) * d
+    img = lattice.reshape(shape + (d,))
+    per_axis = n * n1 ** (d - 1)
+    buf = np.empty(per_axis * d, dtype=lattice.dtype)
+    rows = buf.reshape(per_axis, d)
+    out = np.empty(d * per_axis, dtype=lattice.dtype)
+    keep = None if present is None else np.empty(d * per_axis, dtype=bool)
+    mask = None if present is None else present.reshape(shape)
+    for k in range(d):
+        upper = (slice(None),) * k + (slice(1, None),)
+        lower = (slice(None),) * k + (slice(None, -1),)
+        pair_shape = shape[:k] + (n,) + shape[k + 1 :]
+        np.subtract(img[upper], img[lower], out=buf.reshape(pair_shape + (d,)))
+        r = out[k * per_axis : (k + 1) * per_axis]
+        np.einsum("ij,ij->i", rows, rows, out=r)
+        np.sqrt(r, out=r)
+        r /= float(grid.h[k])
+        if keep is not None:
+            np.logical_and(mask[upper], mask[lower], out=keep[k * per_axis : (k + 1) * per_axis].reshape(pair_shape))
+    return out if keep is None else out[keep]
+
+
+def _gathered_ratios(grid: Grid, vertices: np.ndarray, images: np.ndarray) -> np.ndarray:
+    """:func:`lipschitz_ratios` by looking up each vertex's neighbour along each axis (a lattice table, or a
+    binary search above ``DENSE_LIMIT``)."""
     d, n1 = grid.dim, grid.n + 1
     vertices = np.asarray(vertices, dtype=np.int64)
     images = np.asarray(images)
@@ -114,7 +170,9 @@ def lipschitz_estimate(grid: Grid, vertices: np.ndarray, images: np.ndarray, qua
     ratios = lipschitz_ratios(grid, vertices, images)
     if ratios.size == 0:
         return 0.0
-    return float(ratios.max()) if quantile >= 1.0 else float(np.quantile(ratios, quantile))
+    if quantile >= 1.0:
+        return float(ratios.max())
+    return float(np.quantile(ratios, quantile, overwrite_input=True))  # ratios is ours: partitioned in place
 
 
 def delta_from_lipschitz(grid: Grid, lipschitz: float, factor: float = 1.0) -> float:
@@ -142,6 +200,35 @@ def image_boxes(images: np.ndarray, corners: np.ndarray, delta: float) -> tuple[
             np.take(axis, col, out=img)
             np.minimum(lo[k], img, out=lo[k])
             np.maximum(hi[k], img, out=hi[k])
+    lo -= delta
+    hi += delta
+    return lo.T, hi.T
+
+
+def _lattice_boxes(grid: Grid, images: np.ndarray, delta: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`image_boxes` of every cell of the grid from the images of every lattice vertex, no corner gathers:
+    the min (max) over a cell's 2^d corners is taken one lattice axis at a time (the two layers of axis j, then
+    the next axis: d slice minima instead of 2^d - 1 gathers and minima). The same values as image_boxes' (a min
+    over the same corners; only the sign of a zero may come from another corner, and ±0 give the same cells)."""
+    d, n, n1 = grid.dim, grid.n, grid.n + 1
+    lo = np.empty((d, n**d), dtype=images.dtype)
+    hi = np.empty((d, n**d), dtype=images.dtype)
+    axis = np.empty((n1,) * d, dtype=images.dtype)
+    # the partial minima / maxima, ping-pong between two buffers each, reused for every axis (fresh memory costs)
+    scratch = np.empty((2, 2, n * n1 ** (d - 1)), dtype=images.dtype) if d > 1 else None
+    for k in range(d):
+        np.copyto(axis, images[:, k].reshape((n1,) * d))
+        low = high = axis
+        for j in range(d):
+            first, second = (slice(None),) * j + (slice(None, -1),), (slice(None),) * j + (slice(1, None),)
+            shape = (n,) * (j + 1) + (n1,) * (d - 1 - j)
+            size = n ** (j + 1) * n1 ** (d - 1 - j)
+            if j == d - 1:
+                out_low, out_high = lo[k].reshape(shape), hi[k].reshape(shape)
+            else:
+                out_low, out_high = scratch[0, j % 2, :size].reshape(shape), scratch[1, j % 2, :size].reshape(shape)
+            low = np.minimum(low[first], low[second], out=out_low)
+            high = np.maximum(high[first], high[second], out=out_high)
     lo -= delta
     hi += delta
     return lo.T, hi.T
@@ -190,7 +277,10 @@ def build_cell_graph(
         raise ValueError("delta must be >= 0")
     d, n = grid.dim, grid.n
     C = cells.size
-    lo, hi = image_boxes(images, corners, delta)
+    if C == grid.num_cells and np.shape(images) == (grid.num_lattice_vertices, d):  # every cell and vertex
+        lo, hi = _lattice_boxes(grid, np.asarray(images), delta)
+    else:
+        lo, hi = image_boxes(images, corners, delta)
     lower, upper, h = grid.lower, grid.upper, grid.h
     # Closed-box intersection: cell j = [a + j h, a + (j+1) h] meets [lo, hi] iff (lo-a)/h - 1 <= j <= (hi-a)/h.
     # One axis at a time over the (d, C) layout of the boxes.
@@ -198,10 +288,20 @@ def build_cell_graph(
     width: list[np.ndarray] = []
     leaves = np.zeros(C, dtype=bool)
     empty = np.zeros(C, dtype=bool)
+    t = np.empty(C, dtype=np.result_type(lo.dtype, lower.dtype))
     for k in range(d):
         lk, hk = lo.T[k], hi.T[k]
-        a = np.ceil(np.clip((lk - lower[k]) / h[k] - 1.0, -2.0, n + 1.0)).astype(np.int64)
-        b = np.floor(np.clip((hk - lower[k]) / h[k], -2.0, n + 1.0)).astype(np.int64)
+        # a = ceil(clip((lk - lower) / h - 1, -2, n + 1)), b = floor(clip((hk - lower) / h, -2, n + 1)), as ints:
+        # the same operations in place in one buffer
+        np.subtract(lk, lower[k], out=t)
+        t /= h[k]
+        t -= 1.0
+        np.clip(t, -2.0, n + 1.0, out=t)
+        a = np.ceil(t, out=t).astype(np.int64)
+        np.subtract(hk, lower[k], out=t)
+        t /= h[k]
+        np.clip(t, -2.0, n + 1.0, out=t)
+        b = np.floor(t, out=t).astype(np.int64)
         leaves |= (a < 0) | (b > n - 1)
         np.clip(a, 0, n - 1, out=a)
         np.clip(b, 0, n - 1, out=b)

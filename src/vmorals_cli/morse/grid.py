@@ -113,6 +113,12 @@ class Grid:
         _check_ids(v, self.num_lattice_vertices, "vertex")
         d, n1, h = self.dim, self.n + 1, self.h
         out = np.empty((v.size, d), dtype=np.float64)
+        if v.size == self.num_lattice_vertices and np.all(v[1:] > v[:-1]):  # every vertex in order: broadcast
+            lattice = out.reshape((n1,) * d + (d,))  # the same values: lower + i * h of each axis's n + 1 indices
+            for j in range(d):
+                lattice[..., j] = (self.lower[j] + np.arange(n1, dtype=np.int64) * h[j]).reshape(
+                    (1,) * j + (n1,) + (1,) * (d - 1 - j))
+            return out
         for j in range(d):
             q = v // n1 ** (d - 1 - j) if j < d - 1 else v
             if j:
@@ -233,13 +239,17 @@ def cell_vertices(grid: Grid, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray
     if size > DENSE_LIMIT:
         verts, pos = compact_ids((base[:, None] + np.array(corner_off)[None, :]).reshape(-1), size)
         return verts, pos.reshape(base.size, len(corner_off))
+    corners = np.empty((len(corner_off), base.size), dtype=np.int64)
+    if base.size == grid.num_cells:  # every cell (sorted unique ids): every vertex, its position is its id
+        for j, off in enumerate(corner_off):
+            np.add(base, off, out=corners[j])
+        return np.arange(size, dtype=np.int64), corners.T
     mark = np.zeros(size, dtype=bool)
     for off in corner_off:
         mark[base + off] = True
     verts = np.flatnonzero(mark)
     table = np.cumsum(mark, dtype=np.int64)
     table -= 1  # the rank of each marked lattice vertex
-    corners = np.empty((len(corner_off), base.size), dtype=np.int64)
     for j, off in enumerate(corner_off):
         np.take(table, base + off, out=corners[j])
     return verts, corners.T
