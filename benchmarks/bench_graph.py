@@ -8,8 +8,8 @@ the trained one of a project (`--project DIR [--model NAME]`).
 "graph + roa" is what the graph stage computes for the configured graph (`graph.build`: vertices, evaluate,
 lipschitz, edges, morse) plus the Conley index test the stage runs after it (`conley`: the Betti numbers and exit
 cells of every Morse set) plus the basin search of roa (`roa`: `morse.basins` of the attractors). Usage:
-    python benchmarks/bench_graph.py [--steps 4,12] [--repeat 3] [--only 2d|3d] [--cmgdb-max-s 300]
-(`--cmgdb-max-s 0` skips CMGDB).
+    python benchmarks/bench_graph.py [--steps 4,12] [--repeat 3] [--only 2d|3d] [--cmgdb-max-s 300] [--threads 2]
+(`--cmgdb-max-s 0` skips CMGDB; `--threads`: torch's threads for LD, default 2; numpy's steps run on one).
 """
 
 from __future__ import annotations
@@ -27,10 +27,10 @@ CASES = {"2d": (2, 10), "3d": (3, 7)}  # dim, K (2^K cells per axis)
 STEPS = ("vertices", "evaluate", "lipschitz", "edges", "morse", "conley", "roa")
 
 
-def _dynamics(dim: int, project: str | None, model: str):
+def _dynamics(dim: int, project: str | None, model: str, threads: int = 2):
     import torch
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(threads)
     if project:
         from vmorals_cli.project import Project
         from vmorals_cli.artifacts import load_latent_dynamics
@@ -41,7 +41,7 @@ def _dynamics(dim: int, project: str | None, model: str):
                                torch.nn.Linear(32, dim), torch.nn.Tanh()).eval()
 
 
-def part(name: str, dim: int, k: int, steps: int, project: str | None, model: str) -> dict:
+def part(name: str, dim: int, k: int, steps: int, project: str | None, model: str, threads: int = 2) -> dict:
     from vmorals_cli.graph import build, latent_map
     from vmorals_cli.morse import cellgraph as cg
     from vmorals_cli.morse import morse as ms
@@ -50,17 +50,17 @@ def part(name: str, dim: int, k: int, steps: int, project: str | None, model: st
 
     grid = unit_grid(dim, k)
     cells = np.arange(grid.num_cells)
-    g = latent_map(_dynamics(dim, project, model), steps)
+    g = latent_map(_dynamics(dim, project, model, threads), steps)
     out: dict = {"part": name, "dim": dim, "cells_per_axis": grid.n}
     if name == "bare":
         verts, _ = cell_vertices(grid, cells)
         pts = grid.vertex_coords(verts).astype(np.float32)
-        t0 = time.perf_counter()
+        c0, t0 = _cpu(), time.perf_counter()
         cg.evaluate_vertices(g, pts, 65536)
-        out["seconds"] = time.perf_counter() - t0
+        out.update(seconds=time.perf_counter() - t0, cpu_s=_cpu() - c0)
         out["vertices"] = int(verts.size)
     elif name == "graph_roa":
-        t0 = time.perf_counter()
+        c0, t0 = _cpu(), time.perf_counter()
         res = build(grid, cells, g)
         t1 = time.perf_counter()
         adj = res.graph.adjacency  # as graph.run after build: every Morse set's index pair
@@ -70,7 +70,7 @@ def part(name: str, dim: int, k: int, steps: int, project: str | None, model: st
         b = ms.basins(adj, res.morse.morse_sets, res.morse.attractors)
         t3 = time.perf_counter()
         steps_s = dict(res.timings, conley=t2 - t1, roa=t3 - t2)
-        out.update(seconds=t3 - t0, steps_s=steps_s, edges=res.graph.num_edges, morse_sets=res.morse.num_morse_sets,
+        out.update(seconds=t3 - t0, cpu_s=_cpu() - c0, steps_s=steps_s, edges=res.graph.num_edges, morse_sets=res.morse.num_morse_sets,
                    nontrivial=sum(not is_trivial(x) for x in betti), exit_cells=sum(exits),
                    attractors=len(res.morse.attractors), delta=res.delta, lipschitz=res.lipschitz,
                    ambiguous=int((b.basin == ms.AMBIGUOUS).sum()))
@@ -91,9 +91,17 @@ def part(name: str, dim: int, k: int, steps: int, project: str | None, model: st
     return out
 
 
+def _cpu() -> float:
+    """This process's user + system CPU seconds (all its threads): on a machine shared with other jobs, less
+    disturbed by them than the wall clock when LD runs on one thread."""
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
 def _sub(name, dim, k, steps, args, timeout):
     cmd = [sys.executable, __file__, "--part", name, "--dim", str(dim), "--k", str(k), "--steps", str(steps),
-           "--model", args.model] + (["--project", args.project] if args.project else [])
+           "--model", args.model, "--threads", str(args.threads)]
+    cmd += ["--project", args.project] if args.project else []
     try:
         proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
     except subprocess.TimeoutExpired:
@@ -110,6 +118,7 @@ def _fastest(runs: list[dict]) -> dict:
         return runs[-1]
     best = dict(min(ok, key=lambda r: r["seconds"]))
     best["runs_s"] = [round(r["seconds"], 2) for r in ok]
+    best["cpu_min_s"] = min(r["cpu_s"] for r in ok)
     if "steps_s" in best:
         best["steps_min_s"] = {s: min(r["steps_s"][s] for r in ok) for s in best["steps_s"]}
     return best
@@ -134,7 +143,7 @@ def _print_case(case, dim, k, steps, bare, gr, cmgdb_rows) -> str | None:
     for r in [bare, gr] + cmgdb_rows:
         s = "-" if r.get("seconds") is None else f"{r['seconds']:.2f} s"
         extra = {kk: v for kk, v in r.items()
-                 if kk not in ("part", "dim", "cells_per_axis", "seconds", "steps_s", "steps_min_s")}
+                 if kk not in ("part", "dim", "cells_per_axis", "seconds", "steps_s", "steps_min_s", "cpu_s")}
         print(f"  {r['part']:<10} {r['cells_per_axis']:>5}/axis  {s:>10}  {json.dumps(extra)}")
     if not (bare.get("seconds") and gr.get("seconds")):
         return None
@@ -147,6 +156,8 @@ def _print_case(case, dim, k, steps, bare, gr, cmgdb_rows) -> str | None:
     line = (f"{case} R={steps}: graph+roa / bare LD^R = {ratio:.2f} (target <= 2); evaluate in build / bare = "
             f"{st['evaluate'] / bare['seconds']:.2f}; all but evaluate / bare = {other / bare['seconds']:.2f}")
     print("  " + line)
+    print(f"  CPU seconds (user + sys, least of the runs): graph+roa / bare = "
+          f"{gr['cpu_min_s'] / bare['cpu_min_s']:.2f} (with --threads 1 the load of other jobs counts less)")
     sys.stdout.flush()
     return line
 
@@ -162,9 +173,10 @@ def main() -> None:
     ap.add_argument("--model", default="vmorals")
     ap.add_argument("--only", choices=list(CASES))
     ap.add_argument("--cmgdb-max-s", type=float, default=300.0)
+    ap.add_argument("--threads", type=int, default=2, help="torch threads of LD (1 on a machine shared with others)")
     args = ap.parse_args()
     if args.part:
-        print(json.dumps(part(args.part, args.dim, args.k, int(args.steps), args.project, args.model)))
+        print(json.dumps(part(args.part, args.dim, args.k, int(args.steps), args.project, args.model, args.threads)))
         return
     summary = []
     for steps in [int(s) for s in str(args.steps).split(",") if s.strip()]:
