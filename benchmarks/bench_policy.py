@@ -4,7 +4,8 @@
     MUJOCO_GL=egl python benchmarks/bench_policy.py [--env pendulum] [--algo sac] [-n 40] [--size 64]
         [--timesteps 2000] [--threads 1]
 
-1. Collect: ``collect --controller sb3:POLICY`` (1 worker) frames/s vs a bare loop of ``env.step`` + ``env.render``
+1. Collect: ``collect --controller sb3:POLICY --no-segmentation`` (1 worker) frames/s vs a bare loop of
+   ``env.step`` + ``env.render``
    + ``model.predict(obs, deterministic=True)`` over the same number of frames (target ratio >= 0.8). The collect
    figure includes everything collect does (building the controller from the zip, the frames, compressing and writing
    each trajectory file).
@@ -91,13 +92,16 @@ def main() -> None:
         model_zip = str(project.path("policy", rec["params"]["name"]))
         steps = int(rec["params"]["steps"])
         bare = bare_collect(cfg.resolved(), model_zip, args.n, steps, args.size)
+        # no segmentation masks: the bare loop renders the RGB frame only (collect's default also renders MuJoCo's
+        # segmentation of every frame, 1.5-2x the render cost: docs/environments.md)
         crec = collect_run(project, CollectConfig(env=args.env, controller=f"sb3:{model_zip}", n=args.n, steps=steps,
-                                                  size=args.size))
+                                                  size=args.size, segmentation=False))
         ours = crec["figures"]["frames_per_s"]
     finally:
         shutil.rmtree(root, ignore_errors=True)
     print(f"env {args.env}, algo {args.algo}, torch threads {args.threads}")
-    print(f"collect sb3: {ours:.1f} frames/s (1 worker, -n {args.n}, {steps} steps, {args.size} px); bare step + "
+    print(f"collect sb3: {ours:.1f} frames/s (1 worker, -n {args.n}, {steps} steps, {args.size} px, no "
+          f"segmentation); bare step + "
           f"render + predict {bare:.1f} frames/s; ratio {ours / bare:.2f} (target >= 0.8)")
     print(f"policy train {ours_train:.1f} steps/s; bare SB3 learn {bare_train:.1f} steps/s (mean of {before:.1f} "
           f"before and {after:.1f} after; {args.timesteps} timesteps); ratio {ours_train / bare_train:.2f} "
