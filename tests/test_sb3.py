@@ -385,3 +385,25 @@ def test_the_worked_example_ships_a_policy_read_as_weights_only(tmp_path, monkey
     monkeypatch.syspath_prepend(str(EXAMPLE))
     res = cli("-p", tmp_path, "run", "--preset", str(EXAMPLE.relative_to(EXAMPLE.parents[1]) / "idp.toml"), "--dry-run")
     assert res.exit_code == 0 and "idp_starts:wide" in res.output, res.output
+
+
+def test_policy_train_net_arch_makes_a_smaller_policy_that_loads(tmp_path):
+    """`policy train --net-arch 16,16`: the networks have those layers (the sidecar says so), the file is smaller
+    than SB3's default one, and the sb3: controller rebuilds it (the evaluation ran through it); a bad value is one
+    line; the layers are one of the checkpoint's parameters."""
+    common = ("--env", "pendulum", "--algo", "sac", "--timesteps", "120", "--eval-episodes", "2", "--steps", "10",
+              "--no-progress")
+    res = cli("-p", tmp_path, "policy", "train", *common, "--net-arch", "16,16", "--name", "small")
+    assert res.exit_code == 0, res.output
+    res = cli("-p", tmp_path, "policy", "train", *common, "--name", "default")
+    assert res.exit_code == 0, res.output
+    proj = Project(tmp_path)
+    side = json.loads(proj.path("policy_sidecar", "small").read_text())
+    assert side["policy_kwargs"]["net_arch"] == [16, 16]
+    assert proj.path("policy", "small").stat().st_size * 5 < proj.path("policy", "default").stat().st_size
+    ctrl = sb3.SB3Controller(PendulumEnv(), proj.path("policy", "small"))
+    assert ctrl.act(np.zeros(2), None).shape == (1,)
+    res = cli("-p", tmp_path, "policy", "train", *common, "--net-arch", "32", "--name", "small")
+    assert "other parameters (net_arch='16,16')" in one_line_error(res)
+    for bad in ("0,4", "a,b", ""):
+        assert "--net-arch" in one_line_error(cli("-p", tmp_path, "policy", "train", *common, "--net-arch", bad))

@@ -46,7 +46,7 @@ ALGOS = ("sac", "td3", "ddpg", "ppo")
 OBSERVATIONS = ("state", "frames")
 #: A checkpoint is continued only when these match the run's parameters (else refused without --force); size and
 #: frame_stack only for frames.
-ARCH_FIELDS = ("env", "algo", "observations", "size", "steps", "frame_stack", "seed", "init")
+ARCH_FIELDS = ("env", "algo", "observations", "size", "steps", "frame_stack", "seed", "init", "net_arch")
 
 
 def _arch(cfg: PolicyTrainConfig) -> dict[str, Any]:
@@ -64,6 +64,9 @@ class PolicyTrainConfig:
                                "rendered image, --size px, --frame-stack frames).", "--observations")
     size: int = option(64, "Frame size in pixels (frames only; collect with the same --size).", "--size")
     frame_stack: int = option(3, "Frames stacked along the channels (frames only).", "--frame-stack")
+    net_arch: str | None = option(None, "Hidden layer sizes of the policy and value networks, comma-separated (e.g. "
+                                  "64,64): smaller networks make smaller policy files.", "--net-arch",
+                                  show_default="SB3's default for the algorithm")
     steps: int | None = option(None, "Control steps per training episode.", "--steps", show_default="the env's default")
     name: str = option("", "Policy name: policies/NAME.zip.", "--name", show_default="ENV_ALGO (+ _frames)")
     seed: int = option(0, "Seed of the training (SB3's seed) and of the evaluation's starts.", "--seed")
@@ -92,10 +95,24 @@ class PolicyTrainConfig:
         check_range(self, "eval_episodes", 0, 100_000)
         check_range(self, "checkpoint_every", 1, None)
         check_range(self, "threads", 1, 256)
+        self.layers()
         check_init_success(self.env, self.init, self.success, need_success=self.eval_episodes > 0)
         if self.name:
             Project(".").path("policy", self.name)  # a name the project layout accepts (one-line UsageError)
         self.resolved()
+
+    def layers(self) -> list[int] | None:
+        """``--net-arch`` as a list of layer sizes (None = SB3's default); a bad value is a one-line UsageError."""
+        if self.net_arch is None:
+            return None
+        try:
+            sizes = [int(p) for p in str(self.net_arch).split(",")]
+        except ValueError:
+            sizes = []
+        if not sizes or len(sizes) > 8 or not all(1 <= n <= 4096 for n in sizes):
+            raise UsageError(f"--net-arch {self.net_arch!r} must be 1 to 8 comma-separated layer sizes of 1..4096, "
+                             "e.g. 64,64")
+        return sizes
 
     def resolved(self) -> PolicyTrainConfig:
         """A copy with the defaults filled in: the name (ENV_ALGO, _frames for frames) and the env's steps."""
@@ -142,6 +159,8 @@ def build_model(cfg: PolicyTrainConfig, env: Any) -> Any:
     cls = getattr(stable_baselines3, sb3.ALGOS[cfg.algo])
     policy = "CnnPolicy" if cfg.observations == "frames" else "MlpPolicy"
     kwargs: dict[str, Any] = {"seed": cfg.seed, "device": "cpu", "verbose": 0}
+    if cfg.layers() is not None:
+        kwargs["policy_kwargs"] = {"net_arch": cfg.layers()}
     if cfg.algo == "ppo":
         n_steps = int(min(2048, max(16, cfg.timesteps)))
         kwargs.update(n_steps=n_steps, batch_size=min(64, n_steps))
