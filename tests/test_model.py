@@ -144,12 +144,17 @@ def test_contrastive_is_a_mean_not_a_sum():
     assert float(big) == pytest.approx(float(small), abs=1e-5)
 
 
-def test_pair_losses_weighted_total_and_terms():
-    torch.manual_seed(1)
+def _model_and_pair(seed: int):
+    """A model and one batch of (stack, next stack, label) of random masks, all drawn after ``manual_seed(seed)``."""
+    torch.manual_seed(seed)
     model = build_model(_spec())
     x = (torch.rand(4, 1, 4, 16, 16) > 0.8).float()
     xn = (torch.rand(4, 1, 4, 16, 16) > 0.8).float()
-    y = torch.tensor([1, 0, 1, 0])
+    return model, x, xn, torch.tensor([1, 0, 1, 0])
+
+
+def test_pair_losses_weighted_total_and_terms():
+    model, x, xn, y = _model_and_pair(1)
     w = (0.5, 2.0, 3.0, 0.25)
     t = pair_losses(model, x, xn, y, w, margin=1.0)
     z, zn = model.encode(x), model.encode(xn)
@@ -181,11 +186,7 @@ def test_rollout_dynamics_term_is_the_mean_over_the_rollout():
 
 
 def test_denoise_term_fits_ld_from_perturbed_latents_and_leaves_the_encoder_alone():
-    torch.manual_seed(3)
-    model = build_model(_spec())
-    x = (torch.rand(4, 1, 4, 16, 16) > 0.8).float()
-    xn = (torch.rand(4, 1, 4, 16, 16) > 0.8).float()
-    y = torch.tensor([1, 0, 1, 0])
+    model, x, xn, y = _model_and_pair(3)
     w = (1.0, 2.0, 1.0, 0.1)
     off = pair_losses(model, x, xn, y, w, 1.0)
     assert float(off["denoise"]) == 0.0

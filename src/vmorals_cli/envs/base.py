@@ -22,7 +22,7 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
-__all__ = ["ControlEnv", "MujocoState", "check_render_args", "wrap_angle",
+__all__ = ["ControlEnv", "EnvById", "MujocoState", "check_render_args", "wrap_angle",
            "env_angle_mask", "mujoco_state_layout", "camera_id", "system_geoms",
            "segmentation_mask", "body_names", "decode_segmentation"]
 
@@ -56,6 +56,25 @@ class MujocoState:
         qpos = np.array(self.data.qpos, dtype=np.float64)
         qpos[self.hinges] = wrap_angle(qpos[self.hinges])
         return np.concatenate([qpos, np.array(self.data.qvel, dtype=np.float64)])
+
+
+class EnvById(MujocoState, gym.Env):
+    """What the envs by id (``gym:<id>`` GymEnv, ``dmc:<domain>-<task>`` DmcEnv) share: rgb_array frames, no
+    default controller, 100 steps, early termination recorded; built as ``cls(render_mode, size, camera)``."""
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"]}
+    #: The name as typed (``gym:<id>``, ``dmc:<domain>-<task>``).
+    env_name: ClassVar[str] = ""
+    default_controller: ClassVar[str] = ""
+    default_steps: ClassVar[int] = 100
+    #: The env may end an episode early (collect records ``terminated_at``).
+    signals_termination: ClassVar[bool] = True
+
+    def _frames(self, render_mode: str | None, size: int) -> None:
+        """Check and keep the render arguments."""
+        check_render_args(render_mode, size)
+        self.size = int(size)
+        self.render_mode = render_mode
 
 
 class ControlEnv(MujocoState, gym.Env):

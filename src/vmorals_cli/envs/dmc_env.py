@@ -31,7 +31,7 @@ import mujoco
 import numpy as np
 
 from ..errors import PluginError
-from .base import MujocoState, camera_id, check_render_args, free_camera_spec, mujoco_state_layout, place_camera
+from .base import EnvById, camera_id, free_camera_spec, mujoco_state_layout, place_camera
 
 __all__ = ["DmcEnv", "RENDER_FLAGS"]
 
@@ -39,23 +39,16 @@ __all__ = ["DmcEnv", "RENDER_FLAGS"]
 RENDER_FLAGS = {"shadow": False, "reflection": False}
 
 
-class DmcEnv(MujocoState, gym.Env):
+class DmcEnv(EnvById):
     """Subclassed per task by ``envs.ids.env_class`` (``domain``, ``task`` set)."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"]}
     domain: ClassVar[str] = ""
     task: ClassVar[str] = ""
-    env_name: ClassVar[str] = ""
-    default_controller: ClassVar[str] = ""
-    default_steps: ClassVar[int] = 100
-    signals_termination: ClassVar[bool] = True
 
     def __init__(self, render_mode: str | None = None, size: int = 64, camera: str | int | None = None):
         from dm_control import suite
 
-        check_render_args(render_mode, size)
-        self.size = int(size)
-        self.render_mode = render_mode
+        self._frames(render_mode, size)
         try:
             self._env = suite.load(self.domain, self.task, task_kwargs={"random": 0, "time_limit": float("inf")})
         except TypeError:  # a task function without a time_limit argument

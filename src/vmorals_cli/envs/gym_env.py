@@ -28,29 +28,19 @@ import mujoco
 import numpy as np
 
 from ..errors import PluginError
-from .base import (MujocoState, camera_id, check_render_args, decode_segmentation, free_camera_spec,
-                   mujoco_state_layout)
+from .base import EnvById, camera_id, decode_segmentation, free_camera_spec, mujoco_state_layout
 
 __all__ = ["GymEnv"]
 
 
-class GymEnv(MujocoState, gym.Env):
+class GymEnv(EnvById):
     """Subclassed per id by ``envs.ids.env_class`` (``env_id`` set); built as ``cls(render_mode, size, camera)``."""
 
-    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"]}
-    #: The gymnasium id (without the ``gym:`` prefix) and the name as typed (``gym:<id>``).
+    #: The gymnasium id (without the ``gym:`` prefix).
     env_id: ClassVar[str] = ""
-    env_name: ClassVar[str] = ""
-    default_controller: ClassVar[str] = ""
-    default_steps: ClassVar[int] = 100
-    #: The env may end an episode early (collect records ``terminated_at``).
-    signals_termination: ClassVar[bool] = True
 
     def __init__(self, render_mode: str | None = None, size: int = 64, camera: str | int | None = None):
-
-        check_render_args(render_mode, size)
-        self.size = int(size)
-        self.render_mode = render_mode
+        self._frames(render_mode, size)
         kwargs: dict[str, Any] = {}
         if render_mode is not None:
             kwargs.update(render_mode="rgb_array", width=self.size, height=self.size)
