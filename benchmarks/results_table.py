@@ -139,6 +139,7 @@ def model_row(project: Path, model: str) -> dict | None:
         "graph": res.get("graph", {}),
         "basin_only": res["methods"].get("morse_graph_basin_only", {}),
         "paper_rules": res["methods"].get("morse_graph_paper_rules", {}),
+        "lenient": res["methods"].get("authors_lenient_count", {}),
         "cells_per_axis": 2 ** int(g["selected_subdiv"]) if "selected_subdiv" in g else None,
         "times": times,
         "host": stages[f"score:{model}"].get("host", "?"),
@@ -300,6 +301,11 @@ TRUTH_TARGETS = {"cells": {2: 256, 3: 64}, "nontrivial": 6, "coverage": 0.9,
                  "basin_only": {"pendulum": 0.95, "cartpole": 0.88}}
 
 
+def _lenient(r: dict) -> str:
+    m = r.get("lenient") or {}
+    return "not scored" if m.get("f1") is None else f"{m['f1']:.3f} ({m['dropped']})"
+
+
 def truth_section(root: Path, systems: list[str], dims: list[int], seeds: list[int]) -> list[str]:
     """What the Morse graph itself says, per run, and the targets of a true graph (median over the seeds)."""
     rows, targets = [], []
@@ -319,7 +325,7 @@ def truth_section(root: Path, systems: list[str], dims: list[int], seeds: list[i
                     f"| {gr.get('nontrivial_morse_sets')} | {att} | {'yes' if gr.get('outcomes_as_attractors') else '**no**'} "
                     f"| {gr.get('data_terminal_sets')} | {r['coverage']:.3f} | {r['basin_only'].get('f1') or 0:.3f} "
                     f"| {r['paper_rules'].get('f1') or 0:.3f} | {r['mg']['f1'] or 0:.3f} | {r['logistic']['f1'] or 0:.3f} "
-                    f"| {r['knn']['f1'] or 0:.3f} |")
+                    f"| {r['knn']['f1'] or 0:.3f} | {_lenient(r)} |")
             if not done or system not in TRUTH_TARGETS["basin_only"]:
                 continue
             med = lambda xs: statistics.median(xs)  # noqa: E731
@@ -357,10 +363,14 @@ def truth_section(root: Path, systems: list[str], dims: list[int], seeds: list[i
         "cells), whether both outcomes are held by "
         "non-trivial attractors, how many data-held terminal sets the chosen rule added, coverage (validation "
         "starts in a unique basin), **basin-only F1** (ambiguous and outside starts count as wrong), F1 under the "
-        "paper's fixed rules on the chosen graph, and the F1 with fallbacks beside the baselines.", "",
+        "paper's fixed rules on the chosen graph, and the F1 with fallbacks beside the baselines. Last column, apart "
+        "from the rest: the **V-MORALS authors' lenient count** on the paper's rules (a start counts as right when "
+        "its cell can reach an attractor of its *true* label; starts outside the grid dropped, their number in "
+        "brackets). It reads the label it is judged on, so it is an upper bound, not a prediction: it is here only "
+        "to compare with the paper's numbers like for like (docs/graph.md).", "",
         "| system | d | seed | cells/axis | Morse sets | non-trivial | attractors | both outcomes | data-held sets "
-        "| coverage | basin-only F1 | paper-rules F1 | F1 | logistic F1 | k-NN F1 |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| coverage | basin-only F1 | paper-rules F1 | F1 | logistic F1 | k-NN F1 | authors' lenient count F1 (dropped) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "", "### Targets of a true Morse graph (issue 12)", "",
         "| run | target | measured | met? |", "|---|---|---|---|", *targets,

@@ -8,6 +8,7 @@ import pytest
 from vmorals_cli.morse.grid import unit_grid
 from vmorals_cli.labelling import morse_predict
 from vmorals_cli.metrics import binary_metrics, knn_baseline, logistic_baseline, majority_baseline
+from vmorals_cli.score import authors_count
 
 # 2x2 grid over [-1,1]^2: cells 0 (x<0,y<0), 1 (x<0,y>0), 2 (x>0,y<0), 3 (x>0,y>0).
 GRID = unit_grid(2, 1)
@@ -27,6 +28,18 @@ def test_rules_for_unique_ambiguous_and_outside_cells():
     assert pred.tolist() == [True, False, True, False, False]
     pred, _ = morse_predict(GRID, CELLS, REACH, ATT, {7, 9}, Z0, "strict", "nearest")
     assert pred.tolist() == [True, True, True, True, True]
+
+
+def test_authors_lenient_count_reads_the_label_and_drops_starts_outside():
+    # true labels: cell 0 success (reaches 7: right), cell 1 success (reaches only 9: wrong), cell 2 failure
+    # (reaches 9 too: right), cell 3 success (reaches nothing: wrong), outside the grid: dropped
+    y = np.array([1, 1, 0, 1, 0])
+    pred, kept = authors_count(GRID, CELLS, REACH, ATT, {7}, Z0, y)
+    assert kept.tolist() == [True, True, True, True, False]
+    assert pred[kept].tolist() == [True, False, False, False]
+    # an ambiguous cell is right for either label: the count is lenient where the strict rule is not
+    pred, _ = authors_count(GRID, CELLS, REACH, ATT, {7}, Z0, np.array([1, 1, 1, 1, 0]))
+    assert pred[2] and not morse_predict(GRID, CELLS, REACH, ATT, {7}, Z0, "strict", "nearest")[0][2]
 
 
 def test_metrics_and_undefined_values():

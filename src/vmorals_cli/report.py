@@ -83,7 +83,10 @@ def _score_section(result: dict[str, Any] | None, split: str) -> list[str]:
     rule = result.get("rule", {})
     out.append(f'<p class="note">Rule: terminal sets {_e(rule.get("terminals", "attractors"))}, ambiguous cells '
                f'{_e(rule.get("ambiguous"))}, outside cells {_e(rule.get("outside"))}. basin_only counts ambiguous '
-               "and outside starts as wrong; paper_rules is the same graph with attractors and the strict rule.</p>")
+               "and outside starts as wrong; paper_rules is the same graph with attractors and the strict rule; "
+               "authors_lenient_count is the V-MORALS authors' count, not a prediction: a start is right when its "
+               "cell can reach an attractor of its true label, starts outside the grid dropped (an upper bound, for "
+               "comparing with the paper's numbers).</p>")
     g = result.get("graph")
     if g:
         atts = "; ".join(f"M{a['id']}: {a['outcome']}, {a['size']} cells"

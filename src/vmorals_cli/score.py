@@ -15,6 +15,10 @@ Coverage = fraction of the split's z0 in a valid cell with a unique basin.
 Baselines on the same z0, trained on the TRAIN split (vmorals_cli.metrics): majority class, logistic regression
 (Newton's method, standardised features, L2 1e-3) and k-NN (Euclidean, majority of the k nearest, ties -> success).
 Positive class = success. Precision is undefined without positive predictions (reported as null, not 0).
+
+Beside them, clearly apart: the V-MORALS authors' own lenient count (``authors_lenient_count``, ``authors_count``): a
+start is right when its cell can reach an attractor of its true label, starts outside the grid dropped. It reads the
+label it is judged on, so it is an upper bound, kept only to compare with the paper's numbers like for like.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ from .metrics import binary_metrics, knn_baseline, logistic_baseline, majority_b
 from .project import Project, stage_key
 from .stages import upstream_keys
 
-__all__ = ["ScoreConfig", "run", "RULE"]
+__all__ = ["ScoreConfig", "run", "RULE", "authors_count"]
 
 RULE = __doc__.split("Decision rule (written into every score file):\n", 1)[1].split("\n\nBaselines", 1)[0]
 
@@ -105,7 +109,23 @@ def _paper_rules(grid: Any, arrs: dict[str, Any], mg: dict[str, Any], lat: dict[
     terms, b, lab = label_graph(adj, sets_pos, attractors, moc, final_pos, lat["traj_label"][tr], "attractors")
     good = {t for t, ok in lab["success"].items() if ok}
     pred, case = morse_predict(grid, cells, b.reach, terms, good, z0, "strict", "nearest", lab["counts"])
-    return pred, case, {int(t): bool(ok) for t, ok in lab["success"].items()}
+    return pred, case, {int(t): bool(ok) for t, ok in lab["success"].items()}, (b.reach, terms, good)
+
+
+def authors_count(grid: Any, cells: np.ndarray, reach: np.ndarray, terminals: list[int], success: set[int],
+                  z0: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The V-MORALS authors' lenient count: a start is right when its cell can reach a terminal set of its own
+    (true) label, wrong otherwise; starts outside the grid's valid cells are dropped. Returns (the prediction this
+    amounts to: y where right, else not y; the mask of kept starts). It reads the true label, so it is an upper
+    bound on what the graph predicts, reported only to compare with the paper's numbers like for like."""
+    pos = cell_positions(grid, cells, z0)
+    kept = pos >= 0
+    succ_col = np.array([int(t) in success for t in terminals], dtype=bool)
+    r = reach[np.maximum(pos, 0)]
+    reaches_success = np.any(r & succ_col[None, :], axis=1)
+    reaches_failure = np.any(r & ~succ_col[None, :], axis=1)
+    right = np.where(y == 1, reaches_success, reaches_failure)
+    return np.where(right, y == 1, y != 1), kept
 
 
 def _graph_measures(mg: dict[str, Any], terminals: list[int], attractor_success: dict[int, bool],
@@ -155,13 +175,16 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
     rec = project.start("score", cfg.model, params=dataclasses.asdict(cfg))
     pred, case = morse_predict(grid, arrs["cells"], roa["reach"], terminals, success, z0, ambiguous, cfg.outside,
                                counts)
-    paper_pred, paper_case, attractor_success = _paper_rules(grid, arrs, mg, lat, split, z0)
+    paper_pred, paper_case, attractor_success, paper_reach = _paper_rules(grid, arrs, mg, lat, split, z0)
+    lenient_pred, kept = authors_count(grid, arrs["cells"], *paper_reach, z0, y)
     methods = {
         "morse_graph": binary_metrics(y, pred),
         # only starts whose cell lies in a unique basin count as predicted; ambiguous and outside ones count as wrong
         "morse_graph_basin_only": binary_metrics(y, np.where(case == "basin", pred, y != 1)),
         # the paper's rules on this graph: paths end at the attractors, an ambiguous cell succeeds only if all do
         "morse_graph_paper_rules": binary_metrics(y, paper_pred),
+        # the authors' own lenient count on the paper's rules (reads the true label; starts outside the grid dropped)
+        "authors_lenient_count": {**binary_metrics(y[kept], lenient_pred[kept]), "dropped": int(np.sum(~kept))},
         "majority": binary_metrics(y, majority_baseline(y_tr, len(y))),
         "logistic": binary_metrics(y, logistic_baseline(z_tr, y_tr, z0)),
         f"knn_{cfg.knn_k}": binary_metrics(y, knn_baseline(z_tr, y_tr, z0, cfg.knn_k)),
@@ -193,6 +216,8 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
         "f1_majority": methods["majority"]["f1"],
         "f1_basin_only": methods["morse_graph_basin_only"]["f1"],
         "f1_paper_rules": methods["morse_graph_paper_rules"]["f1"],
+        "f1_authors_lenient": methods["authors_lenient_count"]["f1"],
+        "authors_lenient_dropped": methods["authors_lenient_count"]["dropped"],
         **{k: v for k, v in result["graph"].items() if k != "attractors"},
     }
     upstream = upstream_keys("score", cfg.model)

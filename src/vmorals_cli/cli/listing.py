@@ -78,6 +78,12 @@ def controllers(
     sb3_options = ", ".join(registry.option_names(sb3.factory("model.zip"))[0])
     console.print(f"and sb3:PATH.zip (any env): a stable-baselines3 policy; options {sb3_options} (docs/policies.md)",
                   highlight=False, soft_wrap=True)
+    from .. import policies
+
+    rows = [p for p in policies.describe() if env is None or p["env"] == env]
+    if rows:
+        console.print("shipped policies (sb3:@NAME; hashes checked before use): " + "; ".join(
+            f"sb3:{p['name']} ({p['env']}, success {p['success']:.2f})" for p in rows), highlight=False, soft_wrap=True)
 
 
 def _options(spec: str) -> str:

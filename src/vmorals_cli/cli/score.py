@@ -44,6 +44,11 @@ def report(project, rec: dict) -> None:
                   f"{cs['ambiguous']}, outside the valid cells or reaching no attractor: {cs['outside']})")
     console.print(f"rule: terminal sets {rule.get('terminals', 'attractors')}, ambiguous cells {ambiguous}, "
                   f"outside cells {outside} (see docs/graph.md)")
+    lenient = res["methods"].get("authors_lenient_count")
+    if lenient is not None:
+        console.print(f"authors_lenient_count: the V-MORALS authors' count, not a prediction: a start is right when "
+                      f"its cell can reach an attractor of its true label ({lenient['dropped']} starts outside the "
+                      "grid dropped); an upper bound, only for comparing with the paper's numbers", highlight=False)
     g = res.get("graph")
     if g:
         atts = ", ".join(f"M{a['id']} {a['outcome']} ({a['size']} cells{', trivial' if a.get('trivial') else ''}"

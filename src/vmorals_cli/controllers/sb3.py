@@ -1,4 +1,5 @@
 """stable-baselines3 policies as controllers: ``--controller sb3:path/model.zip``, read without running code from it.
+``sb3:@NAME`` is a policy shipped with vmorals (the ``policies`` package: its file's hash is checked first).
 
 An SB3 ``.zip`` holds ``data`` (JSON; the values that are not JSON are cloudpickled, and ``SB3.load`` unpickles them:
 code execution) and ``policy.pth`` (the policy's state dict). This module never unpickles: it reads
@@ -32,7 +33,7 @@ import numpy as np
 from ..errors import DataError, PluginError
 
 __all__ = ["SCHEME", "ALGOS", "PolicySpec", "SB3Controller", "factory", "read_spec", "sidecar_path",
-           "write_sidecar", "source_files", "load_policy"]
+           "write_sidecar", "source_files", "policy_path", "load_policy"]
 
 #: The controller name prefix: ``sb3:path/model.zip``.
 SCHEME = "sb3:"
@@ -377,10 +378,19 @@ def _read_obs_norm(path: str, shape: tuple[int, ...]) -> tuple[np.ndarray, np.nd
     return mean, var
 
 
+def policy_path(path: str) -> Path:
+    """The zip ``sb3:<path>`` names: ``@NAME`` is a policy shipped with vmorals (policies/, its hashes checked
+    first), anything else a path."""
+    from .. import policies
+
+    return policies.resolve(path) if policies.is_shipped(path) else Path(path)
+
+
 def source_files(path: str, options: dict[str, Any]) -> list[Path]:
     """The files an ``sb3:`` controller reads (the policy zip, its sidecar if any, an obs_norm file): their hashes
     are part of the dataset's identity."""
-    files = [Path(path)]
+    path = policy_path(path)
+    files = [path]
     if sidecar_path(path).is_file():
         files.append(sidecar_path(path))
     if options.get("obs_norm"):
@@ -437,6 +447,6 @@ def factory(path: str) -> Any:
 
     def sb3_policy(env: Any, *, algo: str = "", net_arch: Any = None, obs_norm: str = "",
                    clip_obs: float = 10.0) -> SB3Controller:
-        return SB3Controller(env, path, algo=algo, net_arch=net_arch, obs_norm=obs_norm, clip_obs=clip_obs)
+        return SB3Controller(env, policy_path(path), algo=algo, net_arch=net_arch, obs_norm=obs_norm, clip_obs=clip_obs)
 
     return sb3_policy
