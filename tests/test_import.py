@@ -230,6 +230,55 @@ def test_states_column_selection_and_no_wrap(cli, tmp_path):
     np.testing.assert_allclose(trajs(cli.project)[0].states, raw[:, :2])
 
 
+# ---------------------------------------------------------------- state files rendered by worker processes
+STATES_SMALL = ("--env", "pendulum", "--size", "16")
+
+
+def traj_hashes(project: Path) -> dict[str, str]:
+    """file name -> sha256 of every trajectory file of the project."""
+    from vmorals_cli.fileio import file_hash
+
+    return {p.name: file_hash(p) for p in sorted((project / "data").glob("traj_*.npz"))}
+
+
+def test_states_workers_2_write_the_files_of_workers_1_and_resume_a_deleted_one(cli, tmp_path):
+    src = tmp_path / "states"
+    make_state_dataset(src, n=4, rows=5)
+    one, two = tmp_path / "one", tmp_path / "two"
+    assert cli("import", str(src), *STATES_SMALL, project_dir=one).exit_code == 0
+    res = cli("import", str(src), *STATES_SMALL, "--workers", "2", project_dir=two)
+    assert res.exit_code == 0, res.output
+    reference = traj_hashes(one)
+    assert len(reference) == 4 and traj_hashes(two) == reference  # byte for byte
+    assert Project(two).record("data")["inputs"]["source_hash"] == Project(one).record("data")["inputs"]["source_hash"]
+    # delete one file: the same command renders only that one again; the others stay as they were
+    kept = {p.name: p.stat().st_mtime_ns for p in (two / "data").glob("traj_*.npz")}
+    Project(two).traj_path(2).unlink()
+    res = cli("import", str(src), *STATES_SMALL, "--workers", "2", project_dir=two)
+    assert res.exit_code == 0, res.output
+    fig = Project(two).record("data")["figures"]
+    assert (fig["imported"], fig["skipped"], fig["frames"]) == (1, 3, 20)
+    assert traj_hashes(two) == reference
+    assert {p.name: p.stat().st_mtime_ns for p in (two / "data").glob("traj_*.npz") if p.name != "traj_00002.npz"} \
+        == {k: v for k, v in kept.items() if k != "traj_00002.npz"}
+    # --workers is not a setting of the dataset: one worker resumes it (nothing to do)
+    res = cli("import", str(src), *STATES_SMALL, project_dir=two)
+    assert res.exit_code == 0, res.output
+    assert Project(two).record("data")["figures"]["skipped"] == 4
+
+
+@pytest.mark.parametrize("args, needles", [
+    (("--workers", "2"), ("--workers/--backend render state files", "frames")),
+    (("--address", "127.0.0.1:6379"), ("pass --backend ray with it",)),
+    (("--backend", "spark"), ("--backend must be one of local, ray",)),
+])
+def test_backend_options_of_an_image_import_are_one_line(cli, tmp_path, args, needles):
+    src = tmp_path / "pngs"
+    make_png_dataset(src, n=2)
+    one_line_error(cli("import", str(src), *args), *needles)
+    assert not Project(cli.project).trajectory_indices()
+
+
 # -------------------------------------------------------------------------------------- refuse / resume
 def test_refuses_a_different_dataset_unless_force(cli, tmp_path):
     a, b = tmp_path / "a", tmp_path / "b"

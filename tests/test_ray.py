@@ -155,22 +155,92 @@ def test_ray_gives_up_on_a_worker_that_always_dies(ray_local, tmp_path, monkeypa
     assert _cpus_back(ray_local)
 
 
+# ------------------------------------------------------------------------- import --format states on Ray
+IMPORT = ["--env", "pendulum", "--size", "16"]
+
+
+@pytest.fixture(scope="module")
+def state_source(tmp_path_factory) -> tuple[Path, dict[str, str]]:
+    """4 pendulum state files of 5 rows, and the hashes of their `import --workers 1`."""
+    from test_import import make_state_dataset
+
+    src = tmp_path_factory.mktemp("states") / "src"
+    make_state_dataset(src, n=N, rows=5)
+    root = tmp_path_factory.mktemp("import-reference")
+    res = cli("-p", root, "import", src, *IMPORT)
+    assert res.exit_code == 0, res.output
+    assert len(hashes(root)) == N
+    return src, hashes(root)
+
+
+def test_ray_import_writes_the_files_of_workers_1_and_resumes_a_deleted_one(ray_local, state_source, tmp_path):
+    src, reference = state_source
+    res = cli("-p", tmp_path, "import", src, *IMPORT, *RAY)
+    assert res.exit_code == 0, res.output
+    assert hashes(tmp_path) == reference  # byte for byte: the driver writes what the actors rendered
+    rec = Project(tmp_path).record("data")
+    assert rec["params"]["backend"] == "ray" and rec["figures"]["imported"] == N
+    assert _cpus_back(ray_local)
+    Project(tmp_path).traj_path(1).unlink()
+    res = cli("-p", tmp_path, "import", src, *IMPORT, *RAY)
+    assert res.exit_code == 0, res.output
+    fig = Project(tmp_path).record("data")["figures"]
+    assert (fig["imported"], fig["skipped"]) == (1, N - 1) and hashes(tmp_path) == reference
+    assert _cpus_back(ray_local)
+
+
+def test_ray_import_retries_the_trajectory_of_a_worker_killed_mid_render(ray_local, state_source, tmp_path,
+                                                                        monkeypatch):
+    src, reference = state_source
+    marker = tmp_path / "killed"
+    # the first actor to render its 7th row (in its second trajectory of 5 rows) is killed, once
+    monkeypatch.setenv("VMORALS_KILL_AT", "import.render:7")
+    monkeypatch.setenv("VMORALS_KILL_ONCE", str(marker))
+    proj = tmp_path / "proj"
+    res = cli("-p", proj, "import", src, *IMPORT, *RAY)
+    assert res.exit_code == 0, res.output
+    assert marker.exists()  # a worker did die
+    assert hashes(proj) == reference and leftovers(proj) == []
+    assert _cpus_back(ray_local)
+
+
 # ----------------------------------------------------------------------------------------------- bad input
-def test_ray_not_installed_is_one_line_with_the_pip_command(tmp_path, monkeypatch):
+def _command(command: str, tmp_path: Path) -> list:
+    """collect's small dataset, or the import of a small folder of state files (made here)."""
+    if command == "collect":
+        return ["collect", *SMALL]
+    from test_import import make_state_dataset
+
+    make_state_dataset(tmp_path / "src", n=2, rows=3)
+    return ["import", tmp_path / "src", *IMPORT]
+
+
+@pytest.mark.parametrize("command", ["collect", "import"])
+def test_ray_not_installed_is_one_line_with_the_pip_command(tmp_path, monkeypatch, command):
     monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` fails
-    out = one_line_error(cli("-p", tmp_path, "collect", *SMALL, "--backend", "ray"), 2)
+    out = one_line_error(cli("-p", tmp_path / "p", *_command(command, tmp_path), "--backend", "ray"), 2)
     assert "pip install 'vmorals-cli[ray]'" in out
-    assert not tmp_path.joinpath("data").exists()
+    assert not tmp_path.joinpath("p", "data").exists()
 
 
+@pytest.mark.parametrize("command", ["collect", "import"])
 @pytest.mark.parametrize("args, expected", [
     (["--address", "127.0.0.1:6379"], "pass --backend ray with it"),
     (["--backend", "ray", "--address", "nowhere"], "must look like HOST:PORT"),
+    (["--backend", "ray", "--address", "ray://head"], "must look like HOST:PORT"),
     (["--backend", "spark"], "--backend must be one of local, ray"),
 ])
-def test_bad_backend_options_are_one_line(tmp_path, args, expected):
-    assert expected in one_line_error(cli("-p", tmp_path, "collect", *SMALL, *args), 2)
-    assert not tmp_path.joinpath("data").exists()
+def test_bad_backend_options_are_one_line(tmp_path, command, args, expected):
+    assert expected in one_line_error(cli("-p", tmp_path / "p", *_command(command, tmp_path), *args), 2)
+    assert not tmp_path.joinpath("p", "data").exists()
+
+
+@pytest.mark.parametrize("address", ["ray://head.example:10001", "ray://10.0.0.5:10001", "ray://[::1]:10001",
+                                     "head:6379", "auto"])
+def test_check_address_takes_ray_client_addresses(address):
+    from vmorals_cli.executors_ray import check_address
+
+    check_address(address)  # no error: the forms --address documents
 
 
 def _vmorals(project: Path, *args: str, timeout_s: float) -> tuple[subprocess.CompletedProcess, float]:

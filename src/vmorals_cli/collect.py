@@ -53,7 +53,7 @@ from .data import (Trajectory, has_segmentation, load_label, load_terminated_at,
 from .config import check_range, option, parse_value
 from .controllers import sb3
 from .errors import DataError, PluginError, UsageError, VmoralsError
-from .executors import BACKENDS, make_executor
+from .executors import address_option, backend_option, check_backend, make_executor
 from .fileio import atomic_write_bytes, atomic_write_json, file_hash, kill_point, read_json
 from .project import Project
 from .success import check_spec, make_predicate, rules_text, trajectory_view
@@ -71,8 +71,6 @@ IDENTITY_KEYS = ("env", "controller", "controller_options", "controller_files", 
 OPTIONAL_KEYS = ("camera", "init", "success", "mask_bodies")
 #: The smallest frame size: the built-in systems are 1-2 px wide below it and the masks come out empty.
 MIN_SIZE = 8
-#: The most --workers of --backend ray (actors on a cluster; local workers stop at 256).
-MAX_RAY_WORKERS = 100_000
 
 
 @dataclass
@@ -93,12 +91,8 @@ class CollectConfig:
     size: int = option(64, "Frame size in pixels (square).", "--size")
     workers: int = option(1, "Worker processes (each builds its env and renderer once); with --backend ray, Ray "
                           "actors (one CPU each).", "--workers", "-w")
-    backend: str = option("local", "Where the workers run: local (processes on this machine) or ray (Ray actors, on a "
-                          "local Ray started for the run or on the cluster at --address; pip install "
-                          "'vmorals-cli[ray]'). The data are the same.", "--backend")
-    address: str | None = option(None, "The Ray cluster to run on (--backend ray): its head's HOST:PORT, "
-                                 "ray://HOST:PORT or auto; one that does not answer within VMORALS_RAY_TIMEOUT_S "
-                                 "(20 s) is an error.", "--address", show_default="a local Ray started for the run")
+    backend: str = backend_option()
+    address: str | None = address_option()
     seed: int = option(0, "Base seed of the initial states: trajectory i's is drawn from a seed derived from "
                        "(seed, i).", "--seed")
     camera: str | None = option(None, "Camera of the env's MuJoCo model to render from, by name or id (-1: the free "
@@ -134,20 +128,9 @@ class CollectConfig:
         if self.size <= 0:
             raise UsageError(f"--size must be positive, got {self.size}")
         check_range(self, "size", MIN_SIZE, 1024, f"below {MIN_SIZE} px the masks of the system are mostly empty")
-        if self.workers <= 0:
-            raise UsageError(f"--workers must be positive, got {self.workers}")
         check_range(self, "n", 1, 1_000_000)
         check_range(self, "steps", 1, 100_000)
-        if self.backend not in BACKENDS:
-            raise UsageError(f"--backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
-        check_range(self, "workers", 1, MAX_RAY_WORKERS if self.backend == "ray" else 256)
-        if self.address is not None and self.backend != "ray":
-            raise UsageError(f"--address {self.address} names a Ray cluster: pass --backend ray with it")
-        if self.backend == "ray":
-            from .executors_ray import check_address, import_ray
-
-            check_address(self.address)
-            import_ray()
+        check_backend(self)
         check_range(self, "seed", 0, None)
         if not isinstance(self.controller_options, dict) or not all(isinstance(k, str) for k in self.controller_options):
             raise UsageError(f"controller_options must be a table of named options, got {self.controller_options!r}")

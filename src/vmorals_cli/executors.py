@@ -11,6 +11,9 @@ seeded from the item itself (collect seeds trajectory ``i`` from ``(seed, i)``).
 ``ray`` (``executors_ray.RayExecutor``: one Ray actor per worker, on a local Ray or a cluster; imported only then).
 An executor's ``shared_files`` says whether its workers see this machine's files: where they do not (Ray), a worker
 function returns what it made and the caller writes it.
+
+A stage that runs through an executor (collect, ``import --format states``) has the config fields ``workers``,
+``backend`` (:func:`backend_option`) and ``address`` (:func:`address_option`), checked by :func:`check_backend`.
 """
 
 from __future__ import annotations
@@ -22,11 +25,54 @@ import sys
 import threading
 from typing import Any, Callable, Iterable, Iterator
 
-__all__ = ["Executor", "SerialExecutor", "ProcessPoolExecutor", "make_executor", "die_with", "alive", "BACKENDS"]
+from .config import check_range, option
+from .errors import UsageError
+
+__all__ = ["Executor", "SerialExecutor", "ProcessPoolExecutor", "make_executor", "die_with", "alive", "BACKENDS",
+           "backend_option", "address_option", "check_backend", "MAX_LOCAL_WORKERS", "MAX_RAY_WORKERS"]
 
 #: the values of a stage's --backend -> where the executor of a distributed one is (module:Class, imported only
 #: when that backend is asked for: executors_ray subclasses Executor, so this module does not import it)
 BACKENDS = {"local": None, "ray": "vmorals_cli.executors_ray:RayExecutor"}
+#: The most --workers: local processes, and Ray actors (on a cluster)
+MAX_LOCAL_WORKERS = 256
+MAX_RAY_WORKERS = 100_000
+
+
+def backend_option() -> Any:
+    """The ``backend`` field of a stage's config (``--backend local|ray``)."""
+    return option("local", "Where the workers run: local (processes on this machine) or ray (Ray actors, on a local "
+                  "Ray started for the run or on the cluster at --address; pip install 'vmorals-cli[ray]'). The data "
+                  "are the same.", "--backend")
+
+
+def address_option() -> Any:
+    """The ``address`` field of a stage's config (``--address``, with ``--backend ray``)."""
+    return option(None, "The Ray cluster to run on (--backend ray): its head's HOST:PORT, ray://HOST:PORT or auto; "
+                  "one that does not answer within VMORALS_RAY_TIMEOUT_S (20 s) is an error.", "--address",
+                  show_default="a local Ray started for the run")
+
+
+def check_backend(cfg: Any) -> None:
+    """One-line UsageErrors for a config's ``workers``, ``backend`` and ``address``: workers in range, a known
+    backend, ``--address`` only with ``--backend ray`` and of a valid form, Ray installed (else the pip command)."""
+    if cfg.workers <= 0:
+        raise UsageError(f"--workers must be positive, got {cfg.workers}")
+    if cfg.backend not in BACKENDS:
+        raise UsageError(f"--backend must be one of {', '.join(BACKENDS)}, got {cfg.backend!r}")
+    check_range(cfg, "workers", 1, MAX_RAY_WORKERS if cfg.backend == "ray" else MAX_LOCAL_WORKERS)
+    if cfg.address is not None and cfg.backend != "ray":
+        raise UsageError(f"--address {cfg.address} names a Ray cluster: pass --backend ray with it")
+    if BACKENDS[cfg.backend] is not None:
+        _backend_class(cfg.backend).check_options(cfg.address)
+
+
+def _backend_class(backend: str) -> type:
+    """The executor class of a distributed backend (its module imported now)."""
+    import importlib
+
+    module, _, name = BACKENDS[backend].partition(":")
+    return getattr(importlib.import_module(module), name)
 
 
 class Executor:
@@ -36,6 +82,10 @@ class Executor:
     workers: int = 1
     #: whether its workers write to this machine's file system (False: they return what they made)
     shared_files: bool = True
+
+    @classmethod
+    def check_options(cls, address: str | None) -> None:
+        """One-line UsageErrors for the options of this backend, before anything starts (a distributed one's)."""
 
     def map_unordered(
         self,
@@ -162,8 +212,5 @@ def make_executor(workers: int, backend: str = "local", address: str | None = No
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r} (backends: {', '.join(BACKENDS)})")
     if BACKENDS[backend] is not None:
-        import importlib
-
-        module, _, name = BACKENDS[backend].partition(":")
-        return getattr(importlib.import_module(module), name)(workers, address)
+        return _backend_class(backend)(workers, address)
     return SerialExecutor() if workers <= 1 else ProcessPoolExecutor(workers)

@@ -268,6 +268,12 @@ class RayExecutor(Executor):
 
     shared_files = False
 
+    @classmethod
+    def check_options(cls, address: str | None) -> None:
+        """A valid ``--address`` (:func:`check_address`) and Ray installed (:func:`import_ray`)."""
+        check_address(address)
+        import_ray()
+
     def __init__(self, workers: int, address: str | None = None):
         if workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers}")

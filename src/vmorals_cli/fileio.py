@@ -231,10 +231,10 @@ def kill_point(name: str) -> None:
     ``write`` (every atomic write, after the temporary file is written and before it is renamed), ``collect``,
     ``import``, ``mask`` (after each trajectory), ``swap`` (between the two renames of Project.swap_in),
     ``train.batch``, ``train.epoch`` (after each batch, each epoch's checkpoint), ``stage`` (`vmorals run`, after
-    each stage), ``rollout`` (after each step of a collect rollout, in the worker that runs it). With
-    ``VMORALS_KILL_ONCE=<path>`` too, only the first process to get there dies (it creates ``path`` first; one that
-    finds ``path`` there goes on): a Ray worker restarted after the kill does not die again. See
-    docs/reliability.md."""
+    each stage), ``rollout`` (after each step of a collect rollout, in the worker that runs it), ``import.render``
+    (after each state row an import renders, in the worker that renders it). With ``VMORALS_KILL_ONCE=<path>`` too,
+    only the first process to get there dies (it creates ``path`` first; one that finds ``path`` there goes on): a
+    Ray worker restarted after the kill does not die again. See docs/reliability.md."""
     spec = os.environ.get("VMORALS_KILL_AT")
     if not spec:
         return

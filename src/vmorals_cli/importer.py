@@ -8,8 +8,8 @@ Three source layouts (see docs/import.md)::
     states   DIR/<name>.csv | .txt ...       one state per row (the MORALS layout), rendered through an env
 
 plus a labels file of ``name,label`` lines (optional header; 1 = success, 0 = failure). Every trajectory becomes
-``data/traj_NNNNN.npz`` (index = position of its name in natural order), written atomically through
-``data.save_trajectory``.
+``data/traj_NNNNN.npz`` (index = position of its name in natural order), written atomically by this process
+(``data.trajectory_bytes``, ``fileio.atomic_write_bytes``).
 
 Resuming: ``data/import.json`` (the import log, written after each trajectory) records per index the source name
 and a hash of what was read for it (its files' contents, its label) and the settings used. A re-run with the same
@@ -17,26 +17,36 @@ source and settings skips every trajectory whose hash is unchanged, so an interr
 where it stopped. A project that holds another dataset (collected, imported from another folder or with other
 settings) is refused unless ``force``; with ``force`` the new dataset is built in ``data.new/`` (resumed there)
 and swapped in for ``data/`` only when whole, so a failed or killed import leaves the old dataset as it was.
+
+Where it runs: frames and videos are read in this process. State files are read and their columns mapped here (a
+bad file stops the import before anything is rendered); the rows are rendered through an executor
+(``executors.make_executor(workers, backend, address)``, as collect's rollouts): ``--workers N`` processes, or
+``--backend ray`` actors, each building its env once (``_render_init``). A worker gets a trajectory's states and
+returns its file's bytes (``_render_one``), and this process writes every file atomically, then the import log,
+so the files are the same bytes whoever rendered them and no shared file system is needed. ``workers``, ``backend``
+and ``address`` are not settings of the dataset: an import resumes one made with others.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import re
 import shutil
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Iterator
 
 import numpy as np
 
 from . import callbacks as _callbacks
 from .callbacks import Callbacks
 from .config import check_range, option
-from .data import Trajectory, save_trajectory
+from .data import Trajectory, trajectory_bytes
 from .errors import DataError, PluginError, UsageError
-from .fileio import atomic_write_json, file_hash, kill_point, read_json, read_text
+from .executors import address_option, backend_option, check_backend, make_executor
+from .fileio import atomic_write_bytes, atomic_write_json, file_hash, kill_point, read_json, read_text
 from .project import Project
 
 __all__ = ["ImportConfig", "run", "read_labels", "read_state_file", "natural_key", "discover", "FORMATS"]
@@ -66,6 +76,10 @@ class ImportConfig:
     subsample: int = option(1, "Keep every N-th frame / state row, starting with the first.", "--subsample")
     max_trajectories: int | None = option(None, "Import at most N trajectories (the first in natural order of "
                                           "their names).", "--max-trajectories")
+    workers: int = option(1, "Processes that render the state files (each builds its env once); with --backend ray, "
+                          "Ray actors (one CPU each). Format states only.", "--workers", "-w")
+    backend: str = backend_option()
+    address: str | None = address_option()
     force: bool = option(False, "Replace a different dataset already in the project.", "--force")
 
     def check(self) -> None:
@@ -80,6 +94,7 @@ class ImportConfig:
         check_range(self, "subsample", 1, 100_000)
         if self.format not in FORMATS:
             raise UsageError(f"--format {self.format!r} is not one of {', '.join(FORMATS)}")
+        check_backend(self)
 
 
 # ------------------------------------------------------------------------------------------------- helpers
@@ -442,6 +457,7 @@ class StateRenderer:
                     f"state file {path} row {k + 1}: env {self.name!r} cannot render it: {type(exc).__name__}: {exc}"
                     .splitlines()[0]
                 ) from exc
+            kill_point("import.render")
         return np.stack(frames)
 
     def close(self) -> None:
@@ -567,12 +583,19 @@ def run(project: Project, cfg: ImportConfig, callbacks: Callbacks | None = None)
         )
     if fmt != "states" and (cfg.env or cfg.columns):
         raise UsageError(f"--env/--columns apply to state files only, but {source} holds {fmt} trajectories")
-    renderer = StateRenderer(cfg) if fmt == "states" else None
-    try:
-        return _import(project, cfg, fmt, source, labels_path, items, renderer, _callbacks.of(callbacks))
-    finally:
-        if renderer is not None:
-            renderer.close()
+    if fmt != "states" and (cfg.workers > 1 or cfg.backend != "local"):
+        raise UsageError(f"--workers/--backend render state files; {source} holds {fmt} trajectories, which are "
+                         "read in this process: leave them out")
+    probe = None
+    if fmt == "states":  # checks --env and --columns here, maps the columns; the executor's workers render
+        probe = StateRenderer(cfg)
+        probe.close()
+    with contextlib.ExitStack() as stack:  # closes a Ray executor whatever happens
+        # --backend ray connects now: a cluster that does not answer stops the import before anything is written
+        remote = None
+        if cfg.backend != "local":
+            remote = stack.enter_context(make_executor(cfg.workers, cfg.backend, cfg.address))
+        return _import(project, cfg, fmt, source, labels_path, items, probe, remote, _callbacks.of(callbacks), stack)
 
 
 def _import(
@@ -582,8 +605,10 @@ def _import(
     source: Path,
     labels_path: Path,
     items: list[Item],
-    renderer: StateRenderer | None,
+    probe: StateRenderer | None,
+    remote: Any,
     cb: Callbacks,
+    stack: contextlib.ExitStack,
 ) -> dict[str, Any]:
     """Write the trajectories that are not there yet (or changed), then the manifest record."""
     settings = _settings(cfg, fmt, source)
@@ -592,34 +617,21 @@ def _import(
     project.recover_swap("data")
     done, staged = _check_target(project, settings, dict(hashes), cfg.force)
     where = (lambda p: project.staged(p, "data")) if staged else (lambda p: p)  # noqa: E731
-    reader: Callable[[Item], tuple[np.ndarray, np.ndarray]]
-    if fmt == "frames":
-        reader = lambda it: _no_states(read_frames(it, cfg.subsample))  # noqa: E731
-    elif fmt == "video":
-        reader = lambda it: _no_states(read_video(it, cfg.subsample))  # noqa: E731
-    else:
-        assert renderer is not None
-
-        def reader(it: Item) -> tuple[np.ndarray, np.ndarray]:
-            states = renderer.map_states(it.files[0], read_state_file(it.files[0])[:: cfg.subsample])
-            return renderer.render(it.files[0], states), states
-
-    imported = skipped = frames_total = 0
+    skip = [i for i in range(len(items))
+            if done.get(str(i), {}).get("hash") == hashes[i] and where(project.traj_path(i)).exists()]
+    todo = sorted(set(range(len(items))) - set(skip))
+    frames_total = sum(int(done[str(i)].get("frames", 0)) for i in skip)
+    executor = None
+    if probe is not None and todo:
+        executor = stack.enter_context(remote or make_executor(min(cfg.workers, len(todo))))
     log_items = dict(done)
     with cb.task(f"importing {fmt}", len(items)) as task:
-        for i, it in enumerate(items):
-            path = where(project.traj_path(i))
-            if done.get(str(i), {}).get("hash") == hashes[i] and path.exists():
-                skipped += 1
-                frames_total += int(done[str(i)].get("frames", 0))
-            else:
-                frames, states = reader(it)
-                traj = Trajectory(frames, states, np.zeros((len(frames), 0)), it.label, -1, it.name)
-                save_trajectory(path, traj)
-                log_items[str(i)] = {"hash": hashes[i], "frames": len(frames), "name": it.name}
-                frames_total += len(frames)
-                _write_log(project, settings, log_items, staged)
-                imported += 1
+        task.advance(len(skip))
+        for i, n_frames, data in _trajectories(cfg, fmt, items, todo, probe, executor):
+            atomic_write_bytes(where(project.traj_path(i)), data)
+            log_items[str(i)] = {"hash": hashes[i], "frames": n_frames, "name": items[i].name}
+            frames_total += n_frames
+            _write_log(project, settings, log_items, staged)
             task.advance()
             kill_point("import")
     if staged:
@@ -633,8 +645,8 @@ def _import(
         "frames": frames_total,
         "success_fraction": round(sum(it.label for it in items) / len(items), 4),
         "format": fmt,
-        "imported": imported,
-        "skipped": skipped,
+        "imported": len(todo),
+        "skipped": len(skip),
     }
     return rec.finish(
         inputs={"source": str(source), "source_hash": source_hash, "labels": str(labels_path)},
@@ -642,12 +654,56 @@ def _import(
         figures=figures,
         command="import",
         extra={
-            "state_names": list(renderer.state_names) if renderer is not None else [],
-            "angles": renderer.angles if renderer is not None else [],
+            "state_names": list(probe.state_names) if probe is not None else [],
+            "angles": probe.angles if probe is not None else [],
         },
     )
 
 
-def _no_states(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    return frames, np.zeros((len(frames), 0), dtype=np.float64)
+def _trajectories(cfg: ImportConfig, fmt: str, items: list[Item], todo: list[int], probe: StateRenderer | None,
+                  executor: Any) -> Iterator[tuple[int, int, bytes]]:
+    """(index, frames, the trajectory file's bytes) of each trajectory of ``todo``, as each is made: frames and
+    videos are read here, in order; state files are all read and mapped here first, then rendered by the
+    executor's workers (in the order they finish)."""
+    if probe is None:
+        read = read_frames if fmt == "frames" else read_video
+        for i in todo:
+            yield _trajectory(i, items[i], read(items[i], cfg.subsample), None)
+        return
+    tasks = [(i, items[i], probe.map_states(items[i].files[0], read_state_file(items[i].files[0])[:: cfg.subsample]))
+             for i in todo]
+    if tasks:
+        yield from executor.map_unordered(_render_init, (asdict(cfg),), _render_one, tasks, _render_close)
+
+
+def _trajectory(index: int, item: Item, frames: np.ndarray, states: np.ndarray | None) -> tuple[int, int, bytes]:
+    """(index, frames, file bytes) of an imported trajectory (no states: (T, 0); no actions, seed -1)."""
+    if states is None:
+        states = np.zeros((len(frames), 0), dtype=np.float64)
+    traj = Trajectory(frames, states, np.zeros((len(frames), 0)), item.label, -1, item.name)
+    return index, len(frames), trajectory_bytes(traj)
+
+
+# ---------------------------------------------------------------------------------- the render workers
+#: a render worker's StateRenderer, built once per worker by _render_init
+_WORKER: dict[str, StateRenderer] = {}
+
+
+def _render_init(cfg_dict: dict[str, Any]) -> None:
+    """Build the worker's env (a StateRenderer of the import's config)."""
+    _WORKER["renderer"] = StateRenderer(ImportConfig(**cfg_dict))
+
+
+def _render_close() -> None:
+    renderer = _WORKER.pop("renderer", None)
+    if renderer is not None:
+        renderer.close()
+
+
+def _render_one(task: tuple[int, Item, np.ndarray]) -> tuple[int, int, bytes]:
+    """Render one trajectory's (mapped) states: (index, frames, its file's bytes, which the driver writes)."""
+    index, item, states = task
+    states = np.array(states, dtype=np.float64)  # writable (render wraps it in place); Ray's arrays are read-only
+    frames = _WORKER["renderer"].render(item.files[0], states)
+    return _trajectory(index, item, frames, states)
 

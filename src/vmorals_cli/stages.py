@@ -67,7 +67,8 @@ STAGES: tuple[Stage, ...] = (
           per_model=True, needs=("roa", "graph", "train")),
 )
 #: `vmorals import` makes the same record as collect (key "data"); it is not a pipeline stage.
-IMPORT = Stage("import", "data", "vmorals_cli.importer", "ImportConfig", "vmorals import", "trajectories")
+IMPORT = Stage("import", "data", "vmorals_cli.importer", "ImportConfig", "vmorals import", "trajectories",
+               run_only=frozenset({"workers", "backend", "address"}))
 #: `vmorals policy train --name P` records "policy:P" (policies/P.zip); not a pipeline stage: a policy is used by
 #: naming it (`collect --controller sb3:policies/P.zip`), and the data record holds its hash among its sources.
 POLICY = Stage("policy", "policy", "vmorals_cli.policy_train", "PolicyTrainConfig", "vmorals policy train",

@@ -20,15 +20,18 @@ def _default(f: dataclasses.Field) -> Any:
 
 
 def _parameter(f: dataclasses.Field, hint: Any) -> inspect.Parameter:
+    from rich.markup import escape
+
     meta = f.metadata
+    text = escape(meta.get("help", ""))  # plain text: rich would drop "[ray]" of "pip install 'vmorals-cli[ray]'"
     default = _default(f)
     if meta.get("parse") is not None:  # typed as text (or as ``typed``), parsed into the field's value
         hint, default = Optional[meta.get("typed") or str], None
     if meta.get("argument"):  # a required positional argument
-        opt = typer.Argument(..., help=meta.get("help", ""), metavar=meta.get("metavar"))
+        opt = typer.Argument(..., help=text, metavar=meta.get("metavar"))
     else:
         flags = tuple(meta.get("flags") or ()) or ("--" + f.name.replace("_", "-"),)
-        opt = typer.Option(default, *flags, help=meta.get("help", ""), show_default=meta.get("show_default", True),
+        opt = typer.Option(default, *flags, help=text, show_default=meta.get("show_default", True),
                            metavar=meta.get("metavar"))
     return inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=opt, annotation=hint)
 
