@@ -1,4 +1,4 @@
-"""How predictable is a task's outcome from its TRUE initial state at all? (physics only, frames of 16 px)
+"""How predictable is a task's outcome from its TRUE initial state at all? (physics only)
 
 For an env + controller: roll out N starts exactly as ``vmorals collect --seed SEED`` does (``collect.rollout``:
 trajectory i's seed, ``--init``, ``--success``, the early-termination rule), then report
@@ -7,13 +7,15 @@ trajectory i's seed, ``--init``, ``--success``, the early-termination rule), the
   trajectories and tested on the last ``--test`` ones, for several training sizes,
 - the fraction of outcomes that flip when every start coordinate is moved by +eps (sensitivity to the start).
 No image method can be expected to beat the k-NN on the true state by much: it bounds what the results table can
-reach on that task.
+reach on that task. Frames are rendered at 16 px (they are not looked at), or at 64 px, collect's default, for a
+controller that acts from them (``uses_frames``, e.g. ``vision-lqr``); ``--size`` sets it.
 
     python benchmarks/predictability.py --env cartpole                 # the built-in controller
     python benchmarks/predictability.py --env cartpole --no-cutoff     # the same LQR without its cut-off
     PYTHONPATH=examples/inverted_double_pendulum python benchmarks/predictability.py \
         --env gym:InvertedDoublePendulum-v5 --controller sb3:idp/policies/idp_sac.zip \
         --init idp_starts:wide --success alive --steps 100                  # the worked example (docs/your_env.md)
+    python benchmarks/predictability.py --env cartpole --controller vision-lqr   # LQR on a state seen in the frames
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ import numpy as np
 
 def main() -> None:
     from vmorals_cli import registry
-    from vmorals_cli.collect import load_init, make_controller, make_env, rollout, trajectory_seed
+    from vmorals_cli.collect import (env_scope, load_init, make_controller, make_env, parse_controller_options, rollout,
+                                     trajectory_seed)
     from vmorals_cli.success import make_predicate
     from vmorals_cli.metrics import binary_metrics, knn_baseline
     from vmorals_cli.dataset import angle_features
@@ -35,7 +38,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--env", default="cartpole")
     ap.add_argument("--controller", default=None, help="as collect's (sb3:PATH.zip too); default: the env's default")
+    ap.add_argument("--controller-option", action="append", default=[], metavar="KEY=VALUE", help="as collect's")
     ap.add_argument("--steps", type=int, default=None, help="default: the env's default horizon")
+    ap.add_argument("--size", type=int, default=None, help="frame size; default 16, or 64 for a frames controller")
     ap.add_argument("-n", type=int, default=1200, help="starts in all")
     ap.add_argument("--test", type=int, default=240, help="the last starts, held out for the k-NN")
     ap.add_argument("--eps", type=float, nargs="+", default=[1e-4, 1e-3])
@@ -47,10 +52,17 @@ def main() -> None:
     a = ap.parse_args()
 
     cls = registry.load(registry.ENV_GROUP, a.env)
-    env = make_env(a.env, 16)
     name = a.controller or cls.default_controller
     steps = a.steps or cls.default_steps
-    ctrl = make_controller(name, a.env, env)
+    options = parse_controller_options(a.controller_option)
+    factory = None if name.startswith("sb3:") else registry.load(registry.CONTROLLER_GROUP, name, env_scope(a.env))
+    frames = bool(getattr(factory, "uses_frames", False))  # it reads the frames: render them as collect does
+    env = make_env(a.env, a.size or (64 if frames else 16))
+    ctrl = make_controller(name, a.env, env, options)
+    if a.size is None and not frames and getattr(ctrl, "uses_frames", False):  # an image policy (sb3:)
+        env.close()
+        env = make_env(a.env, 64)
+        ctrl = make_controller(name, a.env, env, options)
     if a.no_cutoff:
         ctrl.cutoff = None
     success = make_predicate(a.success, env)
@@ -70,8 +82,9 @@ def main() -> None:
     X = (X - X.mean(0)) / (X.std(0) + 1e-12)
     test = np.arange(a.n - a.test, a.n)
     cut = "no cut-off" if a.no_cutoff else f"cut-off {getattr(ctrl, 'cutoff', None)}"
-    extra = "".join(f", {k} {v}" for k, v in (("init", a.init), ("success", a.success)) if v)
-    print(f"{a.env} / {name} ({cut}{extra}), {steps} steps, {a.n} starts (seed {a.seed}): success {y.mean():.3f}")
+    extra = "".join(f", {k} {v}" for k, v in (("init", a.init), ("success", a.success), ("options", options)) if v)
+    print(f"{a.env} / {name} ({cut}{extra}), {steps} steps, {env.size} px frames, {a.n} starts (seed {a.seed}): "
+          f"success {y.mean():.3f}")
     for ntr in sorted({min(n, a.n - a.test) for n in (a.n // 3, (a.n - a.test) // 2, a.n - a.test)}):
         m = binary_metrics(y[test], knn_baseline(X[:ntr], y[:ntr], X[test], k=5))
         f1 = float("nan") if m["f1"] is None else m["f1"]

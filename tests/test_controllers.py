@@ -21,8 +21,9 @@ BUILTIN = sorted(
 def run(env, ctrl, state, steps):
     obs, _ = env.reset(options={"state": state})
     ctrl.reset(obs)
+    frames = getattr(ctrl, "uses_frames", False)  # vision-lqr: the frame of the current state, as collect gives it
     for _ in range(steps):
-        a = ctrl.act(obs, None)
+        a = ctrl.act(obs, env.render() if frames else None)
         assert env.action_space.contains(np.asarray(a, dtype=np.float32)), a
         obs, *_ = env.step(a)
     return obs

@@ -5,4 +5,4 @@ A controller is built as ``factory(env, **options)`` and offers ``reset(state)``
 ``uses_frames = True`` asks collect to pass the rendered frame as well (see docs/environments.md).
 """
 
-__all__ = ["lqr", "acrobot", "sb3"]
+__all__ = ["lqr", "acrobot", "vision", "sb3"]
