@@ -4,7 +4,8 @@ Rolls out N trajectories of the cart-pole exactly as ``vmorals collect --control
 (``collect.rollout``, frames at ``--size``), then replays each trajectory's frames through a fresh controller's
 ``estimate`` (deterministic: the estimates ``act`` saw) and reports, against the true states,
 - the RMS (and largest) error of x, theta and of the finite-difference rates x_dot, theta_dot, over all frames and
-  over the frames while the pole is within the 0.8 rad cut-off (where the estimate drives the LQR);
+  over the frames while the pole is within the 0.8 rad cut-off (where the estimate drives the LQR), frame 0 left
+  out (its rates are 0 by construction), and the rates' RMS over steps 1-3 and after;
 - the time of one ``act`` (estimate + LQR) on one frame, and of building the controller (its calibration).
 
     python benchmarks/vision_estimate.py -n 20                     # collect's 64 px frames
@@ -62,8 +63,13 @@ def main() -> None:
     print(f"cartpole / vision-lqr{opts}, {a.size} px frames, {a.n} trajectories of {steps} steps (seed "
           f"{a.seed}), success {np.mean(labels):.2f}; error of the estimate against the true state:")
     for j, name in enumerate(names):
-        print(f"  {name:18s} RMS {np.sqrt(np.mean(e[:, j] ** 2)):.4f}, largest {np.abs(e[:, j]).max():.4f};  "
-              f"|theta| < 0.8: RMS {np.sqrt(np.mean(e[m, j] ** 2)):.4f} ({m.sum()} frames)")
+        worst = int(np.argmax(np.abs(e[:, j])))
+        print(f"  {name:18s} RMS {np.sqrt(np.mean(e[:, j] ** 2)):.4f}, largest {np.abs(e[:, j]).max():.4f} (step "
+              f"{worst % steps + 1});  |theta| < 0.8: RMS {np.sqrt(np.mean(e[m, j] ** 2)):.4f} ({m.sum()} frames)")
+    early = np.concatenate([x[:3] for x in err])
+    print(f"  steps 1-3 only: rates RMS {np.sqrt(np.mean(early[:, 2] ** 2)):.4f} m/s, "
+          f"{np.sqrt(np.mean(early[:, 3] ** 2)):.4f} rad/s; from step 4 on: "
+          + ", ".join(f"{np.sqrt(np.mean(np.concatenate([x[3:] for x in err])[:, j] ** 2)):.4f}" for j in (2, 3)))
     print(f"  act (estimate + LQR): {1e3 * t_act / n_act:.3f} ms per step; building (calibration): "
           f"{1e3 * t_build:.0f} ms  (on {platform.node()})")
 
