@@ -29,12 +29,14 @@ PAPER = {  # F1 on validation from the V-MORALS paper (V-MORALS d=2, d=3, MORALS
     "pendulum": (0.56, 0.64, 0.89),
     "cartpole": (0.29, 0.81, 0.81),
     "acrobot": (0.65, 0.82, None),
+    "cartpole-vision": (0.24, 0.84, None),  # the paper's CartPole under DDPG from pixels
 }
 NOISE_LEVELS = (25.0, 50.0)
 #: Systems that are worked examples (examples/<folder>/): their preset file, and the folder put on PYTHONPATH (their
 #: --init module). Their runs start in the repository root, where the preset's sb3: path points.
 EXAMPLES = {"idp": ROOT / "examples" / "inverted_double_pendulum" / "idp.toml"}
 TITLES = {"pendulum": "Pendulum", "cartpole": "CartPole", "acrobot": "Acrobot",
+          "cartpole-vision": "CartPole under a controller acting on the frames (`vision-lqr`)",
           "idp": "gymnasium's InvertedDoublePendulum-v5 under a SAC policy, `idp`"}
 
 
