@@ -1,4 +1,4 @@
-"""How predictable is a task's outcome from its TRUE initial state at all? (physics only, frames of 16 px)
+"""How predictable is a task's outcome from its TRUE initial state at all? (physics only: no frames rendered)
 
 For an env + controller: roll out N starts exactly as ``vmorals collect --seed SEED`` does (``collect.rollout``:
 trajectory i's seed, ``--init``, ``--success``, the early-termination rule), then report
@@ -7,10 +7,13 @@ trajectory i's seed, ``--init``, ``--success``, the early-termination rule), the
   trajectories and tested on the last ``--test`` ones, for several training sizes,
 - the fraction of outcomes that flip when every start coordinate is moved by +eps (sensitivity to the start).
 No image method can be expected to beat the k-NN on the true state by much: it bounds what the results table can
-reach on that task.
+reach on that task. A controller that does not use frames gets a blank frame instead of a render (the outcomes are
+the same, the run much faster: the humanoid renders at ~30 ms a frame); the env is built at 16 px or its own
+``min_size``. A flipped start of an env with a free joint (the humanoid's root) keeps its quaternion of unit norm.
 
     python benchmarks/predictability.py --env cartpole                 # the built-in controller
     python benchmarks/predictability.py --env cartpole --no-cutoff     # the same LQR without its cut-off
+    python benchmarks/predictability.py --env humanoid -n 800 --test 200 --eps 1e-3 --flip-n 200
     PYTHONPATH=examples/inverted_double_pendulum python benchmarks/predictability.py \
         --env gym:InvertedDoublePendulum-v5 --controller sb3:idp/policies/idp_sac.zip \
         --init idp_starts:wide --success alive --steps 100                  # the worked example (docs/your_env.md)
@@ -25,9 +28,46 @@ import time
 import numpy as np
 
 
+def final_success(env, ctrl, s0: np.ndarray, steps: int) -> bool:
+    """Roll the controller out from the state s0 for ``steps`` control steps (no frames); the final label
+    (benchmarks/acrobot_tasks.py)."""
+    obs, _ = env.reset(seed=0, options={"state": s0})
+    ctrl.reset(np.array(obs))
+    for _ in range(steps):
+        obs, *_ = env.step(ctrl.act(np.array(obs), None))
+    return bool(env.is_success(env.get_state()))
+
+
+def quaternion_columns(env) -> np.ndarray:
+    """bool over the state: the qpos entries of free and ball joints' quaternions (none without a MuJoCo model)."""
+    import mujoco
+
+    n = len(env.get_state())
+    out = np.zeros(n, dtype=bool)
+    model = getattr(env, "model", None)
+    for j in range(getattr(model, "njnt", 0)):
+        kind, adr = int(model.jnt_type[j]), int(model.jnt_qposadr[j])
+        if kind == mujoco.mjtJoint.mjJNT_FREE:
+            out[adr + 3:adr + 7] = True
+        elif kind == mujoco.mjtJoint.mjJNT_BALL:
+            out[adr:adr + 4] = True
+    return out
+
+
+def moved(s: np.ndarray, eps: float, quats: np.ndarray) -> np.ndarray:
+    """Every coordinate of s plus eps, each quaternion (4 consecutive True columns of ``quats``) re-normalised."""
+    out = s + eps
+    idx = np.flatnonzero(quats)
+    for k in range(0, idx.size, 4):
+        q = idx[k:k + 4]
+        out[q] /= np.linalg.norm(out[q])
+    return out
+
+
 def main() -> None:
     from vmorals_cli import registry
-    from vmorals_cli.collect import load_init, make_controller, make_env, rollout, trajectory_seed
+    from vmorals_cli.collect import (load_init, make_controller, make_env, parse_controller_options, rollout,
+                                     trajectory_seed)
     from vmorals_cli.success import make_predicate
     from vmorals_cli.metrics import binary_metrics, knn_baseline
     from vmorals_cli.dataset import angle_features
@@ -44,15 +84,22 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1, help="collect's --seed: trajectory i starts where it would")
     ap.add_argument("--init", default=None, help="collect's --init package.module:fn")
     ap.add_argument("--success", default=None, help="collect's --success (required for gym:/dmc: envs)")
+    ap.add_argument("--controller-option", action="append", default=[], metavar="KEY=VALUE",
+                    help="collect's --controller-option (repeatable)")
     a = ap.parse_args()
 
     cls = registry.load(registry.ENV_GROUP, a.env)
-    env = make_env(a.env, 16)
+    env = make_env(a.env, max(16, int(getattr(cls, "min_size", 16))))
     name = a.controller or cls.default_controller
     steps = a.steps or cls.default_steps
-    ctrl = make_controller(name, a.env, env)
+    options = parse_controller_options(a.controller_option)
+    ctrl = make_controller(name, a.env, env, options)
     if a.no_cutoff:
         ctrl.cutoff = None
+    if not getattr(ctrl, "uses_frames", False):  # physics only: the outcome does not depend on the frames
+        blank = np.zeros((env.size, env.size, 3), dtype=np.uint8)
+        env.render = lambda: blank
+    quats = quaternion_columns(env)
     success = make_predicate(a.success, env)
     init = load_init(a.init) if a.init else None
 
@@ -70,7 +117,7 @@ def main() -> None:
     X = (X - X.mean(0)) / (X.std(0) + 1e-12)
     test = np.arange(a.n - a.test, a.n)
     cut = "no cut-off" if a.no_cutoff else f"cut-off {getattr(ctrl, 'cutoff', None)}"
-    extra = "".join(f", {k} {v}" for k, v in (("init", a.init), ("success", a.success)) if v)
+    extra = "".join(f", {k} {v}" for k, v in (("init", a.init), ("success", a.success), ("options", options)) if v)
     print(f"{a.env} / {name} ({cut}{extra}), {steps} steps, {a.n} starts (seed {a.seed}): success {y.mean():.3f}")
     for ntr in sorted({min(n, a.n - a.test) for n in (a.n // 3, (a.n - a.test) // 2, a.n - a.test)}):
         m = binary_metrics(y[test], knn_baseline(X[:ntr], y[:ntr], X[test], k=5))
@@ -79,7 +126,7 @@ def main() -> None:
               f"{m['accuracy']:.3f}")
     for eps in a.eps:
         m = min(a.flip_n, a.n)
-        flips = np.mean([bool(run(i, S[i] + eps).label) != y[i] for i in range(m)])
+        flips = np.mean([bool(run(i, moved(S[i], eps, quats)).label) != y[i] for i in range(m)])
         print(f"  outcomes that flip when the start moves by {eps:g}: {flips:.3f} ({m} starts)")
     print(f"  ({time.perf_counter() - t0:.0f} s on {platform.node()})")
 

@@ -60,7 +60,7 @@ from .success import check_spec, make_predicate, rules_text, trajectory_view
 
 __all__ = [
     "CollectConfig", "run", "trajectory_seed", "rollout", "make_env", "make_controller", "env_scope",
-    "parse_controller_options", "segmentation_geoms",
+    "parse_controller_options", "segmentation_geoms", "check_env_size",
 ]
 
 #: What makes a dataset: a collect that differs in one of these is another dataset (refused without --force).
@@ -162,6 +162,7 @@ class CollectConfig:
             if not all(b.strip() for b in self.mask_bodies.split(",")):
                 raise UsageError(f"--mask-bodies {self.mask_bodies!r} must be comma-separated body names, e.g. cart,pole")
         check_init_success(self.env, self.init, self.success)
+        check_env_size(self.env, self.size)
         if self.resolved().controller is None:
             names = ", ".join(sorted(registry.controller_names(env_scope(self.env)))) or "none registered"
             raise UsageError(f"environment {self.env!r} has no default controller: pass --controller ({names}, or "
@@ -187,6 +188,16 @@ def check_init_success(env: str, init: str | None, success: str | None, need_suc
     if need_success and registry.is_env_id(env) and success is None:
         raise UsageError(f"environment {env!r} has no built-in success: pass --success ({rules_text()}; "
                          "docs/environments.md)")
+
+
+def check_env_size(env: str, size: int) -> None:
+    """A one-line UsageError when ``size`` is below the env class's own ``min_size`` (with its ``min_size_why``);
+    an env without one takes collect's MIN_SIZE."""
+    cls = registry.load(registry.ENV_GROUP, env)
+    low = int(getattr(cls, "min_size", MIN_SIZE))
+    if size < low:
+        why = getattr(cls, "min_size_why", "") or f"the smallest frame size of environment {env!r}"
+        raise UsageError(f"--size must be at least {low} for environment {env!r}, got {size} ({why})")
 
 
 def trajectory_seed(seed: int, index: int) -> int:

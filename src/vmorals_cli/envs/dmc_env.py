@@ -44,6 +44,8 @@ class DmcEnv(EnvById):
 
     domain: ClassVar[str] = ""
     task: ClassVar[str] = ""
+    #: dm_control render flags overridden for the frames (a subclass may turn off more, e.g. the skybox).
+    render_flags: ClassVar[dict[str, bool]] = RENDER_FLAGS
 
     def __init__(self, render_mode: str | None = None, size: int = 64, camera: str | int | None = None):
         from dm_control import suite
@@ -124,7 +126,7 @@ class DmcEnv(EnvById):
         return self._camera
 
     def render(self) -> np.ndarray:
-        return np.array(self._cam().render(render_flag_overrides=RENDER_FLAGS), dtype=np.uint8)
+        return np.array(self._cam().render(render_flag_overrides=self.render_flags), dtype=np.uint8)
 
     def render_segmentation(self) -> np.ndarray:
         """The same view through dm_control's segmentation rendering: int32 (size, size, 2) of (object id, object
