@@ -35,7 +35,7 @@ def envs(
     for name, entry in sorted(registry.entries(registry.ENV_GROUP).items()):
         try:
             cls = registry.load_spec(entry.value, "environment")
-            state = ", ".join(getattr(cls, "state_names", ()))
+            state = ", ".join(getattr(cls, "state_names", ())) or str(getattr(cls, "state_doc", ""))
             row = (state, str(getattr(cls, "default_controller", "")), str(getattr(cls, "default_steps", "")),
                    str(getattr(cls, "control_dt", "")))
         except Exception as exc:  # a broken plugin is listed with its error, not fatal for the listing

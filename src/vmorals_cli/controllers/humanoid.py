@@ -1,6 +1,6 @@
 """``humanoid.balance``: a standing-balance controller for the dm_control humanoid (envs/humanoid.py).
 
-Two terms, summed as joint torques and sent as ``torque / gear`` clipped to the actuators' [-1, 1]:
+Terms summed as joint torques and sent as ``torque / gear`` clipped to the actuators' [-1, 1]:
 
 - **Implicit ("stable") PD toward the zero posture** (every joint at 0): over one control step ``dt`` the torque
   ``tau = -Kp (q + dt q') - Kd (q' + dt q'')`` uses the acceleration ``q''`` it produces, solved with the full
@@ -8,10 +8,14 @@ Two terms, summed as joint torques and sent as ``torque / gear`` clipped to the 
   ``(M + dt Kd) q'' = -(bias - passive - constraint) - Kp (q + dt q') - Kd q'`` (Kp, Kd are zero on the root's
   six unactuated dofs). Plain joint PD at 40 Hz cannot hold the body up; this holds it with gains that would
   be unstable explicitly. Gains are per actuator, as multiples of its gear (``KP``, ``KD``, by joint group).
-- **Ankle strategy**: the ankles push the centre of mass back over the feet,
-  ``com_kp (c - f) + com_kd c'`` N·m on both ``ankle_y`` joints (fore-aft, x) and, with the sign of that joint's
-  axis, on both ``ankle_x`` joints (sideways, y; ``lateral``), ``c`` the whole body's centre of mass, ``f`` the
-  centre of the two feet, ``c'`` the centre of mass velocity.
+- **Ankle strategy**: the ankles push the centre of mass back over the feet, ``com_kp (c - f) + com_kd c'`` N·m
+  on both ``ankle_y`` joints (fore-aft, x) and, with ``lateral`` (the default), with the sign of that joint's axis
+  on both ``ankle_x`` joints (sideways, y); ``c`` is the whole body's centre of mass, ``f`` the centre of the two
+  feet, ``c'`` the centre of mass velocity. The ankle motors saturate at 20 N·m each: a body tipped more than
+  4-7 degrees (by heading) falls.
+- **Hip strategy** (off by default): the same kind of term, ``hip_kp (c - f) + hip_kd c'``, on both ``hip_y`` (and,
+  with ``lateral``, ``hip_x``) joints. Measured: it did not widen the recoverable tilt in any direction
+  (docs/environments.md), so its gains are 0.
 
 The action is a function of the observation alone (the env's state, qpos then qvel): the controller sets it on a
 ``MjData`` of its own and runs ``mj_forward`` there, so it never reads or changes the env's physics.
@@ -52,7 +56,9 @@ class HumanoidBalance:
     com_kd: ClassVar[float] = 200.0
     #: Also the sideways term on the ankle_x joints.
     lateral: ClassVar[bool] = True
+    #: N·m per metre of the centre of mass from the centre of the feet, on each hip (0: no hip strategy).
     hip_kp: ClassVar[float] = 0.0
+    #: N·m per m/s of the centre of mass velocity, on each hip.
     hip_kd: ClassVar[float] = 0.0
     #: Multiplies every PD gain.
     gain_scale: ClassVar[float] = 1.0
@@ -61,16 +67,18 @@ class HumanoidBalance:
                  lateral: bool | None = None, gain_scale: float | None = None,
                  hip_kp: float | None = None, hip_kd: float | None = None):
         """Options (``--controller-option KEY=VALUE``; left out = the class's value): ``com_kp``, ``com_kd`` (the
-        ankle term's gains, N·m per m and per m/s), ``lateral`` (the sideways term on the ankle_x joints too),
-        ``gain_scale`` (multiplies every PD gain)."""
+        ankle term's gains, N·m per m and per m/s), ``lateral`` (the sideways terms on the ankle_x / hip_x joints
+        too), ``gain_scale`` (multiplies every PD gain, >= 0), ``hip_kp``, ``hip_kd`` (the hip term's gains)."""
         m = env.model
         self.model = m
         self.data = mujoco.MjData(m)
         for name in ("com_kp", "com_kd", "gain_scale", "hip_kp", "hip_kd"):
             value = locals()[name]
             if value is not None:
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-                    raise ValueError(f"{name} must be a number >= 0, got {value!r}")
+                if (isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value)
+                        or name == "gain_scale" and value < 0):
+                    raise ValueError(f"{name} must be a {'number >= 0' if name == 'gain_scale' else 'finite number'}, "
+                                     f"got {value!r}")
                 setattr(self, name, float(value))
         if lateral is not None:
             if not isinstance(lateral, bool):

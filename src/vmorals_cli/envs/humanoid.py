@@ -85,6 +85,10 @@ class HumanoidEnv(DmcEnv):
     default_controller = "balance"
     default_steps = 200
     signals_termination = False
+    control_dt = 0.025  # the suite's control step (5 physics steps of 0.005 s); __init__ reads it from the task
+    #: What `vmorals envs` shows for the state (the names come from the model, per instance).
+    state_doc: ClassVar[str] = ("root_x, root_y, root_z, root_qw .. root_qz (free joint), 21 hinge angles, "
+                                "root_vx .. root_wz, 21 hinge rates")
     render_flags = {"shadow": False, "reflection": False, "skybox": False}
     #: The smallest frame size (collect refuses a smaller --size, collect.check_env_size).
     min_size: ClassVar[int] = 32
