@@ -29,12 +29,14 @@ PAPER = {  # F1 on validation from the V-MORALS paper (V-MORALS d=2, d=3, MORALS
     "pendulum": (0.56, 0.64, 0.89),
     "cartpole": (0.29, 0.81, 0.81),
     "acrobot": (0.65, 0.82, None),
+    "cartpole-vision": (0.24, 0.84, None),  # the paper's CartPole under DDPG from pixels
 }
 NOISE_LEVELS = (25.0, 50.0)
 #: Systems that are worked examples (examples/<folder>/): their preset file, and the folder put on PYTHONPATH (their
 #: --init module). Their runs start in the repository root, where the preset's sb3: path points.
 EXAMPLES = {"idp": ROOT / "examples" / "inverted_double_pendulum" / "idp.toml"}
 TITLES = {"pendulum": "Pendulum", "cartpole": "CartPole", "acrobot": "Acrobot",
+          "cartpole-vision": "CartPole under a controller acting on the frames (`vision-lqr`)",
           "idp": "gymnasium's InvertedDoublePendulum-v5 under a SAC policy, `idp`"}
 
 
@@ -139,6 +141,7 @@ def model_row(project: Path, model: str) -> dict | None:
         "graph": res.get("graph", {}),
         "basin_only": res["methods"].get("morse_graph_basin_only", {}),
         "paper_rules": res["methods"].get("morse_graph_paper_rules", {}),
+        "lenient": res["methods"].get("authors_lenient_count", {}),
         "cells_per_axis": 2 ** int(g["selected_subdiv"]) if "selected_subdiv" in g else None,
         "times": times,
         "host": stages[f"score:{model}"].get("host", "?"),
@@ -300,6 +303,11 @@ TRUTH_TARGETS = {"cells": {2: 256, 3: 64}, "nontrivial": 6, "coverage": 0.9,
                  "basin_only": {"pendulum": 0.95, "cartpole": 0.88}}
 
 
+def _lenient(r: dict) -> str:
+    m = r.get("lenient") or {}
+    return "not scored" if m.get("f1") is None else f"{m['f1']:.3f} ({m['dropped']})"
+
+
 def truth_section(root: Path, systems: list[str], dims: list[int], seeds: list[int]) -> list[str]:
     """What the Morse graph itself says, per run, and the targets of a true graph (median over the seeds)."""
     rows, targets = [], []
@@ -319,7 +327,7 @@ def truth_section(root: Path, systems: list[str], dims: list[int], seeds: list[i
                     f"| {gr.get('nontrivial_morse_sets')} | {att} | {'yes' if gr.get('outcomes_as_attractors') else '**no**'} "
                     f"| {gr.get('data_terminal_sets')} | {r['coverage']:.3f} | {r['basin_only'].get('f1') or 0:.3f} "
                     f"| {r['paper_rules'].get('f1') or 0:.3f} | {r['mg']['f1'] or 0:.3f} | {r['logistic']['f1'] or 0:.3f} "
-                    f"| {r['knn']['f1'] or 0:.3f} |")
+                    f"| {r['knn']['f1'] or 0:.3f} | {_lenient(r)} |")
             if not done or system not in TRUTH_TARGETS["basin_only"]:
                 continue
             med = lambda xs: statistics.median(xs)  # noqa: E731
@@ -357,10 +365,14 @@ def truth_section(root: Path, systems: list[str], dims: list[int], seeds: list[i
         "cells), whether both outcomes are held by "
         "non-trivial attractors, how many data-held terminal sets the chosen rule added, coverage (validation "
         "starts in a unique basin), **basin-only F1** (ambiguous and outside starts count as wrong), F1 under the "
-        "paper's fixed rules on the chosen graph, and the F1 with fallbacks beside the baselines.", "",
+        "paper's fixed rules on the chosen graph, and the F1 with fallbacks beside the baselines. Last column, apart "
+        "from the rest: the **V-MORALS authors' lenient count** on the paper's rules (a start counts as right when "
+        "its cell can reach an attractor of its *true* label; starts outside the grid dropped, their number in "
+        "brackets). It reads the label it is judged on, so it is an upper bound, not a prediction: it is here only "
+        "to compare with the paper's numbers like for like (docs/graph.md).", "",
         "| system | d | seed | cells/axis | Morse sets | non-trivial | attractors | both outcomes | data-held sets "
-        "| coverage | basin-only F1 | paper-rules F1 | F1 | logistic F1 | k-NN F1 |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| coverage | basin-only F1 | paper-rules F1 | F1 | logistic F1 | k-NN F1 | authors' lenient count F1 (dropped) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "", "### Targets of a true Morse graph (issue 12)", "",
         "| run | target | measured | met? |", "|---|---|---|---|", *targets,
