@@ -30,6 +30,7 @@ PAPER = {  # F1 on validation from the V-MORALS paper (V-MORALS d=2, d=3, MORALS
     "cartpole": (0.29, 0.81, 0.81),
     "acrobot": (0.65, 0.82, None),
     "cartpole-vision": (0.24, 0.84, None),  # the paper's CartPole under DDPG from pixels
+    "humanoid": (0.54, 0.84, 0.91),  # the paper's Humanoid under SAC (ours: the balance controller)
 }
 NOISE_LEVELS = (25.0, 50.0)
 #: Systems that are worked examples (examples/<folder>/): their preset file, and the folder put on PYTHONPATH (their
@@ -37,6 +38,7 @@ NOISE_LEVELS = (25.0, 50.0)
 EXAMPLES = {"idp": ROOT / "examples" / "inverted_double_pendulum" / "idp.toml"}
 TITLES = {"pendulum": "Pendulum", "cartpole": "CartPole", "acrobot": "Acrobot",
           "cartpole-vision": "CartPole under a controller acting on the frames (`vision-lqr`)",
+          "humanoid": "dm_control's Humanoid under a balance controller (`humanoid`)",
           "idp": "gymnasium's InvertedDoublePendulum-v5 under a SAC policy, `idp`"}
 
 
