@@ -15,8 +15,21 @@ from vmorals_cli import registry
 ENV_NAMES = sorted(n for n, e in registry.entries(registry.ENV_GROUP).items() if e.dist == "vmorals-cli")
 
 
+def _own_model(name):
+    from vmorals_cli.envs.base import ControlEnv
+
+    return issubclass(registry.load(registry.ENV_GROUP, name), ControlEnv)
+
+
+#: The built-ins over a model of their own (ControlEnv: state_names on the class, upright = all zeros); the humanoid
+#: is dm_control's model behind DmcEnv (tests/test_humanoid.py checks its state, starts and success).
+CONTROL_ENV_NAMES = [n for n in ENV_NAMES if _own_model(n)]
+
+
 def make(name, size=16):
-    return registry.load(registry.ENV_GROUP, name)(render_mode="rgb_array", size=size)
+    """The env at ``size`` px, or at its smallest frame size (``min_size``, the humanoid's 32) when that is larger."""
+    cls = registry.load(registry.ENV_GROUP, name)
+    return cls(render_mode="rgb_array", size=max(size, getattr(cls, "min_size", 0)))
 
 
 @pytest.mark.parametrize("name", ENV_NAMES)
@@ -47,7 +60,7 @@ def test_deterministic_per_seed(name):
     assert not np.allclose(a[0], c[0])
 
 
-@pytest.mark.parametrize("name", ENV_NAMES)
+@pytest.mark.parametrize("name", CONTROL_ENV_NAMES)
 def test_state_contract_and_render(name):
     env = make(name, size=24)
     cls = type(env)
