@@ -1,5 +1,6 @@
-"""The results table: presets for Pendulum, CartPole and Acrobot x latent dim {2, 3} x seeds, plus the MORALS state
-reference and the noise-robustness rows, each run in its own project directory; writes docs/results.md.
+"""The results table: presets for Pendulum, CartPole (LQR, and the LQR on the state seen in the frames), Humanoid, the
+worked example (InvertedDoublePendulum) and Acrobot x latent dim {2, 3} x seeds, plus the MORALS state reference and
+the noise-robustness rows, each run in its own project directory; writes docs/results.md.
 
 Resumable: every run is `vmorals run`, which skips the stages already done with the same settings, so re-running
 this script only does what is missing. One project per (system, seed) holds the models `vmorals-d2`,
@@ -91,7 +92,8 @@ def state_knn_f1(project: Path, k: int = 5) -> float | None:
     if not split_file.exists() or "data" not in stages:
         return None
     split = json.loads(split_file.read_text())
-    env = registry.load(registry.ENV_GROUP, stages["data"]["params"]["env"])(render_mode=None, size=16)
+    cls = registry.load(registry.ENV_GROUP, stages["data"]["params"]["env"])
+    env = cls(render_mode=None, size=max(16, getattr(cls, "min_size", 0)))
     hinge = env.angle_mask()
     env.close()
 
@@ -396,7 +398,7 @@ def copy_figures(root: Path, systems: list[str], seed: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--systems", default="pendulum,cartpole,acrobot")
+    ap.add_argument("--systems", default="pendulum,cartpole,cartpole-vision,humanoid,idp,acrobot")
     ap.add_argument("--dims", default="2,3")
     ap.add_argument("--seeds", default="1,2", help="seed 0 is the development/tuning seed, not reported")
     ap.add_argument("--root", default=str(ROOT / "runs"))

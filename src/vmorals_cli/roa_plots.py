@@ -4,7 +4,8 @@
 terminal sets: those are drawn in their basin's colour, as the drawn Morse graph hides them).
 
 - d = 1, 2: the whole line / plane of the grid, each valid cell in its basin's colour (Morse sets darker), the
-  initial latents of the training trajectories as black o (success) / x (failure), their final latents white.
+  initial latents of the training trajectories as dots, their final latents as rings, green (success) / red (failure)
+  by the true outcome.
 - d >= 3: top row, the basins in 3D from two viewpoints (every valid cell as a cube-sized point in its basin's
   colour, light; Morse sets dark and opaque; initial latents coloured by their TRUE outcome, green success / red
   failure); bottom row, the three projections onto (z1, z2), (z1, z3), (z2, z3): a pixel takes the colour of the
@@ -95,13 +96,15 @@ def _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0
     ax.imshow(img, origin="lower", extent=(grid.lower[0], grid.upper[0], *ext_y), interpolation="nearest")
     y0 = z0[:, 1] if d == 2 else np.full(len(z0), 0.3)
     yT = zT[:, 1] if d == 2 else np.full(len(zT), 0.7)
-    for lab, mk, name in ((1, "o", "success"), (0, "x", "failure")):
+    # the true outcome in the colours of the 3D picture: initial latents filled, final latents as rings
+    for lab, colour, name in ((1, SUCCESS_COLOUR, "success"), (0, FAILURE_COLOUR, "failure")):
         m = labels == lab
         if len(z0):  # the graph of a user's map may have no labelled points
-            ax.scatter(z0[m, 0], y0[m], marker=mk, s=14, c="k", linewidths=0.8, label=f"initial ({name})")
-        edge = {"edgecolors": "k"} if mk == "o" else {}
+            ax.scatter(z0[m, 0], y0[m], marker="o", s=14, c=colour, edgecolors="k", linewidths=0.4,
+                       label=f"initial latent ({name})")
         if len(zT):
-            ax.scatter(zT[m, 0], yT[m], marker=mk, s=14, c="w", linewidths=0.8, label=f"final ({name})", **edge)
+            ax.scatter(zT[m, 0], yT[m], marker="o", s=16, facecolors="none", edgecolors=colour, linewidths=0.9,
+                       label=f"final latent ({name})")
     ax.set_xlabel("z1")
     ax.set_ylabel("z2" if d == 2 else "")
     h2, _ = ax.get_legend_handles_labels()
