@@ -7,7 +7,7 @@ import pytest
 
 from vmorals_cli.morse import morse as ms
 from vmorals_cli.morse.grid import unit_grid
-from vmorals_cli.roa_plots import _projection, plot_roa
+from vmorals_cli.roa_plots import _projection, plot_roa, view_box
 
 
 def _case(d: int, k: int = 3):
@@ -28,6 +28,18 @@ def test_plot_roa_writes_a_png(tmp_path, d):
     out = tmp_path / "roa.png"
     plot_roa(out, grid, cells, basin, moc, [0, 1], {0: False, 1: True}, z0, z0 * 0.5, y)
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out.stat().st_size > 10_000
+
+
+def test_the_plane_is_drawn_over_the_box_its_cells_and_latents_fill():
+    grid = unit_grid(2, 3)  # 8 x 8 cells of 0.25 over [-1, 1]^2
+    cells = grid.cell_of(np.array([[0.6, 0.6], [0.9, 0.9]]))  # two cells in the upper right corner
+    lo, hi = view_box(grid, cells, np.array([[0.3, 0.55]]))
+    # the cells span [0.5, 1]^2, the point reaches x = 0.3; padded by one cell (0.25), clipped to the grid
+    np.testing.assert_allclose(lo, [0.05, 0.25])
+    np.testing.assert_allclose(hi, [1.0, 1.0])
+    lo, hi = view_box(grid, np.zeros(0, dtype=np.int64), np.zeros((0, 2)))
+    np.testing.assert_allclose(lo, [-1, -1])
+    np.testing.assert_allclose(hi, [1, 1])
 
 
 def test_projection_takes_the_majority_basin_and_greys_mixtures():

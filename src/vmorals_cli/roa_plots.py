@@ -3,7 +3,8 @@
 ``morse_of_cell`` holds the Morse sets to draw dark (roa passes -1 for the cells of trivial Morse sets that are not
 terminal sets: those are drawn in their basin's colour, as the drawn Morse graph hides them).
 
-- d = 1, 2: the whole line / plane of the grid, each valid cell in its basin's colour (Morse sets darker), the
+- d = 1, 2: the line / plane of the grid (for d = 2 the box that holds every valid cell and latent, padded by 5 %),
+  each valid cell in its basin's colour (Morse sets darker), the
   initial latents of the training trajectories as dots, their final latents as rings, green (success) / red (failure)
   by the true outcome.
 - d >= 3: top row, the basins in 3D from two viewpoints (every valid cell as a cube-sized point in its basin's
@@ -24,7 +25,7 @@ from .fileio import atomic_path
 from .morse import morse as ms
 from .morse.grid import Grid
 
-__all__ = ["plot_roa"]
+__all__ = ["plot_roa", "view_box"]
 
 SUCCESS_COLOUR, FAILURE_COLOUR = "#2ca02c", "#d62728"
 
@@ -105,6 +106,10 @@ def _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0
         if len(zT):
             ax.scatter(zT[m, 0], yT[m], marker="o", s=16, facecolors="none", edgecolors=colour, linewidths=0.9,
                        label=f"final latent ({name})")
+    if d == 2:  # the part of the plane the valid cells and the latents fill (often a thin band of it)
+        (x0, y0_), (x1, y1) = view_box(grid, cells, np.concatenate([z0, zT]) if len(zT) else z0)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0_, y1)
     ax.set_xlabel("z1")
     ax.set_ylabel("z2" if d == 2 else "")
     h2, _ = ax.get_legend_handles_labels()
@@ -112,6 +117,19 @@ def _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0
     fig.suptitle("Regions of attraction (Morse sets darker)")
     fig.tight_layout(rect=(0, 0.12, 1, 0.95))
     _save(fig, path)
+
+
+def view_box(grid: Grid, cells: np.ndarray, points: np.ndarray, pad: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) corner of the box holding every valid cell and every point, padded by ``pad`` of its size (at
+    least one cell) and clipped to the grid; the whole grid when there is neither."""
+    lo_c, hi_c = grid.cell_boxes(np.asarray(cells, dtype=np.int64))
+    pts = np.asarray(points, dtype=np.float64).reshape(-1, grid.dim)
+    lows, highs = np.vstack([lo_c, pts]), np.vstack([hi_c, pts])
+    if not len(lows):
+        return np.asarray(grid.lower, dtype=np.float64), np.asarray(grid.upper, dtype=np.float64)
+    lo, hi = lows.min(axis=0), highs.max(axis=0)
+    margin = np.maximum(pad * (hi - lo), grid.h)
+    return np.maximum(lo - margin, grid.lower), np.minimum(hi + margin, grid.upper)
 
 
 def _projection(grid: Grid, cells: np.ndarray, basin: np.ndarray, attractors: list[int], keep: tuple[int, int],
