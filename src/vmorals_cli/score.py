@@ -33,7 +33,7 @@ from .artifacts import load_graph, load_latents, load_roa, save_score
 from .callbacks import Callbacks
 from .config import check_range, option
 from .errors import DataError, UsageError
-from .labelling import AMBIGUOUS_RULES, chosen_rule, label_graph, morse_predict, morse_sets_of
+from .labelling import AMBIGUOUS_RULES, cell_success, chosen_rule, label_graph, morse_predict, morse_sets_of
 from .morse.grid import cell_positions
 from .metrics import binary_metrics, knn_baseline, logistic_baseline, majority_baseline
 from .project import Project, stage_key
@@ -120,10 +120,10 @@ def authors_count(grid: Any, cells: np.ndarray, reach: np.ndarray, terminals: li
     bound on what the graph predicts, reported only to compare with the paper's numbers like for like."""
     pos = cell_positions(grid, cells, z0)
     kept = pos >= 0
-    succ_col = np.array([int(t) in success for t in terminals], dtype=bool)
     r = reach[np.maximum(pos, 0)]
-    reaches_success = np.any(r & succ_col[None, :], axis=1)
-    reaches_failure = np.any(r & ~succ_col[None, :], axis=1)
+    # the lenient cell rule: the cell reaches a set of that outcome
+    reaches_success = cell_success(r, terminals, success, None, "lenient")
+    reaches_failure = cell_success(r, terminals, {int(t) for t in terminals} - success, None, "lenient")
     right = np.where(y == 1, reaches_success, reaches_failure)
     return np.where(right, y == 1, y != 1), kept
 
