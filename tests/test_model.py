@@ -7,6 +7,7 @@ import dataclasses
 import pytest
 import torch
 import torch.nn.functional as F
+import numpy as np
 
 from torch import nn
 
@@ -20,6 +21,7 @@ from vmorals_cli.model import (
     contrastive_loss,
     pair_losses,
     register_encoder,
+    rollout_to,
     spec_from_dict,
 )
 
@@ -204,3 +206,29 @@ def test_denoise_term_fits_ld_from_perturbed_latents_and_leaves_the_encoder_alon
     t["denoise"].backward()
     assert all(p.grad is None or float(p.grad.abs().max()) == 0.0 for p in model.encoder.parameters())
     assert any(p.grad is not None and float(p.grad.abs().max()) > 0 for p in model.dynamics.parameters())
+
+
+def test_rollout_to_iterates_each_row_its_own_number_of_steps():
+    torch.manual_seed(4)
+    ld = torch.nn.Linear(3, 3)
+    z = torch.randn(5, 3)
+    steps = torch.tensor([0, 1, 4, 2, 7])
+    out = rollout_to(ld, z, steps)
+    for i in range(5):
+        w = z[i : i + 1]
+        for _ in range(int(steps[i])):
+            w = ld(w)
+        assert torch.allclose(out[i : i + 1], w, atol=1e-6), i
+
+
+def test_pair_data_ends_reach_the_last_stack_on_the_tau_lattice():
+    from vmorals_cli.dataset import PairData
+
+    arrays = [np.zeros((7, 2), np.float32), np.zeros((10, 2), np.float32)]
+    data = PairData([3, 8], arrays, [1, 0], "state", 1)
+    g = data.pair_index([3, 8], 2)  # trajectory 3: k = 0..4 (frames 0..4); trajectory 8: k = 0..7 (frames 7..14)
+    steps, g_end = data.ends(g, 2)
+    last = np.where(g < 7, 6, 16)
+    assert np.all(g_end <= last) and np.all(g_end > last - 2)  # the last frame k + n·2 reaches
+    assert np.all(g_end == g + 2 * steps) and np.all(steps >= 1)
+    assert list(steps[:5]) == [3, 2, 2, 1, 1] and g_end[0] == 6 and g_end[1] == 5

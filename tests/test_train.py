@@ -323,3 +323,73 @@ def test_nan_loss_keeps_last_good_checkpoint(cli):
     assert "not finite" in res.stderr or "loss became" in res.stderr
     assert "checkpoint (epoch 1) is kept" in res.stderr
     assert ck.read_bytes() == good
+
+
+def test_dyn_refit_fits_ld_on_the_final_latents_beside_the_joint_networks(tmp_path):
+    def ld_state(net):
+        return {k: v.clone() for k, v in net.dynamics.state_dict().items()}
+
+    proj = make_project(tmp_path / "p")
+    rec = run(proj, _cfg(epochs=1, tau=2, dyn_refit=2))
+    ck = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert ck["refit"]["settings"]["epochs"] == 2 and len(ck["refit"]["history"]) == 2
+    assert rec["figures"]["refit_epochs"] == 2 and rec["figures"]["refit_outcome"] > 0
+    joint = {k[len("dynamics."):]: v for k, v in ck["state"]["model"].items() if k.startswith("dynamics.")}
+    net, _ = load_model(proj, "vmorals")
+    refit = ld_state(net)
+    assert any(not torch.equal(refit[k], joint[k]) for k in joint)  # the graph reads the refit LD
+    for k, v in ck["refit"]["dynamics"].items():
+        torch.testing.assert_close(refit[k], v)
+    # the same command again reuses the stored refit
+    run(proj, _cfg(epochs=1, tau=2, dyn_refit=2))
+    ck2 = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert ck2["refit"]["seconds"] == ck["refit"]["seconds"]
+    # extending trains on from the joint networks, not the refit LD: the same as a 2-epoch run from scratch
+    run(proj, _cfg(epochs=2, tau=2, dyn_refit=2))
+    ref = make_project(tmp_path / "ref")
+    run(ref, _cfg(epochs=2, tau=2, dyn_refit=2))
+    for k, v in _weights(ref).items():
+        torch.testing.assert_close(_weights(proj)[k], v)
+    torch.testing.assert_close(ld_state(load_model(proj, "vmorals")[0]), ld_state(load_model(ref, "vmorals")[0]))
+    # turned off, the refit is dropped from the checkpoint: the graph reads the joint LD again
+    run(proj, _cfg(epochs=2, tau=2, dyn_refit=0))
+    ck3 = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert "refit" not in ck3
+    joint3 = {k[len("dynamics."):]: v for k, v in ck3["state"]["model"].items() if k.startswith("dynamics.")}
+    for k, v in ld_state(load_model(proj, "vmorals")[0]).items():
+        torch.testing.assert_close(v, joint3[k])
+
+
+def test_refit_data_indexes_next_rollout_and_last_stacks():
+    from vmorals_cli.dataset import PairData
+    from vmorals_cli.dynamics_fit import refit_data
+    from vmorals_cli.train import all_stacks
+
+    arrays = [np.zeros((9, 2), np.float32), np.zeros((7, 2), np.float32)]
+    data = PairData([0, 1], arrays, [1, 0], "state", 2)  # h = 2: stacks end at frames 1..8 and 10..15
+    g_all = all_stacks(data)
+    z = np.arange(g_all.size, dtype=np.float32)[:, None] * np.ones((1, 3), np.float32)
+    train_g = data.pair_index([0, 1], 2 * 2)  # τ = 2, m = 2
+    rd = refit_data(data, z, g_all, train_g, tau=2, rollout=2)
+    frame = g_all  # the frame of each latent row
+    assert np.array_equal(frame[rd.rows], train_g)
+    assert np.array_equal(frame[rd.targets[:, 0]], train_g + 2) and np.array_equal(frame[rd.targets[:, 1]], train_g + 4)
+    last = np.where(train_g < 9, 8, 15)
+    end = train_g + 2 * rd.steps
+    assert np.all(last - end < 2) and np.all(end <= last)
+    assert np.array_equal(rd.labels, np.where(train_g < 9, 1, 0))
+    assert list(frame[rd.finals]) == [8, 15] and list(rd.final_labels) == [1, 0]
+
+
+def test_outcome_loss_is_the_distance_to_the_nearest_last_latent_of_the_outcome():
+    from vmorals_cli.dynamics_fit import outcome_loss
+
+    finals = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]])
+    final_labels = torch.tensor([1, 1, 0])
+    z_end = torch.tensor([[0.9, 0.1], [0.0, 0.8], [0.0, 0.9]], requires_grad=True)
+    labels = torch.tensor([1, 0, 1])  # the third sample ends near a failure's last latent but is a success
+    loss = outcome_loss(z_end, labels, finals, final_labels)
+    expected = ((0.1**2 + 0.1**2) + 0.2**2 + (0.0**2 + 0.9**2)) / 3 / 2  # nearest of its own outcome only
+    assert float(loss.detach()) == pytest.approx(expected, rel=1e-5)
+    loss.backward()
+    assert float(z_end.grad[2, 1]) > 0  # pulled away from the failure point, toward the success ones

@@ -183,7 +183,8 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
 
 
 def load_model(project: Project, model: str = "vmorals", device: str = "cpu") -> tuple[Any, dict[str, Any]]:
-    """The trained :class:`~vmorals_cli.model.LatentModel` (eval mode) and its checkpoint's metadata
+    """The trained :class:`~vmorals_cli.model.LatentModel` (eval mode; its LD the refit one when `train
+    --dyn-refit` made one) and its checkpoint's metadata
     (``config``, ``spec``, ``epoch``, ``norm`` = (mean, std) of the states or None, ``history``, ``versions``)."""
     from .model import build_model, spec_from_dict
 
@@ -195,6 +196,8 @@ def load_model(project: Project, model: str = "vmorals", device: str = "cpu") ->
     try:
         net = build_model(spec_from_dict(ck["spec"]))
         net.load_state_dict(ck["state"]["model"])
+        if ck.get("refit"):  # `train --dyn-refit`: LD fitted last, on the final latents (the joint LD resumes)
+            net.dynamics.load_state_dict(ck["refit"]["dynamics"])
     except (KeyError, TypeError, ValueError, RuntimeError) as exc:  # a spec or weights that do not fit together
         raise TrainingError(
             f"checkpoint {path} does not match its model spec ({type(exc).__name__}): delete it and retrain with "

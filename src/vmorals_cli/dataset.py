@@ -44,6 +44,7 @@ class PairData:
         self.frames = np.concatenate(arrays)
         self.frame_traj = np.repeat(self.ids, self.lengths)
         self.frame_label = np.repeat(self.labels, self.lengths)
+        self.frame_last = np.repeat(self.offsets + self.lengths - 1, self.lengths)  # the trajectory's last frame
         self.mean: np.ndarray | None = None
         self.std: np.ndarray | None = None
 
@@ -81,6 +82,12 @@ class PairData:
     def stack_index(self, traj_pos: int) -> np.ndarray:
         """Global frame index of every stack (k = h-1 .. T-1) of the trajectory at position ``traj_pos``."""
         return self.offsets[traj_pos] + np.arange(self.history - 1, int(self.lengths[traj_pos]))
+
+    def ends(self, g: np.ndarray, tau: int) -> tuple[np.ndarray, np.ndarray]:
+        """For samples ending at global frames ``g``: the number n of whole τ-steps to the trajectory's last frame
+        and the frame k + n·τ they reach (the last sample of the trajectory on k's τ-lattice)."""
+        n = (self.frame_last[g] - g) // tau
+        return n.astype(np.int64), (g + n * tau).astype(np.int64)
 
     def batch(self, g: np.ndarray) -> np.ndarray:
         """Samples ending at global frames ``g``: (B, 1, h, S, S) float32 for images, (B, n) for states."""

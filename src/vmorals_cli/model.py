@@ -54,6 +54,7 @@ __all__ = [
     "PairLoss",
     "BatchShard",
     "LOSS_TERMS",
+    "rollout_to",
 ]
 
 #: Names of the loss terms, in the order of the paper (recon, dynamics, recon_pred, contrast) plus the total, and
@@ -381,6 +382,28 @@ def pair_losses(
     terms["total"] = (l1 * terms["recon"] + l2 * (terms["dynamics"] + terms["denoise"]) + l3 * terms["recon_pred"]
                       + l4 * terms["contrast"])
     return terms
+
+
+def rollout_to(dynamics: nn.Module, z: torch.Tensor, steps: torch.Tensor) -> torch.Tensor:
+    """LD^{steps[i]}(z[i]) for every row i (``steps`` a long tensor, >= 0). The rows are iterated together, sorted
+    by their count, and each step evaluates only the rows that still need it (half the work of iterating every row
+    to the largest count when the counts are spread evenly)."""
+    if steps.numel() == 0:
+        return z
+    order = torch.argsort(steps, descending=True, stable=True)
+    counts = steps[order].tolist()
+    n_at_least = [0] * (counts[0] + 2)  # n_at_least[s]: rows that need s steps or more (a prefix of the order)
+    for c in counts:
+        n_at_least[c] += 1
+    for s in range(counts[0] - 1, -1, -1):
+        n_at_least[s] += n_at_least[s + 1]
+    cur = z[order]
+    pieces = []  # the rows done after s steps, s from the largest count down: together the sorted order
+    for s in range(1, counts[0] + 1):
+        cur = dynamics(cur[: n_at_least[s]])
+        pieces.append(cur[n_at_least[s + 1] :])
+    done = torch.cat([*reversed(pieces), z[order][n_at_least[1] :]])
+    return done[torch.argsort(order)]
 
 
 class PairLoss(nn.Module):

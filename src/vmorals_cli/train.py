@@ -37,6 +37,7 @@ from . import distributed
 from .artifacts import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint, save_latents
 from .config import check_finite, check_range, option
 from .dataset import PairData, balanced_batches, load_pair_data, spaced
+from .dynamics_fit import REFIT_BATCH
 from .errors import TrainingError, UsageError
 from .fileio import kill_point
 from .project import Project, library_versions
@@ -73,6 +74,11 @@ class TrainConfig:
                               "so the data attract LD's neighbourhood (0 = off, the paper's objective; see "
                               "docs/training.md).", "--dyn-noise")
     w_contrast: float = option(0.1, "λ4: contrastive loss weight (means over pairs, paper eq. 4).", "--w-contrast")
+    dyn_refit: int = option(0, "E: after the epochs, fit LD alone for E epochs on the trained encoder's fixed "
+                            "latents (0 = off; see docs/training.md).", "--dyn-refit")
+    w_outcome: float = option(1.0, "λ5: weight of the refit's outcome term: LD rolled from z_k to its trajectory's "
+                              "end, against the last latents of its outcome (with --dyn-refit; docs/training.md).",
+                              "--w-outcome")
     margin: float = option(1.0, "m: inter-class margin (on the squared latent distance).", "--margin")
     width: int = option(16, "First conv layer channels (x2 per layer, max x8; MLP hidden units for states).",
                         "--width")
@@ -130,6 +136,7 @@ class TrainConfig:
             ("history", 1, 64, ""),
             ("tau", 1, 10_000, ""),
             ("rollout", 1, 64, ""),
+            ("dyn_refit", 0, 100_000, "0 = off"),
             ("epochs", 1, 100_000, ""),
             ("batch_size", 2, 65_536, "half success, half failure"),
             ("width", 1, 1024, ""),
@@ -145,7 +152,7 @@ class TrainConfig:
             ("dyn_noise", 0, 2, "in latent units; the latent space is [-1, 1]^d"),
         ):
             check_range(c, name, low, high, why)
-        for name in ("w_recon", "w_dynamics", "w_recon_pred", "w_contrast"):
+        for name in ("w_recon", "w_dynamics", "w_recon_pred", "w_contrast", "w_outcome"):
             check_range(c, name, 0, None, "a loss weight")
         checks = [
             (c.lr > 0, f"--lr must be a positive number, got {c.lr}"),
@@ -178,6 +185,8 @@ class Trainer:
         self.history: list[dict[str, Any]] = []
         self.epoch_done = 0
         self.stop_reason = ""
+        self.refit: dict[str, Any] | None = None  # `--dyn-refit`: the refit LD and how it was made
+        self._encoded: dict[str, np.ndarray] | None = None
         self.dist = distributed.SINGLE
 
     # ----------------------------------------------------------------------------------------------- learn
@@ -228,6 +237,12 @@ class Trainer:
             self.stop_reason = dist.agree(reason)
             if self.stop_reason:
                 break
+        if cfg.dyn_refit > 0 and not self.stop_reason and self.epoch_done == cfg.epochs:
+            dist.on_main(self._refit)
+        elif self.epoch_done and dist.on_main(lambda: "refit" in load_checkpoint(self.ck_path)):
+            # a refit made earlier that this run does not make (--dyn-refit 0, or a stop before the last epoch):
+            # the checkpoint is written again without it, so that the graph reads the LD of this run
+            dist.on_main(lambda: self._save_checkpoint(self.epoch_done))
         return dist.on_main(self._outputs)
 
     def _step_module(self):
@@ -441,6 +456,41 @@ class Trainer:
         model.train()
         return {k: v / n for k, v in sums.items()}
 
+    def _refit_settings(self) -> dict[str, Any]:
+        cfg = self.cfg
+        return {"after_epoch": self.epoch_done, "epochs": cfg.dyn_refit, "seed": cfg.seed, "lr": cfg.lr,
+                "w_dynamics": cfg.w_dynamics, "rollout": cfg.rollout, "dyn_noise": cfg.dyn_noise,
+                "w_outcome": cfg.w_outcome, "batch": REFIT_BATCH,
+                "outcome": "nearest last latent of the outcome"}
+
+    def _refit(self) -> None:
+        """`--dyn-refit E`: LD alone fitted on the final encoder's latents (dynamics_fit), kept in the checkpoint
+        beside the joint networks (which resume and extend continue from) and used for the outputs; a checkpoint
+        that holds the refit of these settings already is reused."""
+        from .dynamics_fit import refit_data, refit_dynamics
+
+        cfg, data = self.cfg, self.data
+        settings = self._refit_settings()
+        stored = load_checkpoint(self.ck_path).get("refit") if self.ck_path.exists() else None
+        if not (stored and stored.get("settings") == settings):
+            t0 = time.perf_counter()
+            g_all = all_stacks(data)
+            self._encoded = encode_all(self.model, data, self.device)
+            rd = refit_data(data, self._encoded["z"], g_all, self.train_g, cfg.tau, cfg.rollout)
+            with self.callbacks.task(f"LD refit on the final latents ({cfg.dyn_refit} epochs)",
+                                     total=cfg.dyn_refit, status="") as task:
+                ld, hist = refit_dynamics(
+                    self.model.dynamics, rd, cfg.dyn_refit, cfg.seed, cfg.lr, cfg.w_dynamics, cfg.dyn_noise,
+                    cfg.w_outcome, self.device,
+                    on_epoch=lambda row: task.advance(status=" ".join(
+                        f"{k}={row[k]:.4f}" for k in ("dynamics", "denoise", "outcome"))))
+            stored = {"settings": settings, "dynamics": ld.state_dict(), "history": hist,
+                      "seconds": round(time.perf_counter() - t0, 3)}
+            self.refit = stored
+            self._save_checkpoint(self.epoch_done)  # the joint networks as they were, and the refit beside them
+        self.refit = stored
+        self.model.dynamics.load_state_dict(stored["dynamics"])
+
     def _save_checkpoint(self, epoch: int) -> None:
         """Tensors, numbers, strings, lists and dicts only: artifacts.load_checkpoint reads it back with
         ``torch.load(weights_only=True)`` and refuses anything else."""
@@ -470,6 +520,8 @@ class Trainer:
         }
         if self.dist.active:
             payload["distributed"] = self.dist.describe(cfg.batch_size)
+        if self.refit is not None:
+            payload["refit"] = self.refit
         save_checkpoint(self.ck_path, payload)
 
     def _outputs(self) -> dict[str, Any]:
@@ -485,7 +537,7 @@ class Trainer:
         preview = project.path("recon_preview", cfg.model)
         train_plots.plot_preview(preview, self.model, data, self.val_g if self.val_g.size else self.train_g,
                                  tau=cfg.tau, examples=cfg.preview, name=cfg.model, device=self.device)
-        latents = save_latents(project, cfg.model, encode_all(self.model, data, self.device))
+        latents = save_latents(project, cfg.model, self._encoded or encode_all(self.model, data, self.device))
 
         last = history[-1] if history else {}
         figures: dict[str, Any] = {"epochs": self.epoch_done}
@@ -496,6 +548,14 @@ class Trainer:
             figures["pairs_per_s"] = last.get("pairs_per_s")
         if self.stop_reason:
             figures["stopped"] = self.stop_reason
+        if self.refit is not None:
+            figures["refit_epochs"] = self.refit["settings"]["epochs"]
+            figures["refit_seconds"] = self.refit["seconds"]
+            for k, v in self.refit["history"][-1].items():
+                if k != "epoch":
+                    figures[f"refit_{k}"] = round(float(v), 6)
+        elif cfg.dyn_refit > 0:
+            figures["refit_epochs"] = 0  # not made: the joint training stopped before its last epoch
         self.rec.timings["train"] = time.perf_counter() - self._t_train0
         files = [self.ck_path, losses_csv, curve, preview, latents, project.split_path]
         paths = project.mask_path if self.upstream == "mask" else project.traj_path
@@ -550,11 +610,16 @@ def _spec(cfg: TrainConfig, data: PairData):
 
 
 # ------------------------------------------------------------------------------------------------------ encode
+def all_stacks(data: PairData) -> np.ndarray:
+    """The global frame index of every stack of every trajectory, in the order of latents.npz's rows."""
+    return np.concatenate([data.stack_index(i) for i in range(len(data.ids))])
+
+
 def encode_all(model, data: PairData, device: str, batch: int = 512) -> dict[str, np.ndarray]:
     """Latent of every stack of every trajectory (CONTRACTS.md "Latents"), batched, without gradients."""
     import torch
 
-    g_all = np.concatenate([data.stack_index(i) for i in range(len(data.ids))])
+    g_all = all_stacks(data)
     traj = np.repeat(data.ids, data.lengths - (data.history - 1))
     k = g_all - np.repeat(data.offsets, data.lengths - (data.history - 1))
     z = np.empty((g_all.size, model.spec.latent_dim), dtype=np.float32)

@@ -1,0 +1,115 @@
+"""The final fit of the latent dynamics alone on the trained encoder's latents (`train --dyn-refit E`).
+
+The joint epochs fit LD to latents that move as the encoder learns; the graph stage iterates LD on the final latent
+space only. This step freezes the encoder, encodes every stack once and fits LD for ``E`` more epochs on those fixed
+latents of the training trajectories, with the joint objective's terms that involve LD alone: the dynamics term
+(with ``--rollout m``, the mean over LD^1..LD^m), the denoising term (``--dyn-noise``) and the outcome term
+(``--w-outcome``: LD^n(z_k), n the τ-steps to the trajectory's end, against the nearest last latent of a training
+trajectory with the same outcome). docs/training.md says why and what
+it did. Pure functions on arrays: the Trainer builds the index arrays and stores the result in the checkpoint.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from .dataset import PairData
+
+__all__ = ["RefitData", "refit_data", "refit_dynamics", "outcome_loss", "REFIT_BATCH"]
+
+#: Rows per batch of the refit (latents only: much cheaper per row than the joint epochs' stacks).
+REFIT_BATCH = 256
+
+
+@dataclass
+class RefitData:
+    """Latents of every stack; per training sample k the rows of z_k and z_{k+jτ} (j = 1..m), the number of
+    τ-steps to its trajectory's end and its outcome; the rows and outcomes of the training trajectories' last
+    stacks."""
+
+    z: np.ndarray  # (N, d) float32
+    rows: np.ndarray  # (P,) row of z_k
+    targets: np.ndarray  # (P, m) rows of z_{k+τ} .. z_{k+mτ}
+    steps: np.ndarray  # (P,) n: the whole τ-steps from k to its trajectory's last stack
+    labels: np.ndarray  # (P,) the sample's trajectory's outcome (1 success)
+    finals: np.ndarray  # (F,) rows of the last stacks of the training trajectories
+    final_labels: np.ndarray  # (F,) their outcomes
+
+
+def refit_data(data: PairData, z: np.ndarray, g_all: np.ndarray, train_g: np.ndarray, tau: int,
+               rollout: int) -> RefitData:
+    """Index arrays of the refit: ``z[i]`` is the latent of the stack ending at global frame ``g_all[i]``;
+    ``train_g`` the training samples (pairs that reach ``rollout`` steps of τ)."""
+    row_of = np.full(int(data.frame_traj.size), -1, dtype=np.int64)
+    row_of[g_all] = np.arange(g_all.size)
+    steps, _ = data.ends(train_g, tau)
+    targets = np.stack([row_of[train_g + j * tau] for j in range(1, rollout + 1)], axis=1)
+    train_traj = np.unique(data.frame_traj[train_g])
+    pos_of = {int(t): i for i, t in enumerate(data.ids)}
+    pos = np.array([pos_of[int(t)] for t in train_traj], dtype=np.int64)
+    last = data.offsets[pos] + data.lengths[pos] - 1
+    return RefitData(np.asarray(z, np.float32), row_of[train_g], targets, steps,
+                     data.frame_label[train_g].astype(np.int64), row_of[last], data.labels[pos].astype(np.int64))
+
+
+def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: float, w_dynamics: float,
+                   noise: float, w_outcome: float, device: str = "cpu",
+                   batch: int = REFIT_BATCH, on_epoch: Callable[[dict[str, float]], None] | None = None) -> tuple[Any, list[dict[str, float]]]:
+    """A copy of ``dynamics`` fitted for ``epochs`` epochs on the fixed latents (the original is not changed), and
+    the per-epoch mean of each term. Seeded batches and noise (``seed``): the same inputs give the same weights."""
+    import torch
+    import torch.nn.functional as F
+
+    from .model import rollout_to
+
+    ld = copy.deepcopy(dynamics).to(device).train()
+    opt = torch.optim.Adam(ld.parameters(), lr=lr)
+    z = torch.from_numpy(rd.z).to(device)
+    finals = z[torch.from_numpy(rd.finals).to(device)]
+    final_lab = torch.from_numpy(rd.final_labels).to(device)
+    gen = torch.Generator(device="cpu").manual_seed(int(seed))
+    history: list[dict[str, float]] = []
+    for epoch in range(1, epochs + 1):
+        order = np.random.default_rng([int(seed), epoch]).permutation(rd.rows.size)
+        sums = {"dynamics": 0.0, "denoise": 0.0, "outcome": 0.0}
+        for s in range(0, order.size, batch):
+            sel = order[s : s + batch]
+            zk = z[torch.from_numpy(rd.rows[sel]).to(device)]
+            tg = z[torch.from_numpy(rd.targets[sel]).to(device)]  # (B, m, d)
+            roll, dyn = zk, zk.new_zeros(())
+            for j in range(tg.shape[1]):
+                roll = ld(roll)
+                dyn = dyn + F.mse_loss(roll, tg[:, j])
+            terms = {"dynamics": dyn / tg.shape[1]}
+            if noise > 0:
+                eps = torch.randn(zk.shape, generator=gen).to(device)
+                terms["denoise"] = F.mse_loss(ld(zk + noise * eps), tg[:, 0])
+            if w_outcome > 0:
+                steps = torch.from_numpy(rd.steps[sel]).to(device)
+                terms["outcome"] = outcome_loss(rollout_to(ld, zk, steps), torch.from_numpy(rd.labels[sel]).to(device),
+                                                finals, final_lab)
+            total = w_dynamics * (terms["dynamics"] + terms.get("denoise", 0.0)) + w_outcome * terms.get("outcome", 0.0)
+            opt.zero_grad(set_to_none=True)
+            total.backward()
+            opt.step()
+            for k, v in terms.items():
+                sums[k] += float(v.detach()) * sel.size
+        history.append({"epoch": epoch, **{k: v / order.size for k, v in sums.items()}})
+        if on_epoch is not None:
+            on_epoch(history[-1])
+    return ld.eval(), history
+
+
+def outcome_loss(z_end: Any, labels: Any, finals: Any, final_labels: Any) -> Any:
+    """The mean over rows of the squared distance (per latent dimension, as an MSE) from ``z_end[i]`` to the nearest
+    of the ``finals`` whose outcome is ``labels[i]``: zero when LD carries each sample into the set of last latents
+    of its outcome -- the attractor its basin must lead to -- whatever point of that set it reaches."""
+    import torch
+
+    d2 = torch.cdist(z_end, finals).square()
+    d2 = torch.where(labels[:, None] == final_labels[None, :], d2, torch.full_like(d2, float("inf")))
+    return d2.min(dim=1).values.mean() / z_end.shape[1]
