@@ -334,6 +334,9 @@ def test_dyn_refit_fits_ld_on_the_final_latents_beside_the_joint_networks(tmp_pa
     ck = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
     assert ck["refit"]["settings"]["epochs"] == 2 and len(ck["refit"]["history"]) == 2
     assert rec["figures"]["refit_epochs"] == 2 and rec["figures"]["refit_outcome"] > 0
+    kept = [r for r in ck["refit"]["history"] if r["kept"]]  # the epoch of the lowest total training loss
+    assert len(kept) == 1 and kept[0]["total"] == min(r["total"] for r in ck["refit"]["history"])
+    assert rec["figures"]["refit_kept_epoch"] == kept[0]["epoch"]
     joint = {k[len("dynamics."):]: v for k, v in ck["state"]["model"].items() if k.startswith("dynamics.")}
     net, _ = load_model(proj, "vmorals")
     refit = ld_state(net)

@@ -60,7 +60,10 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
                    noise: float, w_outcome: float, device: str = "cpu",
                    batch: int = REFIT_BATCH, on_epoch: Callable[[dict[str, float]], None] | None = None) -> tuple[Any, list[dict[str, float]]]:
     """A copy of ``dynamics`` fitted for ``epochs`` epochs on the fixed latents (the original is not changed), and
-    the per-epoch mean of each term. Seeded batches and noise (``seed``): the same inputs give the same weights."""
+    the per-epoch mean of each term (and ``total``). The weights returned are those after the epoch with the lowest
+    mean total loss (the training objective: the gradient through a long rollout can spike an epoch, and the last
+    one must not be such a spike); the history marks it (``kept``). Seeded batches and noise (``seed``): the same
+    inputs give the same weights."""
     import torch
     import torch.nn.functional as F
 
@@ -73,9 +76,10 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
     final_lab = torch.from_numpy(rd.final_labels).to(device)
     gen = torch.Generator(device="cpu").manual_seed(int(seed))
     history: list[dict[str, float]] = []
+    best: tuple[float, dict[str, Any]] | None = None
     for epoch in range(1, epochs + 1):
         order = np.random.default_rng([int(seed), epoch]).permutation(rd.rows.size)
-        sums = {"dynamics": 0.0, "denoise": 0.0, "outcome": 0.0}
+        sums = {"dynamics": 0.0, "denoise": 0.0, "outcome": 0.0, "total": 0.0}
         for s in range(0, order.size, batch):
             sel = order[s : s + batch]
             zk = z[torch.from_numpy(rd.rows[sel]).to(device)]
@@ -96,11 +100,17 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
             opt.zero_grad(set_to_none=True)
             total.backward()
             opt.step()
-            for k, v in terms.items():
+            for k, v in (*terms.items(), ("total", total)):
                 sums[k] += float(v.detach()) * sel.size
-        history.append({"epoch": epoch, **{k: v / order.size for k, v in sums.items()}})
+        history.append({"epoch": epoch, **{k: v / order.size for k, v in sums.items()}, "kept": 0})
+        if best is None or history[-1]["total"] < best[0]:
+            best = (history[-1]["total"], copy.deepcopy(ld.state_dict()))
+            for row in history:
+                row["kept"] = int(row is history[-1])
         if on_epoch is not None:
             on_epoch(history[-1])
+    if best is not None:
+        ld.load_state_dict(best[1])
     return ld.eval(), history
 
 

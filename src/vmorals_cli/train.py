@@ -461,7 +461,7 @@ class Trainer:
         return {"after_epoch": self.epoch_done, "epochs": cfg.dyn_refit, "seed": cfg.seed, "lr": cfg.lr,
                 "w_dynamics": cfg.w_dynamics, "rollout": cfg.rollout, "dyn_noise": cfg.dyn_noise,
                 "w_outcome": cfg.w_outcome, "batch": REFIT_BATCH,
-                "outcome": "nearest last latent of the outcome"}
+                "outcome": "nearest last latent of the outcome", "kept": "the epoch of the lowest total"}
 
     def _refit(self) -> None:
         """`--dyn-refit E`: LD alone fitted on the final encoder's latents (dynamics_fit), kept in the checkpoint
@@ -551,9 +551,10 @@ class Trainer:
         if self.refit is not None:
             figures["refit_epochs"] = self.refit["settings"]["epochs"]
             figures["refit_seconds"] = self.refit["seconds"]
-            for k, v in self.refit["history"][-1].items():
-                if k != "epoch":
-                    figures[f"refit_{k}"] = round(float(v), 6)
+            kept = next(r for r in self.refit["history"] if r.get("kept"))
+            figures["refit_kept_epoch"] = kept["epoch"]
+            for k in ("dynamics", "denoise", "outcome", "total"):
+                figures[f"refit_{k}"] = round(float(kept[k]), 6)
         elif cfg.dyn_refit > 0:
             figures["refit_epochs"] = 0  # not made: the joint training stopped before its last epoch
         self.rec.timings["train"] = time.perf_counter() - self._t_train0
