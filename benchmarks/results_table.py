@@ -128,6 +128,7 @@ def model_row(project: Path, model: str) -> dict | None:
     if losses.exists():  # the training time of every epoch, a resumed or extended run included
         with open(losses, newline="") as fh:
             times["train"] = sum(float(r["seconds"]) for r in csv.DictReader(fh) if r["split"] == "train")
+    times["refit"] = float(stages.get(f"train:{model}", {}).get("figures", {}).get("refit_seconds", 0.0))
     return {
         "all_success_f1": 2 * succ / (n + succ) if n else None,
         "chosen": chosen,
@@ -278,14 +279,16 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
         ]
     if timing_rows:
         lines += ["", "## Wall time per stage (seconds, one run each)", "",
-                  "| system | d | collect | mask | train | graph | roa | score |", "|---|---|---|---|---|---|---|---|"]
+                  "| system | d | collect | mask | train | LD refit | graph | roa | score |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for system, d, t in timing_rows:
             lines.append(f"| {system} | {d} | " + " | ".join(f"{t.get(s, 0):.0f}" for s in
-                                                              ("collect", "mask", "train", "graph", "roa", "score")) + " |")
+                                                              ("collect", "mask", "train", "refit", "graph", "roa", "score")) + " |")
         lines.append("")
         lines.append("collect and mask are shared by the models of one project (the same trajectories), so they "
                      "are paid once per system and seed. train = the summed epoch times in losses.csv (a resumed or "
-                     "extended training included; the epochs ran with 1 or 2 threads, see below); graph includes "
+                     "extended training included; the epochs ran with 1 or 2 threads, see below); LD refit = `train "
+                     "--dyn-refit` after them (0 where the model has none); graph includes "
                      "every candidate of `--select` (28 with the presets: 2 grids x 7 R x 2 δ). Runs made two at a "
                      "time share the 2 cores, so their times are not those of a quiet machine.")
     lines += ["", f"Machine: {', '.join(sorted(hosts)) or platform.node()} — {os.cpu_count()} CPU cores, no GPU "
