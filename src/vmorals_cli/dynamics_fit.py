@@ -48,12 +48,9 @@ def refit_data(data: PairData, z: np.ndarray, g_all: np.ndarray, train_g: np.nda
     row_of[g_all] = np.arange(g_all.size)
     steps, _ = data.ends(train_g, tau)
     targets = np.stack([row_of[train_g + j * tau] for j in range(1, rollout + 1)], axis=1)
-    train_traj = np.unique(data.frame_traj[train_g])
-    pos_of = {int(t): i for i, t in enumerate(data.ids)}
-    pos = np.array([pos_of[int(t)] for t in train_traj], dtype=np.int64)
-    last = data.offsets[pos] + data.lengths[pos] - 1
+    last = np.unique(data.frame_last[train_g])  # the last frame of every training trajectory
     return RefitData(np.asarray(z, np.float32), row_of[train_g], targets, steps,
-                     data.frame_label[train_g].astype(np.int64), row_of[last], data.labels[pos].astype(np.int64))
+                     data.frame_label[train_g].astype(np.int64), row_of[last], data.frame_label[last].astype(np.int64))
 
 
 def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: float, w_dynamics: float,

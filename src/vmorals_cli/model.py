@@ -397,12 +397,12 @@ def rollout_to(dynamics: nn.Module, z: torch.Tensor, steps: torch.Tensor) -> tor
         n_at_least[c] += 1
     for s in range(counts[0] - 1, -1, -1):
         n_at_least[s] += n_at_least[s + 1]
-    cur = z[order]
-    pieces = []  # the rows done after s steps, s from the largest count down: together the sorted order
+    sorted_z = cur = z[order]
+    pieces = []  # the rows done after s steps, s = 1, 2, ...: reversed and then the 0-step rows, the sorted order
     for s in range(1, counts[0] + 1):
         cur = dynamics(cur[: n_at_least[s]])
         pieces.append(cur[n_at_least[s + 1] :])
-    done = torch.cat([*reversed(pieces), z[order][n_at_least[1] :]])
+    done = torch.cat([*reversed(pieces), sorted_z[n_at_least[1] :]])
     return done[torch.argsort(order)]
 
 

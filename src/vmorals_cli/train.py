@@ -186,6 +186,7 @@ class Trainer:
         self.epoch_done = 0
         self.stop_reason = ""
         self.refit: dict[str, Any] | None = None  # `--dyn-refit`: the refit LD and how it was made
+        self._disk_refit: dict[str, Any] | None = None  # the refit the checkpoint file holds (rank 0's is right)
         self._encoded: dict[str, np.ndarray] | None = None
         self.dist = distributed.SINGLE
 
@@ -239,7 +240,7 @@ class Trainer:
                 break
         if cfg.dyn_refit > 0 and not self.stop_reason and self.epoch_done == cfg.epochs:
             dist.on_main(self._refit)
-        elif self.epoch_done and dist.on_main(lambda: "refit" in load_checkpoint(self.ck_path)):
+        elif self.epoch_done and dist.on_main(lambda: self._disk_refit is not None):
             # a refit made earlier that this run does not make (--dyn-refit 0, or a stop before the last epoch):
             # the checkpoint is written again without it, so that the graph reads the LD of this run
             dist.on_main(lambda: self._save_checkpoint(self.epoch_done))
@@ -327,6 +328,7 @@ class Trainer:
         self.data.normalise(self.train_ids, *(ck["norm"] if ck and ck.get("norm") else (None, None)))
         if ck is None:
             return
+        self._disk_refit = ck.get("refit")
         self._restore(ck)
 
     def _restore(self, ck: dict[str, Any]) -> None:
@@ -471,7 +473,7 @@ class Trainer:
 
         cfg, data = self.cfg, self.data
         settings = self._refit_settings()
-        stored = load_checkpoint(self.ck_path).get("refit") if self.ck_path.exists() else None
+        stored = self._disk_refit
         if not (stored and stored.get("settings") == settings):
             t0 = time.perf_counter()
             g_all = all_stacks(data)
@@ -484,12 +486,12 @@ class Trainer:
                     cfg.w_outcome, self.device,
                     on_epoch=lambda row: task.advance(status=" ".join(
                         f"{k}={row[k]:.4f}" for k in ("dynamics", "denoise", "outcome"))))
-            stored = {"settings": settings, "dynamics": ld.state_dict(), "history": hist,
-                      "seconds": round(time.perf_counter() - t0, 3)}
-            self.refit = stored
+            self.refit = {"settings": settings, "dynamics": ld.state_dict(), "history": hist,
+                          "seconds": round(time.perf_counter() - t0, 3)}
             self._save_checkpoint(self.epoch_done)  # the joint networks as they were, and the refit beside them
-        self.refit = stored
-        self.model.dynamics.load_state_dict(stored["dynamics"])
+        else:
+            self.refit = stored
+        self.model.dynamics.load_state_dict(self.refit["dynamics"])
 
     def _save_checkpoint(self, epoch: int) -> None:
         """Tensors, numbers, strings, lists and dicts only: artifacts.load_checkpoint reads it back with
@@ -523,6 +525,7 @@ class Trainer:
         if self.refit is not None:
             payload["refit"] = self.refit
         save_checkpoint(self.ck_path, payload)
+        self._disk_refit = self.refit
 
     def _outputs(self) -> dict[str, Any]:
         """losses.csv, the plots and latents.npz (rewritten from the whole history: resume and extend included),
