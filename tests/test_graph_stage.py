@@ -272,3 +272,75 @@ def test_the_roa_plot_draws_trivial_morse_sets_as_their_basin():
     moc = np.array([0, 1, 1, -1, 2])
     # set 1 is trivial and not terminal: its cells are not drawn as a Morse set; set 2 is a terminal set
     assert drawn_morse_sets(mg, moc, terminals=[0, 2]).tolist() == [0, -1, -1, -1, 2]
+
+
+class Leaky(torch.nn.Module):
+    """Bistable, except below y = -0.3: a slow drift down (one-cell Morse sets), then out of the valid cells. The
+    last slow cells are leaves of the Morse graph whose paths leave the model: trivial attractors."""
+
+    def forward(self, z):
+        x, y = z[:, :1], z[:, 1:]
+        y2 = torch.where(y < -0.3, torch.where(y < -0.45, y - 1.0, y - 0.02), 0.5 * y)
+        return torch.cat([x + 0.3 * x * (1 - x**2), y2], dim=1)
+
+
+def test_a_trivial_attractor_ends_no_path_takes_no_basin_and_is_drawn_nowhere(cli, monkeypatch):
+    import vmorals_cli.graph as graph_mod
+    from vmorals_cli.dot import morse_graph_dot
+
+    monkeypatch.setattr(graph_mod, "_load_dynamics", lambda project, model, device: Leaky())
+    make_project(cli.project)
+    assert cli("graph", "--subdiv", "4", "--steps", "1", "--delta", "0").exit_code == 0
+    mg = json.loads((cli.project / "models/vmorals/graph/morse_graph.json").read_text())
+    sets = mg["morse_sets"]
+    trivial = [a for a in mg["attractors"] if sets[a]["trivial"]]
+    kept = [a for a in mg["attractors"] if not sets[a]["trivial"]]
+    assert len(trivial) == 2 and len(kept) == 2 and all(sets[a]["exit_cells"] > 0 for a in trivial)
+    r = cli("roa")
+    assert r.exit_code == 0, r.output
+    info = json.loads((cli.project / "models/vmorals/roa/roa.json").read_text())
+    assert info["terminals"] == kept and info["trivial_attractors"] == trivial and not info["all_attractors_trivial"]
+    assert set(info["final_latent_counts"]) == {str(a) for a in kept}
+    roa_arrs = np.load(cli.project / "models/vmorals/roa/roa.npz")
+    arrs = np.load(cli.project / "models/vmorals/graph/graph.npz")
+    basin = roa_arrs["basin"]
+    assert not np.isin(basin, trivial).any()
+    # the band below y = -0.3 leads only to the trivial leaves: no attractor (it was their basin before)
+    for a in trivial:
+        assert (basin[arrs["morse_of_cell"] == a] == -2).all()
+    assert info["cells"]["none"] > 0
+    assert cli("score", "--split", "val").exit_code == 0
+    g = json.loads((cli.project / "models/vmorals/score/score_val.json").read_text())["graph"]
+    assert g["trivial_attractors"] == 2 and g["outcomes_as_attractors"]
+    assert sorted(a["id"] for a in g["attractors"]) == kept  # outcomes only for the attractors that end paths
+    dot = cli("export-dot").stdout
+    assert all(f"  {a} [" not in dot for a in trivial) and all(f"  {a} [" in dot for a in kept)
+    full = cli("export-dot", "--full").stdout
+    assert all(f"  {a} [" in full for a in trivial) and full.count("leaf, trivial index") == 2
+    assert morse_graph_dot(mg, full=True).count("leaf, trivial index") == 2
+
+
+def test_map_attractors_keeps_every_attractor_only_when_all_are_trivial(cli, monkeypatch):
+    from vmorals_cli.labelling import map_attractors
+
+    assert map_attractors([0, 3, 5], {0, 1}) == ([3, 5], [0])
+    assert map_attractors([0, 3], set()) == ([0, 3], [])
+    assert map_attractors([0, 3], {0, 3, 4}) == ([0, 3], [])  # all trivial: all kept, and roa says so
+    import vmorals_cli.graph as graph_mod
+
+    monkeypatch.setattr(graph_mod, "_load_dynamics", lambda project, model, device: Bistable())
+    make_project(cli.project)
+    assert cli("graph", "--subdiv", "4", "--steps", "3", "--delta", "0.01").exit_code == 0
+    path = cli.project / "models/vmorals/graph/morse_graph.json"
+    mg = json.loads(path.read_text())
+    for m in mg["morse_sets"]:
+        m["trivial"] = m["attractor"]
+    atomic_write_json(path, mg)
+    from tiny_project import rehash
+
+    rehash(cli.project)
+    r = cli("roa")
+    assert r.exit_code == 0, r.output
+    assert "every attractor of the Morse graph has a trivial Conley index" in " ".join(r.output.split())
+    info = json.loads((cli.project / "models/vmorals/roa/roa.json").read_text())
+    assert info["all_attractors_trivial"] and info["terminals"] == mg["attractors"]

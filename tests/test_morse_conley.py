@@ -67,10 +67,13 @@ def test_collapsed_edges_keep_reachability_through_hidden_sets():
     dot = morse_graph_dot(mg)
     assert "2 trivial Morse sets hidden" in dot and "  1 [" not in dot and "0 -> 3" in dot
     assert "  1 [" in morse_graph_dot(mg, full=True)
-    # a data-held terminal set stays shown even when trivial; a trivial attractor (a leaf whose paths leave) does not
+    # a terminal set stays shown even when trivial (a data-held one); a trivial attractor (a leaf whose paths leave)
+    # ends no path (roa leaves it out of the terminal sets) and is hidden
     assert 2 in shown_morse_sets(mg, terminals=[2, 3, 4])[0]
     mg["morse_sets"][4]["trivial"] = True
-    assert shown_morse_sets(mg, terminals=[3, 4]) == ([0, 3], [(0, 3)])
+    assert shown_morse_sets(mg, terminals=[3]) == ([0, 3], [(0, 3)])
+    assert shown_morse_sets(mg) == ([0, 3], [(0, 3)])
+    assert "  4 [" not in morse_graph_dot(mg) and 'fillcolor="#1f77b4"' in morse_graph_dot(mg)
 
 
 def test_graph_stage_records_the_index_of_the_bistable_map(cli, patched):

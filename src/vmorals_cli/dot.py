@@ -44,9 +44,10 @@ def shown_morse_sets(morse_graph: dict[str, Any], terminals: list[int] | None = 
 
     sets = morse_graph.get("morse_sets", [])
     edges = [(int(a), int(b)) for a, b in morse_graph.get("edges", [])]
-    # a data-held terminal set (not an attractor) stays drawn: the chosen rule ends paths there; a trivial
-    # attractor is a leaf whose paths all leave the model, not an attractor of the map: hidden like the others
-    keep_always = {int(t) for t in terminals or []} - {int(a) for a in morse_graph.get("attractors", [])}
+    # a terminal set stays drawn (a data-held one: the chosen rule ends paths there); a trivial attractor is a leaf
+    # whose paths all leave the model, not an attractor of the map (it ends no path, labelling.map_attractors):
+    # hidden like the other trivial sets
+    keep_always = {int(t) for t in terminals or []}
     keep = [int(m["id"]) for m in sets if full or not m.get("trivial", False) or int(m["id"]) in keep_always]
     if len(keep) == len(sets):
         return keep, edges
@@ -62,11 +63,14 @@ def morse_graph_dot(
 ) -> str:
     """DOT text: one node per Morse set (id, size in cells, attractor / success / failure), the reduced edges.
 
-    ``terminals`` (default: the attractors) are the Morse sets coloured as in the ROA plot; a terminal set that is
+    ``terminals`` (default: the attractors that end paths, labelling.map_attractors) are the Morse sets coloured as in the ROA plot; a terminal set that is
     not an attractor (`roa --terminals data`) is marked "terminal". Trivial Morse sets are hidden unless ``full``
     (:func:`shown_morse_sets`); the graph's label says how many."""
+    from .labelling import map_attractors, trivial_sets
+
     atts = [int(a) for a in morse_graph.get("attractors", [])]
-    colours = attractor_colours(atts if terminals is None else [int(t) for t in terminals], success)
+    ends = map_attractors(atts, trivial_sets(morse_graph))[0] if terminals is None else [int(t) for t in terminals]
+    colours = attractor_colours(ends, success)
     keep, edges = shown_morse_sets(morse_graph, terminals, full)
     hidden = len(morse_graph.get("morse_sets", [])) - len(keep)
     lines = [f"digraph {name} {{", '  node [shape=ellipse, style=filled, fontname="Helvetica"];']
@@ -91,6 +95,8 @@ def morse_graph_dot(
             else:
                 label += f"\\n{kind}: " + ("success" if success.get(i, False) else "failure")
                 attrs["peripheries"] = "2" if success.get(i, False) else "1"
+        elif i in atts and ms.get("trivial", False):  # shown by --full only: a leaf that ends no path
+            label += "\\nleaf, trivial index"
         attrs["label"] = label
         body = ", ".join(f'{k}="{v}"' for k, v in attrs.items())
         lines.append(f"  {i} [{body}];")

@@ -4,7 +4,11 @@ Shared by `roa`, `score` and the graph stage's selection (`graph --select`). All
 The prediction for an initial latent (``morse_predict``) follows the decision rule written out in score.py.
 
 Terminal sets (``terminals=``):
-- ``"attractors"``: the attractors of the Morse graph (the paper's rule).
+- ``"attractors"``: the attractors of the Morse graph (the paper's rule) whose Conley index is non-trivial
+  (``map_attractors``). A leaf of the Morse graph with a trivial index is not an attractor of the map: F maps part
+  of it onto cells whose paths leave the model, and its homology says it isolates nothing. It ends no path, takes
+  no basin and no outcome, and the drawn Morse graph hides it. Only when every attractor is trivial are they all
+  kept, and roa says so in one line and records it.
 - ``"data"``: the attractors plus every Morse set whose cells hold more than ``min_share`` (5 %) of the labelling
   final latents. Why: an outer approximation can leak, so the Morse set where the failed trajectories end has an
   edge on into the success attractor and is not a leaf; the attractor rule then sees one attractor and labels all
@@ -28,12 +32,28 @@ import numpy as np
 
 from .morse.grid import Grid, cell_positions
 
-__all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "morse_sets_of", "terminal_sets", "label_terminals", "label_graph",
+__all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "map_attractors", "trivial_sets", "morse_sets_of", "terminal_sets", "label_terminals", "label_graph",
            "cell_success", "morse_predict", "chosen_rule"]
 
 TERMINAL_RULES = ("attractors", "data")
 AMBIGUOUS_RULES = ("strict", "lenient", "weighted")
 MIN_SHARE = 0.05
+
+
+def map_attractors(attractors: list[int], trivial: set[int]) -> tuple[list[int], list[int]]:
+    """(the attractors that end paths, the trivial ones left out): the attractors whose Conley index is non-trivial
+    (``trivial`` = the ids of the Morse sets with a trivial index, morse.conley); all of them, and none left out,
+    when every attractor is trivial (the caller says so: module doc)."""
+    atts = [int(a) for a in attractors]
+    kept = [a for a in atts if a not in trivial]
+    if not kept:
+        return atts, []
+    return kept, [a for a in atts if a in trivial]
+
+
+def trivial_sets(morse_graph: dict[str, Any]) -> set[int]:
+    """The ids of morse_graph.json's Morse sets with a trivial index (none in files written without the index)."""
+    return {int(m["id"]) for m in morse_graph.get("morse_sets", []) if m.get("trivial", False)}
 
 
 def morse_sets_of(morse_of_cell: np.ndarray, num_sets: int) -> list[np.ndarray]:

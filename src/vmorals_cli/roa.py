@@ -4,7 +4,8 @@ Terminal sets and success (vmorals_cli.labelling): paths end at the attractors (
 paper) or also at the Morse sets that hold more than 5 % of the final latents (``"data"``); ``"auto"`` (default)
 takes the rule that `graph --select` chose, else "attractors". Every encoded FINAL stack of a training trajectory
 is assigned to a terminal set — the one whose cells hold it, else the unique basin its cell lies in, else none
-(counted as unassigned). A terminal set means success when it holds strictly more final latents of successful
+(counted as unassigned). An attractor with a trivial Conley index (a leaf whose paths leave the model) is no
+terminal set (labelling.map_attractors). A terminal set means success when it holds strictly more final latents of successful
 trajectories than of failed ones (a tie, 0 = 0 included, means failure). ``labels_from="val"`` is the paper's
 variant: the same rule over the validation trajectories' final stacks.
 
@@ -26,11 +27,11 @@ import numpy as np
 
 from .artifacts import load_graph, load_latents, load_map_labels, save_roa
 from .dot import morse_graph_dot
-from .callbacks import Callbacks
+from .callbacks import Callbacks, of
 from .config import option
 from .errors import DataError, UsageError
 from .fileio import atomic_write_bytes, atomic_write_text
-from .labelling import TERMINAL_RULES, chosen_rule, label_graph, morse_sets_of
+from .labelling import TERMINAL_RULES, chosen_rule, label_graph, map_attractors, morse_sets_of, trivial_sets
 from .roa_plots import plot_roa
 from .morse.grid import cell_positions
 from .project import Project
@@ -109,12 +110,21 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
     final_pos = cell_positions(grid, cells, zT)
     rule = chosen_rule(mg, "terminals", cfg.terminals, "attractors")
     sets_pos = morse_sets_of(morse_of_cell, len(mg["morse_sets"]))
-    terminals, b, lab = label_graph(adj, sets_pos, attractors, morse_of_cell, final_pos, yT, rule)
+    trivial = trivial_sets(mg)
+    ends, left_out = map_attractors(attractors, trivial)
+    all_trivial = bool(trivial) and set(ends) <= trivial
+    if all_trivial:
+        of(callbacks).note(f"every attractor of the Morse graph has a trivial Conley index (paths leave the model): "
+                           f"all {len(ends)} end paths, as leaves of the graph (roa.json all_attractors_trivial)")
+    terminals, b, lab = label_graph(adj, sets_pos, ends, morse_of_cell, final_pos, yT, rule)
     success = lab["success"] if outcomes else {}
     counts_arr = np.array([lab["counts"][t] for t in terminals], dtype=np.int64).reshape(len(terminals), 2)
     counts = b.counts()
     info = {
         "attractors": attractors,
+        # leaves of the Morse graph with a trivial Conley index: not attractors of the map, no basin, no outcome
+        "trivial_attractors": left_out,
+        "all_attractors_trivial": all_trivial,
         "terminals": terminals,
         "terminal_rule": rule,
         "success_terminals": [t for t in terminals if success.get(t)],
@@ -123,8 +133,8 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
         "unassigned_final_latents": lab["unassigned"],
         "labels_from": cfg.labels_from,
         "rule": f"paths end at the terminal sets ({rule}: "
-        + ("the attractors" if rule == "attractors" else "the attractors and the Morse sets holding > 5 % of the "
-           "final latents") + "); a terminal set means success when more final latents of successful than of "
+        + ("the attractors with a non-trivial Conley index" if rule == "attractors" else "those attractors and the "
+           "Morse sets holding > 5 % of the final latents") + "); a terminal set means success when more final latents of successful than of "
         f"failed {cfg.labels_from} trajectories fall in it (its cells, else its unique basin); ties mean failure",
         "cells": counts,
     }
@@ -146,6 +156,7 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
             outputs.append(project.path("morse_graph_png", cfg.model))
     figures = {
         "attractors": len(attractors),
+        "trivial_attractors": len(left_out),
         "terminals": len(terminals),
         "success_attractors": len(info["success_attractors"]),
         "success_terminals": len(info["success_terminals"]),

@@ -33,7 +33,8 @@ from .artifacts import load_graph, load_latents, load_roa, save_score
 from .callbacks import Callbacks
 from .config import check_range, option
 from .errors import DataError, UsageError
-from .labelling import AMBIGUOUS_RULES, cell_success, chosen_rule, label_graph, morse_predict, morse_sets_of
+from .labelling import (AMBIGUOUS_RULES, cell_success, chosen_rule, label_graph, map_attractors, morse_predict,
+                        morse_sets_of, trivial_sets)
 from .morse.grid import cell_positions
 from .metrics import binary_metrics, knn_baseline, logistic_baseline, majority_baseline
 from .project import Project, stage_key
@@ -105,7 +106,7 @@ def _paper_rules(grid: Any, arrs: dict[str, Any], mg: dict[str, Any], lat: dict[
     tr = np.isin(lat["traj_index"], np.asarray(split["train"], dtype=np.int64))
     final_pos = cell_positions(grid, cells, lat["zT"][tr].astype(np.float64))
     sets_pos = morse_sets_of(moc, len(mg["morse_sets"]))
-    attractors = [int(a) for a in mg["attractors"]]
+    attractors, _ = map_attractors([int(a) for a in mg["attractors"]], trivial_sets(mg))
     terms, b, lab = label_graph(adj, sets_pos, attractors, moc, final_pos, lat["traj_label"][tr], "attractors")
     good = {t for t, ok in lab["success"].items() if ok}
     pred, case = morse_predict(grid, cells, b.reach, terms, good, z0, "strict", "nearest", lab["counts"])
@@ -134,11 +135,13 @@ def _graph_measures(mg: dict[str, Any], terminals: list[int], attractor_success:
     sets = mg.get("morse_sets", [])
     has_index = all("trivial" in m for m in sets)
     outcomes = {int(a): ("success" if ok else "failure") for a, ok in attractor_success.items()}
-    # an attractor with a trivial index (its paths all leave the model) is a leaf of the graph, not of the map
+    # an attractor with a trivial index (its paths all leave the model) is a leaf of the graph, not of the map: it
+    # has no outcome (labelling.map_attractors) unless every attractor is trivial, and then it does not count here
     true = [o for a, o in outcomes.items() if not sets[a].get("trivial", False)]
     return {
         "morse_sets": len(sets),
         "nontrivial_morse_sets": sum(not m["trivial"] for m in sets) if has_index else None,
+        "trivial_attractors": sum(1 for a in mg.get("attractors", []) if sets[int(a)].get("trivial", False)),
         # closed: F maps the set into itself (an attracting block of the model); else some of its paths leave
         "attractors": [{"id": a, "size": int(sets[a]["size"]), "outcome": o, "trivial": bool(sets[a].get("trivial")),
                         "closed": sets[a].get("exit_cells") == 0 if "exit_cells" in sets[a] else None}

@@ -26,7 +26,7 @@ import numpy as np
 
 from .callbacks import Callbacks, Task, of
 from .errors import ResourceError, UsageError
-from .labelling import TERMINAL_RULES, label_graph, morse_predict
+from .labelling import TERMINAL_RULES, label_graph, map_attractors, morse_predict
 from .metrics import SELECT_METRICS, binary_metrics, selection_metric
 from .morse import morse as ms
 from .morse.conley import exit_cells, is_trivial, morse_set_betti
@@ -82,9 +82,10 @@ def score_labelling(
     out: list[dict[str, Any]] = []
     if not decomp.attractors:
         return out
+    ends, _ = map_attractors(decomp.attractors, set(trivial))  # the trivial leaves end no path (as in roa)
     for terminal_rule in TERMINAL_RULES:
-        terms, b, lab = label_graph(adjacency, decomp.morse_sets, decomp.attractors, decomp.morse_of_cell,
-                                    final_pos, y, terminal_rule)
+        terms, b, lab = label_graph(adjacency, decomp.morse_sets, ends, decomp.morse_of_cell, final_pos, y,
+                                    terminal_rule)
         success = {t for t, s in lab["success"].items() if s}
         held = {t: ok for t, ok in lab["success"].items() if t not in trivial}
         both = terminal_rule == "attractors" and any(held.values()) and not all(held.values())

@@ -22,7 +22,9 @@ def report(project, rec: dict) -> None:
     """Print the summary table of a roa record."""
     f = rec["figures"]
     model = rec["params"]["model"]
-    rows = [("attractors", f["attractors"]), ("terminal sets", f.get("terminals", f["attractors"])),
+    rows = [("attractors", f["attractors"]),
+            ("of them trivial (no path ends there)", f.get("trivial_attractors", 0)),
+            ("terminal sets", f.get("terminals", f["attractors"])),
             ("success terminal sets", f.get("success_terminals", f["success_attractors"])),
             ("ambiguous cells", f["ambiguous_cells"]), ("cells reaching no attractor", f["cells_without_attractor"]),
             ("final latents in no basin", f["unassigned_final_latents"])]
