@@ -309,7 +309,8 @@ def test_a_trivial_attractor_ends_no_path_takes_no_basin_and_is_drawn_nowhere(cl
     for a in trivial:
         assert (basin[arrs["morse_of_cell"] == a] == -2).all()
     assert info["cells"]["none"] > 0
-    assert cli("score", "--split", "val").exit_code == 0
+    r = cli("score", "--split", "val")
+    assert r.exit_code == 0 and "2 trivial leaf/leaves (paths leave the model) end no path" in " ".join(r.output.split())
     g = json.loads((cli.project / "models/vmorals/score/score_val.json").read_text())["graph"]
     assert g["trivial_attractors"] == 2 and g["outcomes_as_attractors"]
     assert sorted(a["id"] for a in g["attractors"]) == kept  # outcomes only for the attractors that end paths

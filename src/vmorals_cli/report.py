@@ -97,6 +97,8 @@ def _score_section(result: dict[str, Any] | None, split: str) -> list[str]:
         out.append(f"<p><b>{_e(verdict)}</b> {g['morse_sets']} Morse sets, "
                    f"{_fmt(g['nontrivial_morse_sets'])} non-trivial. Attractors: {_e(atts) or 'none'}."
                    + (f" {g['data_terminal_sets']} data-held terminal set(s) used." if g["data_terminal_sets"] else "")
+                   + (f" {g['trivial_attractors']} leaf/leaves with a trivial index (paths leave the model) end no "
+                      "path and are not drawn." if g.get("trivial_attractors") else "")
                    + "</p>")
     return out
 

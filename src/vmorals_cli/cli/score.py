@@ -59,6 +59,8 @@ def report(project, rec: dict) -> None:
                    "the graph alone does not separate the outcomes (not both are attractors)")
         console.print(f"Morse graph: {g['morse_sets']} Morse sets ({nontrivial} non-trivial); attractors: {atts}; "
                       f"{verdict}" + (f"; {g['data_terminal_sets']} data-held terminal set(s) used"
-                                      if g["data_terminal_sets"] else ""))
+                                      if g["data_terminal_sets"] else "")
+                      + (f"; {g['trivial_attractors']} trivial leaf/leaves (paths leave the model) end no path"
+                         if g.get("trivial_attractors") else ""))
     if res["methods"]["morse_graph"]["precision"] is None:
         err_console.print("note: the Morse graph predicted no success, so its precision is undefined (-)")
