@@ -8,6 +8,10 @@
 Usage: ``python benchmarks/bench_train.py [--size 32] [--history 3] [--threads 1 2] [--project DIR]``; without
 ``--project`` it writes a synthetic project (moving discs, 51 frames per trajectory) in a temporary folder.
 The target: train >= 90% of the bare step (the data pipeline must not be the bottleneck).
+
+Then the convolution path: the bare step as the model runs it (each Conv3d / ConvTranspose3d, which never moves
+along time, as a 2D convolution of its own weights: model._conv2d_of) against torch's 3D layers called as they
+are, the same weights, alternated over ``--rounds`` rounds on one thread; the medians and their ratio.
 """
 
 from __future__ import annotations
@@ -41,11 +45,20 @@ def synthetic_project(root: Path, n: int, size: int, frames: int = 51) -> Projec
     return proj
 
 
-def bare_step(cfg: TrainConfig, size: int, steps: int) -> float:
+def with_3d_layers(model) -> None:
+    """Make ``model``'s conv encoder and decoder call torch's 3D layers as they are (the path before the 2D one)."""
+    enc, dec = model.encoder, model.decoder
+    enc.forward = lambda x: torch.tanh(enc.head(enc.conv(x)))
+    dec.forward = lambda z: dec.deconv(dec.head(z).view(z.shape[0], *dec.in_shape))
+
+
+def bare_step(cfg: TrainConfig, size: int, steps: int, conv3d: bool = False) -> float:
     torch.manual_seed(0)
     spec = ModelSpec(observations="image", latent_dim=cfg.latent_dim, history=cfg.history, size=size, state_dim=0,
                      width=cfg.width, hidden=cfg.hidden, dyn_layers=cfg.dyn_layers, encoder="conv3d")
     model = build_model(spec)
+    if conv3d:
+        with_3d_layers(model)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     b = cfg.batch_size
     x = (torch.rand(b, 1, cfg.history, size, size) > 0.85).float()
@@ -68,6 +81,7 @@ def main() -> None:
     ap.add_argument("--trajectories", type=int, default=120)
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--project", type=Path, default=None, help="an existing project with masks (copied nowhere)")
+    ap.add_argument("--rounds", type=int, default=5, help="alternated rounds of the convolution-path comparison")
     args = ap.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -81,6 +95,15 @@ def main() -> None:
             train = float(rec["figures"]["pairs_per_s"])
             print(f"{threads:>7} {bare:>13.0f} {train:>14.0f} {train / bare:>6.2f}", flush=True)
         print(f"(size {args.size}, h {args.history}, batch {cfg.batch_size}, width {cfg.width}, hidden {cfg.hidden})")
+    torch.set_num_threads(1)
+    cfg = TrainConfig(history=args.history)
+    runs: dict[bool, list[float]] = {False: [], True: []}
+    for _ in range(args.rounds):
+        for conv3d in (True, False):
+            runs[conv3d].append(bare_step(cfg, args.size, steps=20, conv3d=conv3d))
+    two, three = float(np.median(runs[False])), float(np.median(runs[True]))
+    print(f"conv path, 1 thread, median of {args.rounds} alternated rounds: 2D of the 3D weights {two:.0f} pairs/s, "
+          f"torch's 3D layers {three:.0f} pairs/s, ratio {two / three:.2f}")
 
 
 if __name__ == "__main__":

@@ -47,6 +47,37 @@ def test_conv_autoencoder_shapes_and_ranges(size):
     assert model.dynamics(z).shape == (3, 3)
 
 
+@pytest.mark.parametrize("history,size", [(1, 16), (3, 32), (5, 8)])
+def test_conv_layers_run_as_2d_convolutions_equal_torchs_3d_layers(history, size):
+    """Each Conv3d / ConvTranspose3d runs as a 2D convolution of its own weights (time folded into the channels):
+    outputs and gradients equal those of torch's 3D layers called as they are, and the parameters stay 3D."""
+    torch.manual_seed(1)
+    model = build_model(_spec(history=history, size=size))
+    enc, dec = model.encoder, model.decoder
+    assert all(m.weight.dim() == 5 for m in [*enc.conv, *dec.deconv] if hasattr(m, "weight"))
+    x = torch.rand(4, 1, history, size, size)
+
+    def run(fast: bool):
+        model.zero_grad()
+        if fast:
+            z = enc(x)
+            out = dec(z)
+        else:
+            z = torch.tanh(enc.head(enc.conv(x)))
+            out = dec.deconv(dec.head(z).view(z.shape[0], *dec.in_shape))
+        (out.square().mean() + z.sum()).backward()
+        return z.detach(), out.detach(), [p.grad.clone() for p in model.parameters() if p.grad is not None]
+
+    z2, out2, g2 = run(True)
+    z3, out3, g3 = run(False)
+    assert out2.shape == x.shape
+    torch.testing.assert_close(z2, z3, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(out2, out3, rtol=1e-5, atol=1e-6)
+    assert len(g2) == len(g3) > 0
+    for a, b in zip(g2, g3):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6)
+
+
 def test_mlp_model_for_states():
     model = build_model(_spec(observations="state", history=1, size=0, state_dim=5))
     x = torch.randn(7, 5)

@@ -86,10 +86,30 @@ def _n_down(size: int) -> int:
     return n
 
 
+def _conv2d_of(layer: nn.Conv3d, x: torch.Tensor) -> torch.Tensor:
+    """``layer`` (kernel (kt, 4, 4), no time padding or stride) on ``x`` whose time axis is kt: the time axis
+    folded into the channels, so one 2D convolution of the same weights (a view) computes it. The result equals the
+    3D convolution's to float rounding, and the CPU's 2D kernels are faster (benchmarks/bench_train.py)."""
+    w = layer.weight
+    return F.conv2d(x.flatten(1, 2), w.flatten(1, 2), layer.bias, layer.stride[1:], layer.padding[1:])
+
+
+def _conv_transpose2d_of(layer: nn.ConvTranspose3d, x: torch.Tensor) -> torch.Tensor:
+    """``layer`` (kernel (kt, 4, 4), no time padding or stride) on ``x`` whose time axis is 1, as one transposed 2D
+    convolution whose output channels are (out channel, frame): the output has kt frames, as the 3D layer's."""
+    w = layer.weight  # (in, out, kt, kh, kw)
+    c_out, kt = w.shape[1], w.shape[2]
+    bias = None if layer.bias is None else layer.bias.repeat_interleave(kt)
+    y = F.conv_transpose2d(x.flatten(1, 2), w.flatten(1, 2), bias, layer.stride[1:], layer.padding[1:])
+    return y.view(y.shape[0], c_out, kt, *y.shape[2:])
+
+
 class ConvEncoder(nn.Module):
     """First layer: a 3D conv whose kernel spans the whole stack in time, (h, 4, 4), so it reads motion directly
     and leaves a time axis of 1; then 3D convs with kernel (1, 4, 4). Each halves the spatial size. (Keeping the
-    time axis through every layer cost 3x the time on a CPU at 32 px, h = 3, for no gain in what the latent sees.)"""
+    time axis through every layer cost 3x the time on a CPU at 32 px, h = 3, for no gain in what the latent sees.)
+    As no layer moves along time, each runs as a 2D convolution of its own weights (:func:`_conv2d_of`): the same
+    parameters and checkpoints, faster on a CPU."""
 
     def __init__(self, spec: ModelSpec):
         super().__init__()
@@ -106,7 +126,9 @@ class ConvEncoder(nn.Module):
         self.head = nn.Sequential(nn.Flatten(), nn.Linear(flat, hidden), nn.ReLU(), nn.Linear(hidden, latent_dim))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.tanh(self.head(self.conv(x)))
+        for layer in self.conv:
+            x = _conv2d_of(layer, x).unsqueeze(2) if isinstance(layer, nn.Conv3d) else layer(x)
+        return torch.tanh(self.head(x))
 
 
 class ConvDecoder(nn.Module):
@@ -136,7 +158,10 @@ class ConvDecoder(nn.Module):
         self.deconv = nn.Sequential(*layers)
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
-        return self.deconv(self.head(z).view(z.shape[0], *self.in_shape))
+        x = self.head(z).view(z.shape[0], *self.in_shape)
+        for layer in self.deconv:  # each a transposed 2D convolution of its weights (as in ConvEncoder)
+            x = _conv_transpose2d_of(layer, x) if isinstance(layer, nn.ConvTranspose3d) else layer(x)
+        return x
 
 
 def _mlp(n_in: int, n_out: int, hidden: int, layers: int) -> nn.Sequential:
