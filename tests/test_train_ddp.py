@@ -46,12 +46,13 @@ def _checkpoint(proj) -> dict:
 
 def test_two_gloo_processes_match_one_process_with_the_same_global_batch_and_resume(tmp_path):
     ref = make_project(tmp_path / "ref")
-    run(ref, _cfg(epochs=3, **SETTINGS))
+    run(ref, _cfg(epochs=3, dyn_refit=1, **SETTINGS))
     proj = make_project(tmp_path / "ddp")
     first = torchrun(proj.root, "--epochs", "2", *FLAGS)
     assert first.returncode == 0, first.stderr[-3000:]
     assert _checkpoint(proj)["epoch"] == 2
-    res = torchrun(proj.root, "--epochs", "3", *FLAGS)  # every rank resumes from the same checkpoint
+    # every rank resumes from the same checkpoint; then rank 0 alone refits LD (the others wait)
+    res = torchrun(proj.root, "--epochs", "3", "--dyn-refit", "1", *FLAGS)
     assert res.returncode == 0, res.stderr[-3000:]
     # rank 0 alone prints: one table, no progress bar or line from rank 1
     assert res.stdout.count("global batch 16 = 8 per process") == 1 and "rank 1" not in res.stderr
@@ -66,6 +67,11 @@ def test_two_gloo_processes_match_one_process_with_the_same_global_batch_and_res
                 np.testing.assert_allclose(b[part][k], v, rtol=1e-4, err_msg=f"epoch {a['epoch']} {part} {k}")
     for k, v in want["state"]["model"].items():
         torch.testing.assert_close(got["state"]["model"][k], v, rtol=0, atol=1e-4)
+    # the refit LD of rank 0 is the one-process refit's (same joint networks, same fixed latents)
+    assert got["refit"]["settings"] == want["refit"]["settings"] and len(got["refit"]["history"]) == 1
+    for k, v in want["refit"]["dynamics"].items():
+        torch.testing.assert_close(got["refit"]["dynamics"][k], v, rtol=0, atol=1e-4)
+    assert proj.record("train:vmorals")["figures"]["refit_epochs"] == 1
     # losses.csv (6 significant digits) holds the same numbers
     rows = lambda p: [r.split(",")[:8] for r in (p.model_dir("vmorals") / "losses.csv").read_text().splitlines()]  # noqa: E731
     np.testing.assert_allclose(np.array([r[2:] for r in rows(proj)[1:]], float),
