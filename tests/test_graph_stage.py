@@ -263,6 +263,9 @@ def test_a_preset_graph_table_per_latent_dimension():
     assert by_set["graph"]["subdiv"] == 9
     by_hand, _, _ = resolve_preset("pendulum", latent_dim=2, overrides=["graph.subdiv=5"])
     assert by_hand["graph"]["subdiv"] == 5 and by_hand["graph"]["select_subdiv"] == "9,8"
+    # any stage's [<stage>_d<d>] table: the pendulum preset's longer refit at d = 2, a --set still wins
+    assert d3["train"]["dyn_refit"] == 10 and d2["train"]["dyn_refit"] == 40
+    assert resolve_preset("pendulum", latent_dim=2, overrides=["train.dyn_refit=3"])[0]["train"]["dyn_refit"] == 3
 
 
 def test_the_roa_plot_draws_trivial_morse_sets_as_their_basin():

@@ -334,6 +334,7 @@ def test_dyn_refit_fits_ld_on_the_final_latents_beside_the_joint_networks(tmp_pa
     ck = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
     assert ck["refit"]["settings"]["epochs"] == 2 and len(ck["refit"]["history"]) == 2
     assert rec["figures"]["refit_epochs"] == 2 and rec["figures"]["refit_outcome"] > 0
+    assert ck["refit"]["settings"]["clip"] == 1.0 and all(r["grad_norm_max"] > 0 for r in ck["refit"]["history"])
     kept = [r for r in ck["refit"]["history"] if r["kept"]]  # the epoch of the lowest total training loss
     assert len(kept) == 1 and kept[0]["total"] == min(r["total"] for r in ck["refit"]["history"])
     assert rec["figures"]["refit_kept_epoch"] == kept[0]["epoch"]
@@ -361,6 +362,29 @@ def test_dyn_refit_fits_ld_on_the_final_latents_beside_the_joint_networks(tmp_pa
     joint3 = {k[len("dynamics."):]: v for k, v in ck3["state"]["model"].items() if k.startswith("dynamics.")}
     for k, v in ld_state(load_model(proj, "vmorals")[0]).items():
         torch.testing.assert_close(v, joint3[k])
+
+
+def test_the_refit_clips_the_gradient_norm_and_records_it():
+    """One step of the refit from the same LD: without a clip the update is the full gradient's; with a clip below
+    the gradient's norm the weights move less, and the recorded norm is the one before clipping."""
+    from vmorals_cli.dynamics_fit import RefitData, refit_dynamics
+    from vmorals_cli.model import LatentDynamics
+
+    torch.manual_seed(0)
+    ld = LatentDynamics(2, hidden=8, layers=1)
+    z = torch.rand(6, 2).numpy() * 2 - 1
+    rd = RefitData(z=z, rows=np.arange(4), targets=np.arange(1, 5)[:, None], steps=np.array([2, 1, 1, 0]),
+                   labels=np.array([1, 1, 0, 0]), finals=np.array([4, 5]), final_labels=np.array([1, 0]))
+    before = {k: v.clone() for k, v in ld.state_dict().items()}
+    moved = {}
+    for clip in (None, 1e-12):
+        out, hist = refit_dynamics(ld, rd, 1, 0, 0.01, 1.0, 0.0, 1.0, batch=8, clip=clip)
+        moved[clip] = sum(float((out.state_dict()[k] - v).abs().sum()) for k, v in before.items())
+        assert hist[0]["grad_norm_max"] > 1e-6  # the norm before the clip
+    # Adam's first step is about lr per weight whatever the gradient's scale, unless it is under Adam's eps (1e-8):
+    # clipped to 1e-12 the weights barely move
+    assert moved[1e-12] < 0.01 * moved[None]
+    assert all(torch.equal(ld.state_dict()[k], v) for k, v in before.items())  # the original LD is not changed
 
 
 def test_refit_data_indexes_next_rollout_and_last_stacks():

@@ -55,12 +55,14 @@ def refit_data(data: PairData, z: np.ndarray, g_all: np.ndarray, train_g: np.nda
 
 def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: float, w_dynamics: float,
                    noise: float, w_outcome: float, device: str = "cpu",
-                   batch: int = REFIT_BATCH, on_epoch: Callable[[dict[str, float]], None] | None = None) -> tuple[Any, list[dict[str, float]]]:
+                   batch: int = REFIT_BATCH, on_epoch: Callable[[dict[str, float]], None] | None = None,
+                   clip: float | None = None) -> tuple[Any, list[dict[str, float]]]:
     """A copy of ``dynamics`` fitted for ``epochs`` epochs on the fixed latents (the original is not changed), and
     the per-epoch mean of each term (and ``total``). The weights returned are those after the epoch with the lowest
     mean total loss (the training objective: the gradient through a long rollout can spike an epoch, and the last
-    one must not be such a spike); the history marks it (``kept``). Seeded batches and noise (``seed``): the same
-    inputs give the same weights."""
+    one must not be such a spike); the history marks it (``kept``) and has each epoch's largest gradient norm
+    (``grad_norm_max``, before ``clip``: the gradient's norm is scaled down to ``clip`` where larger). Seeded batches
+    and noise (``seed``): the same inputs give the same weights."""
     import torch
     import torch.nn.functional as F
 
@@ -77,6 +79,7 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
     for epoch in range(1, epochs + 1):
         order = np.random.default_rng([int(seed), epoch]).permutation(rd.rows.size)
         sums = {"dynamics": 0.0, "denoise": 0.0, "outcome": 0.0, "total": 0.0}
+        grad_max = 0.0
         for s in range(0, order.size, batch):
             sel = order[s : s + batch]
             zk = z[torch.from_numpy(rd.rows[sel]).to(device)]
@@ -96,10 +99,12 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
             total = w_dynamics * (terms["dynamics"] + terms.get("denoise", 0.0)) + w_outcome * terms.get("outcome", 0.0)
             opt.zero_grad(set_to_none=True)
             total.backward()
+            grad_max = max(grad_max, float(torch.nn.utils.clip_grad_norm_(ld.parameters(), clip or float("inf"))))
             opt.step()
             for k, v in (*terms.items(), ("total", total)):
                 sums[k] += float(v.detach()) * sel.size
-        history.append({"epoch": epoch, **{k: v / order.size for k, v in sums.items()}, "kept": 0})
+        history.append({"epoch": epoch, **{k: v / order.size for k, v in sums.items()}, "grad_norm_max": grad_max,
+                        "kept": 0})
         if best is None or history[-1]["total"] < best[0]:
             best = (history[-1]["total"], copy.deepcopy(ld.state_dict()))
             for row in history:

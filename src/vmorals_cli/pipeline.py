@@ -71,9 +71,9 @@ def resolve_preset(
     """(the preset's tables with the options applied, the stages to run, the model name) for `vmorals run`.
 
     The preset rules: ``--seed`` sets collect's and train's seed; ``--observations state`` applies the preset's
-    ``[train_state]`` table, drops the image-only stages (mask) and names the model "morals"; a ``[graph_d<d>]``
-    table (d = the latent dimension, after ``--latent-dim`` and ``--set train.latent_dim``) updates ``[graph]``
-    (a finer grid per axis where d is smaller); ``--set`` comes last."""
+    ``[train_state]`` table, drops the image-only stages (mask) and names the model "morals"; a ``[<stage>_d<d>]``
+    table (d = the latent dimension, after ``--latent-dim`` and ``--set train.latent_dim``) updates ``[<stage>]``
+    (``[graph_d2]``: a finer grid per axis where d is smaller; ``[train_d2]``); ``--set`` comes last."""
     if observations not in OBSERVATIONS:
         raise UsageError(f"--observations must be image or state, not {observations!r}")
     table = load_preset(name)
@@ -89,9 +89,10 @@ def resolve_preset(
         apply_override(table, assignment)
     dim = table.get("train", {}).get("latent_dim", stage_table.get("train").config_class().latent_dim)
     set_by_hand = {a.partition("=")[0].strip() for a in overrides}
-    for key, value in table.get(f"graph_d{dim}", {}).items():
-        if f"graph.{key}" not in set_by_hand:
-            table.setdefault("graph", {})[key] = value
+    for stage in (st.name for st in stage_table.STAGES):
+        for key, value in table.get(f"{stage}_d{dim}", {}).items():
+            if f"{stage}.{key}" not in set_by_hand:
+                table.setdefault(stage, {})[key] = value
     if model is None:  # the train stage's own default for these observations
         model = stage_table.get("train").config_class()(observations=observations).resolved().model
     return table, [st.name for st in stage_table.pipeline(observations)], model

@@ -79,6 +79,9 @@ class TrainConfig:
     w_outcome: float = option(1.0, "λ5: weight of the refit's outcome term: LD rolled from z_k to its trajectory's "
                               "end, against the last latents of its outcome (with --dyn-refit; docs/training.md).",
                               "--w-outcome")
+    refit_clip: float = option(1.0, "The refit's gradient-norm clip (0 = none): the gradient through LD's long "
+                               "rollouts can explode in one step and spoil the epochs after it (docs/training.md).",
+                               "--refit-clip")
     margin: float = option(1.0, "m: inter-class margin (on the squared latent distance).", "--margin")
     width: int = option(16, "First conv layer channels (x2 per layer, max x8; MLP hidden units for states).",
                         "--width")
@@ -150,6 +153,7 @@ class TrainConfig:
             ("max_minutes", 0, None, "0 = no limit"),
             ("margin", 0, None, ""),
             ("dyn_noise", 0, 2, "in latent units; the latent space is [-1, 1]^d"),
+            ("refit_clip", 0, None, "0 = no clip"),
         ):
             check_range(c, name, low, high, why)
         for name in ("w_recon", "w_dynamics", "w_recon_pred", "w_contrast", "w_outcome"):
@@ -462,7 +466,7 @@ class Trainer:
         cfg = self.cfg
         return {"after_epoch": self.epoch_done, "epochs": cfg.dyn_refit, "seed": cfg.seed, "lr": cfg.lr,
                 "w_dynamics": cfg.w_dynamics, "rollout": cfg.rollout, "dyn_noise": cfg.dyn_noise,
-                "w_outcome": cfg.w_outcome, "batch": REFIT_BATCH,
+                "w_outcome": cfg.w_outcome, "batch": REFIT_BATCH, "clip": cfg.refit_clip or None,
                 "outcome": "nearest last latent of the outcome", "kept": "the epoch of the lowest total"}
 
     def _refit(self) -> None:
@@ -483,7 +487,7 @@ class Trainer:
                                      total=cfg.dyn_refit, status="") as task:
                 ld, hist = refit_dynamics(
                     self.model.dynamics, rd, cfg.dyn_refit, cfg.seed, cfg.lr, cfg.w_dynamics, cfg.dyn_noise,
-                    cfg.w_outcome, self.device,
+                    cfg.w_outcome, self.device, clip=cfg.refit_clip or None,
                     on_epoch=lambda row: task.advance(status=" ".join(
                         f"{k}={row[k]:.4f}" for k in ("dynamics", "denoise", "outcome"))))
             self.refit = {"settings": settings, "dynamics": ld.state_dict(), "history": hist,
