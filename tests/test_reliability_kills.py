@@ -298,6 +298,19 @@ def test_workers_die_with_a_killed_collect(tmp_path):
     first = snapshot()
     time.sleep(1.5)
     assert snapshot() == first
-    alive = [w for w in workers if Path(f"/proc/{w}").exists() and
-             Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1].split()[0] not in ("Z", "X")]
-    assert alive == []
+    def alive() -> list[int]:
+        out = []
+        for w in workers:
+            try:
+                if Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1].split()[0] not in ("Z", "X"):
+                    out.append(w)
+            except OSError:  # gone
+                pass
+        return out
+
+    # a worker notices its parent's death at its next step; on a loaded machine that can take a few seconds
+    deadline = time.time() + 20
+    while alive() and time.time() < deadline:
+        time.sleep(0.2)
+    assert alive() == []
+    assert snapshot() == first
