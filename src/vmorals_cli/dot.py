@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from .labelling import map_attractors, trivial_sets
+
 __all__ = ["PALETTE", "SUCCESS_PALETTE", "FAILURE_PALETTE", "AMBIGUOUS_COLOUR", "NONE_COLOUR", "MORSE_COLOUR", "attractor_colours", "shown_morse_sets",
            "morse_graph_dot"]
 
@@ -66,8 +68,6 @@ def morse_graph_dot(
     ``terminals`` (default: the attractors that end paths, labelling.map_attractors) are the Morse sets coloured as in the ROA plot; a terminal set that is
     not an attractor (`roa --terminals data`) is marked "terminal". Trivial Morse sets are hidden unless ``full``
     (:func:`shown_morse_sets`); the graph's label says how many."""
-    from .labelling import map_attractors, trivial_sets
-
     atts = [int(a) for a in morse_graph.get("attractors", [])]
     ends = map_attractors(atts, trivial_sets(morse_graph))[0] if terminals is None else [int(t) for t in terminals]
     colours = attractor_colours(ends, success)

@@ -130,7 +130,7 @@ def authors_count(grid: Any, cells: np.ndarray, reach: np.ndarray, terminals: li
 
 
 def _graph_measures(mg: dict[str, Any], terminals: list[int], attractor_success: dict[int, bool],
-                    paper_case: np.ndarray) -> dict[str, Any]:
+                    paper_case: np.ndarray, left_out: int) -> dict[str, Any]:
     """What the Morse graph itself says (issue: a true graph, not only a score)."""
     sets = mg.get("morse_sets", [])
     has_index = all("trivial" in m for m in sets)
@@ -141,7 +141,7 @@ def _graph_measures(mg: dict[str, Any], terminals: list[int], attractor_success:
     return {
         "morse_sets": len(sets),
         "nontrivial_morse_sets": sum(not m["trivial"] for m in sets) if has_index else None,
-        "trivial_attractors": sum(1 for a in mg.get("attractors", []) if sets[int(a)].get("trivial", False)),
+        "trivial_attractors": left_out,  # roa's: the trivial leaves that end no path (none when all are trivial)
         # closed: F maps the set into itself (an attracting block of the model); else some of its paths leave
         "attractors": [{"id": a, "size": int(sets[a]["size"]), "outcome": o, "trivial": bool(sets[a].get("trivial")),
                         "closed": sets[a].get("exit_cells") == 0 if "exit_cells" in sets[a] else None}
@@ -203,7 +203,8 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
                  "outside": cfg.outside, "text": RULE},
         "success_attractors": sorted(success),
         "methods": methods,
-        "graph": _graph_measures(mg, terminals, attractor_success, paper_case),
+        "graph": _graph_measures(mg, terminals, attractor_success, paper_case,
+                                 len(info.get("trivial_attractors", []))),
     }
     out = save_score(project, cfg.model, cfg.split, result)
     mm = methods["morse_graph"]
