@@ -7,7 +7,7 @@ import pytest
 
 from vmorals_cli.morse import morse as ms
 from vmorals_cli.morse.grid import unit_grid
-from vmorals_cli.roa_plots import _projection, plot_roa, view_box
+from vmorals_cli.roa_plots import _projection, plot_roa, view_box, zoom_axes
 
 
 def _case(d: int, k: int = 3):
@@ -76,3 +76,26 @@ def test_basin_colours_follow_the_outcome_in_every_picture():
     dot = morse_graph_dot(mg, success={1: False, 2: True})
     line = {int(ln.split()[0]): ln for ln in dot.splitlines() if ln.strip()[:1].isdigit() and "->" not in ln}
     assert f'fillcolor="{SUCCESS_PALETTE[0]}"' in line[2] and f'fillcolor="{FAILURE_PALETTE[0]}"' in line[1]
+
+
+def test_a_thin_band_is_stretched_to_fill_its_panel_and_says_so():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (thin, square) = plt.subplots(1, 2)
+    thin.set_xlabel("z1")
+    thin.set_ylabel("z2")
+    # a band 1.2 wide and 0.2 tall: to scale it would be a strip of a sixth of the panel's height
+    assert zoom_axes(thin, np.array([-1.0, -0.2]), np.array([0.2, 0.0]), (0, 1))
+    assert thin.get_aspect() == "auto"
+    assert thin.get_ylabel() == "z2 (stretched 6x: not to scale)" and thin.get_xlabel() == "z1"
+    assert thin.get_xlim() == (-1.0, 0.2) and thin.get_ylim() == (-0.2, 0.0)
+    square.set_xlabel("z1")
+    square.set_ylabel("z3")
+    # axes (0, 2) of a 3D box: only those two extents count, and 1.5 : 1 keeps the scale and the labels
+    assert not zoom_axes(square, np.array([0.0, -5.0, 0.0]), np.array([1.5, 5.0, 1.0]), (0, 2))
+    assert square.get_aspect() == 1.0 and square.get_ylabel() == "z3"
+    assert square.get_xlim() == (0.0, 1.5) and square.get_ylim() == (0.0, 1.0)
+    plt.close(fig)

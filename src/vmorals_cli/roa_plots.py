@@ -106,17 +106,39 @@ def _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0
         if len(zT):
             ax.scatter(zT[m, 0], yT[m], marker="o", s=16, facecolors="none", edgecolors=colour, linewidths=0.9,
                        label=f"final latent ({name})")
-    if d == 2:  # the part of the plane the valid cells and the latents fill (often a thin band of it)
-        (x0, y0_), (x1, y1) = view_box(grid, cells, np.concatenate([z0, zT]) if len(zT) else z0)
-        ax.set_xlim(x0, x1)
-        ax.set_ylim(y0_, y1)
     ax.set_xlabel("z1")
     ax.set_ylabel("z2" if d == 2 else "")
+    if d == 2:  # the part of the plane the valid cells and the latents fill (often a thin band of it)
+        lo, hi = view_box(grid, cells, np.concatenate([z0, zT]) if len(zT) else z0)
+        zoom_axes(ax, lo, hi, (0, 1))
     h2, _ = ax.get_legend_handles_labels()
     _legend(fig, attractors, success, h2)
     fig.suptitle("Regions of attraction (Morse sets darker)")
     fig.tight_layout(rect=(0, 0.12, 1, 0.95))
     _save(fig, path)
+
+
+#: Past this ratio of the two extents a zoomed plane is drawn stretched to fill its panel, not to scale: the latents
+#: often fill a thin band (one axis 5-10x the other), which to scale is a strip of a few pixels.
+MAX_ASPECT = 2.0
+
+
+def zoom_axes(ax, lo: np.ndarray, hi: np.ndarray, axes: tuple[int, int]) -> bool:
+    """Limit ``ax`` to the box (lo, hi) on the latent ``axes``; a box whose extents differ by more than
+    :data:`MAX_ASPECT` fills the panel instead of keeping the scale, and its axis labels say by how much the shorter
+    axis is stretched. Whether it was stretched."""
+    (a, b) = axes
+    ax.set_xlim(lo[a], hi[a])
+    ax.set_ylim(lo[b], hi[b])
+    wx, wy = float(hi[a] - lo[a]), float(hi[b] - lo[b])
+    ratio = max(wx, wy) / max(min(wx, wy), 1e-12)
+    if ratio <= MAX_ASPECT:
+        ax.set_aspect("equal")
+        return False
+    ax.set_aspect("auto")
+    short = ax.yaxis if wy < wx else ax.xaxis
+    short.set_label_text(f"{short.get_label_text()} (stretched {ratio:.0f}x: not to scale)")
+    return True
 
 
 def view_box(grid: Grid, cells: np.ndarray, points: np.ndarray, pad: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
@@ -199,10 +221,9 @@ def _plot_3d(path, grid, cells, basin, morse_of_cell, attractors, success, z0, l
         ax.imshow(_projection(grid, cells, basin, attractors, (a, b), success), origin="lower", interpolation="nearest",
                   extent=(grid.lower[a], grid.upper[a], grid.lower[b], grid.upper[b]))
         ax.scatter(z0[:, a], z0[:, b], c=truth, s=8, edgecolors="k", linewidths=0.3)
-        ax.set_xlim(lo[a], hi[a])
-        ax.set_ylim(lo[b], hi[b])
         ax.set_xlabel(f"z{a + 1}")
         ax.set_ylabel(f"z{b + 1}")
+        zoom_axes(ax, lo, hi, (a, b))
         ax.set_title(f"projection onto (z{a + 1}, z{b + 1}): majority basin", fontsize=9)
     extra = [Line2D([], [], marker="o", ls="", color=SUCCESS_COLOUR, label="initial latent (success)"),
              Line2D([], [], marker="o", ls="", color=FAILURE_COLOUR, label="initial latent (failure)")]
