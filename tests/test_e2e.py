@@ -132,3 +132,32 @@ def test_a_config_field_added_later_does_not_redo_a_finished_stage(cli):
     table["graph"]["subdiv"] = 3
     (changed,) = pipeline.plan(project, table, ["graph"], "vmorals")
     assert changed.skip_reason == ""
+
+
+def test_a_record_made_before_an_option_that_changes_the_result_is_redone(cli):
+    """A refit recorded before --refit-clip was not clipped, a training before --dyn-noise had no denoising term and a
+    graph before --valid-radius used the neighbours only: `vmorals run` redoes them rather than take them for runs
+    of today's defaults; a record without a refit, or that states the field, is kept."""
+    from vmorals_cli import pipeline
+    from vmorals_cli.project import Project
+
+    project = Project(cli.project)
+    table = pipeline.load_preset("pendulum")
+    train_step, graph_step = pipeline.plan(project, table, ["train", "graph"], "vmorals")
+    train, graph = dict(train_step.params), dict(graph_step.params)
+    assert train["dyn_refit"] > 0 and train["refit_clip"] == 1.0 and graph["valid_radius"] == "auto"
+
+    def skip(train_rec, graph_rec):
+        project.start("train", "vmorals", params=train_rec).finish(outputs=[])
+        project.start("graph", "vmorals", params=graph_rec).finish(outputs=[], upstream=["train:vmorals"])
+        return [s.skip_reason for s in pipeline.plan(project, table, ["train", "graph"], "vmorals")]
+
+    done = "done with these parameters"
+    assert skip(train, graph) == [done, done]
+    without = {k: v for k, v in train.items() if k != "refit_clip"}
+    assert skip(without, graph) == ["", ""]  # an unclipped refit: train runs again (and so does the graph of it)
+    assert skip({k: v for k, v in train.items() if k != "dyn_noise"}, graph) == ["", ""]
+    assert skip(train, {k: v for k, v in graph.items() if k != "valid_radius"}) == [done, ""]
+    table["train"]["dyn_refit"] = 0  # no refit: the clip never mattered, so its absence is today's default
+    train_step, graph_step = pipeline.plan(project, table, ["train", "graph"], "vmorals")
+    assert skip({k: v for k, v in train_step.params.items() if k != "refit_clip"}, dict(graph_step.params)) == [done, done]

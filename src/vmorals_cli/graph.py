@@ -67,6 +67,12 @@ class GraphConfig:
                               "among those within 0.02 of their best training score the fewest non-trivial Morse "
                               "sets, then the finest grid) or score (the training score alone).")
 
+    @staticmethod
+    def record_defaults(recorded: dict[str, Any]) -> dict[str, Any]:
+        """What a graph record made before --valid-radius ran with: the occupied cells and their neighbours ("0"),
+        not the default "auto" (see TrainConfig.record_defaults)."""
+        return {"valid_radius": "0"}
+
     def check(self) -> None:
         """A one-line UsageError for a bad value, naming the allowed range (NaN and inf refused for every number);
         the grid's size against the latent dimension is checked by :func:`check_grid` once d is known."""

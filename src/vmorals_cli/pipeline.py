@@ -298,8 +298,11 @@ def _reads_a_rerun(st: stage_table.Stage, rerun: set[str]) -> bool:
 def _same_params(recorded: dict[str, Any], params: dict[str, Any], cls: type,
                  ignore: frozenset[str] = frozenset()) -> bool:
     """Recorded parameters equal the planned ones, ``ignore`` (run-only fields) left out; a field the record lacks
-    (added to the config after that run) counts as its default, so a new option does not redo finished stages."""
+    (added to the config after that run) counts as its default, so a new option does not redo finished stages --
+    unless the config's ``record_defaults(recorded)`` says what that run did instead (an option whose default
+    changes the result: a refit made before the clip was not clipped, so it is redone)."""
     defaults = _jsonish(dataclasses.asdict(cls()))
+    defaults.update(_jsonish(cls.record_defaults(recorded)) if hasattr(cls, "record_defaults") else {})
     filled = _resolved(cls, {**{k: v for k, v in defaults.items() if k not in recorded}, **recorded}, from_file=True)
     planned = _resolved(cls, _jsonish(params))
     return ({k: v for k, v in filled.items() if k not in ignore}

@@ -114,6 +114,16 @@ class TrainConfig:
     def weights(self) -> tuple[float, float, float, float]:
         return (self.w_recon, self.w_dynamics, self.w_recon_pred, self.w_contrast)
 
+    @staticmethod
+    def record_defaults(recorded: dict[str, Any]) -> dict[str, Any]:
+        """What a train record made before an option existed ran with, where the option's default would not
+        reproduce it (`vmorals run` compares a record with the planned parameters, a field the record lacks counting
+        as its default otherwise): no denoising term before --dyn-noise, no clip in a refit before --refit-clip."""
+        out: dict[str, Any] = {"dyn_noise": 0.0}
+        if recorded.get("dyn_refit"):
+            out["refit_clip"] = 0.0
+        return out
+
     def resolved(self) -> TrainConfig:
         """A copy with the defaults that depend on the observations filled in: the model name ("vmorals" for
         images, "morals" for states), the encoder (model.DEFAULT_ENCODERS) and h = 1 for states."""
