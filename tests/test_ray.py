@@ -333,3 +333,24 @@ def test_ray_joins_a_running_cluster_at_its_address(reference, tmp_path):
     finally:
         head.stdin.close()
         head.wait(timeout=60)
+
+
+def test_a_connect_left_running_logs_nothing_after_the_one_line_error():
+    """When the join times out, the connect thread goes on and Ray's C++ client logs its retries to file descriptor
+    2 seconds later (under load after the error line: "Failed to connect to GCS ... within 5 seconds"). The held
+    descriptor stays on its file for the rest of the process; Python's stderr (the error line) reaches the console."""
+    code = (
+        "import os, sys\n"
+        "from vmorals_cli.executors_ray import _stderr_held\n"
+        "with _stderr_held() as held:\n"
+        "    os.write(2, b'during the hold\\n')\n"
+        "    held.keep()\n"
+        "os.write(2, b'C++ log after the hold\\n')\n"
+        "print('error: the one line', file=sys.stderr)\n"
+        "with _stderr_held() as held:\n"
+        "    pass\n"
+        "print('a later hold restores', file=sys.stderr)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr.splitlines() == ["error: the one line", "a later hold restores"]

@@ -28,6 +28,7 @@ without Ray installed; without it, asking for the backend is one line with the p
 from __future__ import annotations
 
 import contextlib
+import io
 import logging
 import os
 import re
@@ -140,6 +141,8 @@ def connect(address: str | None, workers: int) -> bool:
     with _stderr_held() as held:  # Ray's C++ client logs its retries to stderr: shown only if it joins
         thread.start()
         thread.join(timeout)
+        if thread.is_alive():
+            held.keep()
     if "error" not in box and not thread.is_alive():
         held.replay()
     if thread.is_alive():
@@ -207,6 +210,13 @@ class _Held:
 
     def __init__(self) -> None:
         self.file = tempfile.TemporaryFile()
+        self.kept = False
+
+    def keep(self) -> None:
+        """Leave file descriptor 2 on the file after the hold, for the rest of the process, and give Python's
+        ``sys.stderr`` the console instead: a connect left running in a thread (it timed out) goes on logging its
+        retries from C++ ("Failed to connect to GCS ... within 5 seconds"), which would follow the one-line error."""
+        self.kept = True
 
     def replay(self) -> None:
         self.file.seek(0)
@@ -228,8 +238,12 @@ def _stderr_held() -> Iterator[_Held]:
         yield held
     finally:
         sys.stderr.flush()
-        os.dup2(saved, 2)
-        os.close(saved)
+        if held.kept:
+            sys.stderr = io.TextIOWrapper(os.fdopen(saved, "wb", buffering=0), encoding=sys.stderr.encoding,
+                                          errors="backslashreplace", line_buffering=True)
+        else:
+            os.dup2(saved, 2)
+            os.close(saved)
 
 
 def _first_line(exc: BaseException) -> str:
