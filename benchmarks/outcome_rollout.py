@@ -6,7 +6,11 @@ For a trained model of a project, on its validation trajectories:
   point classified by a k-NN on the training trajectories' final latents (the outcome LD's flow gives a start; the
   Morse graph's basins cannot be better than the flow they are computed from),
 - how far the rollout ends from the trajectory's own final latent (median, per outcome), and LD's error along the
-  data after j = 1, 4, 12, 24 steps.
+  data after j = 1, 4, 12, 24 steps,
+- whether each outcome's final latents stay where they are under LD: how far LD^J (J = 200) carries every training
+  trajectory's final latent (median, per outcome). A final set that LD carries away (a distance of the order of the
+  latent's extent) cannot be an attractor of the Morse graph. (Some failed CartPole trajectories end near the
+  success end, so "the nearest final latent of the outcome" would not show it.)
 The model's LD is the one the graph stage loads (the refit one after `train --dyn-refit`). docs/training.md ("LD
 refit") has what this measured.
 
@@ -24,6 +28,9 @@ import torch
 
 from vmorals_cli import artifacts, metrics
 from vmorals_cli.project import Project
+
+
+HOLD_J = 200  # LD steps from the final latents for the invariance check
 
 
 def _f1(y: np.ndarray, pred: np.ndarray) -> float:
@@ -95,6 +102,10 @@ def main() -> None:
             line += (f"   |LD^n(z0) - zT| median {np.median(err[va]):.3f} (successes {np.median(err[va & (y == 1)]):.3f}, "
                      f"failures {np.median(err[va & (y == 0)]):.3f})")
         print(line)
+    moved = np.linalg.norm(_iterate(ld, zT[tr], HOLD_J)[-1] - zT[tr], axis=1)
+    held = [f"{name} {np.median(moved[y[tr] == lab]):.3f}" for lab, name in ((1, "successes"), (0, "failures"))
+            if np.any(y[tr] == lab)]
+    print(f"  |LD^{HOLD_J}(zT) - zT| over the training trajectories, median: " + ", ".join(held))
     errs = _data_errors(ld, lat, np.asarray(split["val"])[: a.error_trajectories], tau, (1, 4, 12, 24))
     print("  LD^j error along the data: " + "   ".join(
         f"j={j} median {np.median(e):.4f} p90 {np.quantile(e, 0.9):.4f}" for j, e in errs.items()))

@@ -161,3 +161,10 @@ def test_a_record_made_before_an_option_that_changes_the_result_is_redone(cli):
     table["train"]["dyn_refit"] = 0  # no refit: the clip never mattered, so its absence is today's default
     train_step, graph_step = pipeline.plan(project, table, ["train", "graph"], "vmorals")
     assert skip({k: v for k, v in train_step.params.items() if k != "refit_clip"}, dict(graph_step.params)) == [done, done]
+    # the CartPole preset holds the final sets (--w-hold 1): its refits made before the hold term are redone
+    table = pipeline.load_preset("cartpole")
+    train_step, graph_step = pipeline.plan(project, table, ["train", "graph"], "vmorals")
+    train, graph = dict(train_step.params), dict(graph_step.params)
+    assert train["w_hold"] == 1.0
+    assert skip(train, graph) == [done, done]
+    assert skip({k: v for k, v in train.items() if k not in ("w_hold", "hold_steps")}, graph) == ["", ""]

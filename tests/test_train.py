@@ -420,3 +420,60 @@ def test_outcome_loss_is_the_distance_to_the_nearest_last_latent_of_the_outcome(
     assert float(loss.detach()) == pytest.approx(expected, rel=1e-5)
     loss.backward()
     assert float(z_end.grad[2, 1]) > 0  # pulled away from the failure point, toward the success ones
+
+
+def test_hold_loss_follows_ld_from_the_last_latents_and_measures_each_step():
+    """LD a fixed shift: the k-th step of it from a final latent lies k·shift away from the outcome's set, so the
+    term is the mean over the J steps of those squared distances (per dimension); with LD the identity it is 0."""
+    from vmorals_cli.dynamics_fit import hold_loss
+
+    finals = torch.tensor([[0.0, 0.0], [1.0, 1.0]])
+    final_labels = torch.tensor([1, 0])
+
+    def shift(z):
+        return z + torch.tensor([0.1, 0.0])
+
+    loss = hold_loss(shift, finals, final_labels, finals, final_labels, steps=3)
+    expected = sum((0.1 * j) ** 2 for j in (1, 2, 3)) / 3 / 2  # both points, each k·0.1 off along x
+    assert float(loss) == pytest.approx(expected, rel=1e-5)
+    assert float(hold_loss(lambda z: z, finals, final_labels, finals, final_labels, steps=5)) == 0.0
+    # a step that carries the success point onto the failure one counts as far from the success set
+    swap = hold_loss(lambda z: z.flip(0), finals, final_labels, finals, final_labels, steps=1)
+    assert float(swap) == pytest.approx(1.0, rel=1e-5)
+
+
+def test_the_hold_term_makes_a_leaking_final_set_invariant():
+    """LD that carries the failure's last latent away: with --w-hold the refit pulls LD's flow from the failure
+    finals back onto them (the hold term falls), without it the term is not in the history; the settings say
+    whether it was on."""
+    from vmorals_cli.dynamics_fit import RefitData, hold_loss, refit_dynamics
+    from vmorals_cli.model import LatentDynamics
+
+    torch.manual_seed(0)
+    ld = LatentDynamics(2, hidden=16, layers=1)
+    z = np.array([[0.5, 0.5], [0.6, 0.5], [-0.5, -0.5], [-0.6, -0.5]], np.float32)
+    rd = RefitData(z=z, rows=np.array([1, 3]), targets=np.array([[0], [2]]), steps=np.array([1, 1]),
+                   labels=np.array([1, 0]), finals=np.array([0, 2]), final_labels=np.array([1, 0]))
+    fin, lab = torch.from_numpy(z[[0, 2]]), torch.tensor([1, 0])
+    _, plain = refit_dynamics(ld, rd, 3, 0, 0.01, 1.0, 0.0, 1.0, batch=8)
+    assert "hold" not in plain[0] or plain[0]["hold"] == 0.0
+    out, hist = refit_dynamics(ld, rd, 60, 0, 0.01, 1.0, 0.0, 1.0, batch=8, w_hold=1.0, hold_steps=4)
+    with torch.no_grad():
+        before = float(hold_loss(ld, fin, lab, fin, lab, 4))
+        after = float(hold_loss(out, fin, lab, fin, lab, 4))
+    assert hist[0]["hold"] > 0 and after < 0.2 * before
+
+
+def test_the_hold_term_is_in_the_refit_settings_only_when_on(tmp_path):
+    """--w-hold changes the refit's settings (so a stored refit without it is redone, the joint networks kept);
+    off, the settings are those of the refits made before the term existed (so those are reused)."""
+    proj = make_project(tmp_path / "p")
+    run(proj, _cfg(epochs=1, tau=2, dyn_refit=2))
+    ck = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert "w_hold" not in ck["refit"]["settings"] and "hold_steps" not in ck["refit"]["settings"]
+    rec = run(proj, _cfg(epochs=1, tau=2, dyn_refit=2, w_hold=1.0, hold_steps=3))
+    ck2 = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert ck2["refit"]["settings"]["w_hold"] == 1.0 and ck2["refit"]["settings"]["hold_steps"] == 3
+    assert rec["figures"]["refit_hold"] > 0 and all(r["hold"] > 0 for r in ck2["refit"]["history"])
+    for k, v in ck["state"]["model"].items():  # the joint networks are not retrained
+        torch.testing.assert_close(ck2["state"]["model"][k], v)

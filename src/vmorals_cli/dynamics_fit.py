@@ -5,7 +5,9 @@ space only. This step freezes the encoder, encodes every stack once and fits LD 
 latents of the training trajectories, with the joint objective's terms that involve LD alone: the dynamics term
 (with ``--rollout m``, the mean over LD^1..LD^m), the denoising term (``--dyn-noise``) and the outcome term
 (``--w-outcome``: LD^n(z_k), n the τ-steps to the trajectory's end, against the nearest last latent of a training
-trajectory with the same outcome). docs/training.md says why and what
+trajectory with the same outcome) and the hold term (``--w-hold``: LD^1..LD^J from each training trajectory's last
+latent, moved by the denoising noise, against the nearest last latent of the same outcome, so that each outcome's set
+of final latents is invariant under LD and attracts its neighbourhood). docs/training.md says why and what
 it did. Pure functions on arrays: the Trainer builds the index arrays and stores the result in the checkpoint.
 """
 
@@ -19,10 +21,13 @@ import numpy as np
 
 from .dataset import PairData
 
-__all__ = ["RefitData", "refit_data", "refit_dynamics", "outcome_loss", "REFIT_BATCH"]
+__all__ = ["RefitData", "refit_data", "refit_dynamics", "outcome_loss", "hold_loss", "REFIT_BATCH", "HOLD_BATCH"]
 
 #: Rows per batch of the refit (latents only: much cheaper per row than the joint epochs' stacks).
 REFIT_BATCH = 256
+#: Last latents per batch that the hold term follows (each is followed about 10 times an epoch on the presets' data:
+#: 140 batches, 800 last latents; 256 per batch tripled the refit's time and changed nothing that was measured).
+HOLD_BATCH = 64
 
 
 @dataclass
@@ -56,13 +61,16 @@ def refit_data(data: PairData, z: np.ndarray, g_all: np.ndarray, train_g: np.nda
 def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: float, w_dynamics: float,
                    noise: float, w_outcome: float, device: str = "cpu",
                    batch: int = REFIT_BATCH, on_epoch: Callable[[dict[str, float]], None] | None = None,
-                   clip: float | None = None) -> tuple[Any, list[dict[str, float]]]:
+                   clip: float | None = None, w_hold: float = 0.0, hold_steps: int = 12,
+                   hold_batch: int = HOLD_BATCH) -> tuple[Any, list[dict[str, float]]]:
     """A copy of ``dynamics`` fitted for ``epochs`` epochs on the fixed latents (the original is not changed), and
     the per-epoch mean of each term (and ``total``). The weights returned are those after the epoch with the lowest
     mean total loss (the training objective: the gradient through a long rollout can spike an epoch, and the last
     one must not be such a spike); the history marks it (``kept``) and has each epoch's largest gradient norm
-    (``grad_norm_max``, before ``clip``: the gradient's norm is scaled down to ``clip`` where larger). Seeded batches
-    and noise (``seed``): the same inputs give the same weights."""
+    (``grad_norm_max``, before ``clip``: the gradient's norm is scaled down to ``clip`` where larger). With
+    ``w_hold`` > 0 each batch adds the hold term (:func:`hold_loss`) on ``hold_batch`` last latents, drawn in turn
+    from a seeded permutation. Seeded batches and noise (``seed``): the same inputs give the same
+    weights."""
     import torch
     import torch.nn.functional as F
 
@@ -78,7 +86,9 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
     best: tuple[float, dict[str, Any]] | None = None
     for epoch in range(1, epochs + 1):
         order = np.random.default_rng([int(seed), epoch]).permutation(rd.rows.size)
-        sums = {"dynamics": 0.0, "denoise": 0.0, "outcome": 0.0, "total": 0.0}
+        sums = {"dynamics": 0.0, "denoise": 0.0, "outcome": 0.0, "hold": 0.0, "total": 0.0}
+        fin_order = np.random.default_rng([int(seed), epoch, 1]).permutation(rd.finals.size)
+        fin_at = 0
         grad_max = 0.0
         for s in range(0, order.size, batch):
             sel = order[s : s + batch]
@@ -96,7 +106,16 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
                 steps = torch.from_numpy(rd.steps[sel]).to(device)
                 terms["outcome"] = outcome_loss(rollout_to(ld, zk, steps), torch.from_numpy(rd.labels[sel]).to(device),
                                                 finals, final_lab)
-            total = w_dynamics * (terms["dynamics"] + terms.get("denoise", 0.0)) + w_outcome * terms.get("outcome", 0.0)
+            if w_hold > 0:
+                pick = np.take(fin_order, np.arange(fin_at, fin_at + min(hold_batch, fin_order.size)), mode="wrap")
+                fin_at += pick.size
+                f0 = finals[torch.from_numpy(pick).to(device)]
+                if noise > 0:
+                    f0 = f0 + noise * torch.randn(f0.shape, generator=gen).to(device)
+                terms["hold"] = hold_loss(ld, f0, final_lab[torch.from_numpy(pick).to(device)], finals, final_lab,
+                                          hold_steps)
+            total = (w_dynamics * (terms["dynamics"] + terms.get("denoise", 0.0)) + w_outcome * terms.get("outcome", 0.0)
+                     + w_hold * terms.get("hold", 0.0))
             opt.zero_grad(set_to_none=True)
             total.backward()
             grad_max = max(grad_max, float(torch.nn.utils.clip_grad_norm_(ld.parameters(), clip or float("inf"))))
@@ -125,3 +144,15 @@ def outcome_loss(z_end: Any, labels: Any, finals: Any, final_labels: Any) -> Any
     d2 = torch.cdist(z_end, finals).square()
     d2 = torch.where(labels[:, None] == final_labels[None, :], d2, torch.full_like(d2, float("inf")))
     return d2.min(dim=1).values.mean() / z_end.shape[1]
+
+
+def hold_loss(ld: Any, z0: Any, labels: Any, finals: Any, final_labels: Any, steps: int) -> Any:
+    """The mean over j = 1..``steps`` of :func:`outcome_loss` of LD^j(``z0``): zero when LD keeps each of the
+    points ``z0`` (last latents of an outcome, perhaps moved by noise) within the set of last latents of that outcome
+    at every step. An attractor of the Morse graph is a set that F maps into itself; this term asks LD for that
+    on each outcome's final latents, which the outcome term alone (LD^n for the n steps of the data) does not."""
+    roll, total = z0, z0.new_zeros(())
+    for _ in range(steps):
+        roll = ld(roll)
+        total = total + outcome_loss(roll, labels, finals, final_labels)
+    return total / steps

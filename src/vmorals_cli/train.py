@@ -37,7 +37,7 @@ from . import distributed
 from .artifacts import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint, save_latents
 from .config import check_finite, check_range, option
 from .dataset import PairData, balanced_batches, load_pair_data, spaced
-from .dynamics_fit import REFIT_BATCH
+from .dynamics_fit import HOLD_BATCH, REFIT_BATCH
 from .errors import TrainingError, UsageError
 from .fileio import kill_point
 from .project import Project, library_versions
@@ -79,6 +79,11 @@ class TrainConfig:
     w_outcome: float = option(1.0, "λ5: weight of the refit's outcome term: LD rolled from z_k to its trajectory's "
                               "end, against the last latents of its outcome (with --dyn-refit; docs/training.md).",
                               "--w-outcome")
+    w_hold: float = option(0.0, "λ6: weight of the refit's hold term: LD^1..LD^J from the training trajectories' "
+                           "last latents (plus the --dyn-noise noise) against the last latents of their outcome, "
+                           "so each outcome's final set is invariant under LD (with --dyn-refit; 0 = off; "
+                           "docs/training.md).", "--w-hold")
+    hold_steps: int = option(12, "J: the steps of LD the hold term follows from each last latent.", "--hold-steps")
     refit_clip: float = option(1.0, "The refit's gradient-norm clip (0 = none): the gradient through LD's long "
                                "rollouts can explode in one step and spoil the epochs after it (docs/training.md).",
                                "--refit-clip")
@@ -164,9 +169,10 @@ class TrainConfig:
             ("margin", 0, None, ""),
             ("dyn_noise", 0, 2, "in latent units; the latent space is [-1, 1]^d"),
             ("refit_clip", 0, None, "0 = no clip"),
+            ("hold_steps", 1, 256, "LD steps from each last latent"),
         ):
             check_range(c, name, low, high, why)
-        for name in ("w_recon", "w_dynamics", "w_recon_pred", "w_contrast", "w_outcome"):
+        for name in ("w_recon", "w_dynamics", "w_recon_pred", "w_contrast", "w_outcome", "w_hold"):
             check_range(c, name, 0, None, "a loss weight")
         checks = [
             (c.lr > 0, f"--lr must be a positive number, got {c.lr}"),
@@ -477,7 +483,9 @@ class Trainer:
         return {"after_epoch": self.epoch_done, "epochs": cfg.dyn_refit, "seed": cfg.seed, "lr": cfg.lr,
                 "w_dynamics": cfg.w_dynamics, "rollout": cfg.rollout, "dyn_noise": cfg.dyn_noise,
                 "w_outcome": cfg.w_outcome, "batch": REFIT_BATCH, "clip": cfg.refit_clip or None,
-                "outcome": "nearest last latent of the outcome", "kept": "the epoch of the lowest total"}
+                "outcome": "nearest last latent of the outcome", "kept": "the epoch of the lowest total",
+                # only when on: the refits made before the hold term keep their settings (and are not redone)
+                **({"w_hold": cfg.w_hold, "hold_steps": cfg.hold_steps, "hold_batch": HOLD_BATCH} if cfg.w_hold > 0 else {})}
 
     def _refit(self) -> None:
         """`--dyn-refit E`: LD alone fitted on the final encoder's latents (dynamics_fit), kept in the checkpoint
@@ -497,9 +505,10 @@ class Trainer:
                                      total=cfg.dyn_refit, status="") as task:
                 ld, hist = refit_dynamics(
                     self.model.dynamics, rd, cfg.dyn_refit, cfg.seed, cfg.lr, cfg.w_dynamics, cfg.dyn_noise,
-                    cfg.w_outcome, self.device, clip=cfg.refit_clip or None,
+                    cfg.w_outcome, self.device, clip=cfg.refit_clip or None, w_hold=cfg.w_hold,
+                    hold_steps=cfg.hold_steps,
                     on_epoch=lambda row: task.advance(status=" ".join(
-                        f"{k}={row[k]:.4f}" for k in ("dynamics", "denoise", "outcome"))))
+                        f"{k}={row[k]:.4f}" for k in ("dynamics", "denoise", "outcome", "hold"))))
             self.refit = {"settings": settings, "dynamics": ld.state_dict(), "history": hist,
                           "seconds": round(time.perf_counter() - t0, 3)}
             self._save_checkpoint(self.epoch_done)  # the joint networks as they were, and the refit beside them
@@ -570,8 +579,9 @@ class Trainer:
             figures["refit_seconds"] = self.refit["seconds"]
             kept = next(r for r in self.refit["history"] if r.get("kept"))
             figures["refit_kept_epoch"] = kept["epoch"]
-            for k in ("dynamics", "denoise", "outcome", "total"):
-                figures[f"refit_{k}"] = round(float(kept[k]), 6)
+            for k in ("dynamics", "denoise", "outcome", "hold", "total"):
+                if k in kept:
+                    figures[f"refit_{k}"] = round(float(kept[k]), 6)
         elif cfg.dyn_refit > 0:
             figures["refit_epochs"] = 0  # not made: the joint training stopped before its last epoch
         self.rec.timings["train"] = time.perf_counter() - self._t_train0
