@@ -118,7 +118,8 @@ def choose(table: list[dict[str, Any]], rank: str, near: float = NEAR) -> tuple[
     eligible = [i for i, r in enumerate(table) if r.get("outcomes_as_attractors")]
     if not eligible:
         return by_score, ("no candidate graph has both outcomes as attractors: chosen by the training score alone "
-                          "(the Morse graph does not separate the outcomes by itself)")
+                          "(the Morse graph does not separate the outcomes by itself; a refit with the hold term, "
+                          "`train --dyn-refit 20 --w-hold 1`, keeps each outcome's region under LD: docs/training.md)")
     def basin(i: int) -> float:
         return table[i].get("train_basin_score", table[i]["train_score"])
 
