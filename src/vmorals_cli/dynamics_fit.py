@@ -25,8 +25,9 @@ __all__ = ["RefitData", "refit_data", "refit_dynamics", "outcome_loss", "hold_lo
 
 #: Rows per batch of the refit (latents only: much cheaper per row than the joint epochs' stacks).
 REFIT_BATCH = 256
-#: Last latents per batch that the hold term follows (each is followed about 10 times an epoch on the presets' data:
-#: 140 batches, 800 last latents; 256 per batch tripled the refit's time and changed nothing that was measured).
+#: Last latents per batch that the hold term follows (each is followed about 10 times an epoch on the CartPole
+#: preset's data: 140 batches, 800 last latents). 256 per batch doubled a refit epoch (a one-epoch micro-benchmark)
+#: and, on the one model refit both ways (CartPole seed 4), gave no better graph (docs/training.md).
 HOLD_BATCH = 64
 
 
