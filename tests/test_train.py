@@ -444,8 +444,7 @@ def test_hold_loss_follows_ld_from_the_last_latents_and_measures_each_step():
 
 def test_the_hold_term_makes_a_leaking_final_set_invariant():
     """LD that carries the failure's last latent away: with --w-hold the refit pulls LD's flow from the failure
-    finals back onto them (the hold term falls), without it the term is not in the history; the settings say
-    whether it was on."""
+    finals back onto them (the hold term falls); without it the history's hold term is 0."""
     from vmorals_cli.dynamics_fit import RefitData, hold_loss, refit_dynamics
     from vmorals_cli.model import LatentDynamics
 
@@ -456,7 +455,7 @@ def test_the_hold_term_makes_a_leaking_final_set_invariant():
                    labels=np.array([1, 0]), finals=np.array([0, 2]), final_labels=np.array([1, 0]))
     fin, lab = torch.from_numpy(z[[0, 2]]), torch.tensor([1, 0])
     _, plain = refit_dynamics(ld, rd, 3, 0, 0.01, 1.0, 0.0, 1.0, batch=8)
-    assert "hold" not in plain[0] or plain[0]["hold"] == 0.0
+    assert plain[0]["hold"] == 0.0
     out, hist = refit_dynamics(ld, rd, 60, 0, 0.01, 1.0, 0.0, 1.0, batch=8, w_hold=1.0, hold_steps=4)
     with torch.no_grad():
         before = float(hold_loss(ld, fin, lab, fin, lab, 4))

@@ -110,11 +110,11 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
             if w_hold > 0:
                 pick = np.take(fin_order, np.arange(fin_at, fin_at + min(hold_batch, fin_order.size)), mode="wrap")
                 fin_at += pick.size
-                f0 = finals[torch.from_numpy(pick).to(device)]
+                pick_t = torch.from_numpy(pick).to(device)
+                f0 = finals[pick_t]
                 if noise > 0:
                     f0 = f0 + noise * torch.randn(f0.shape, generator=gen).to(device)
-                terms["hold"] = hold_loss(ld, f0, final_lab[torch.from_numpy(pick).to(device)], finals, final_lab,
-                                          hold_steps)
+                terms["hold"] = hold_loss(ld, f0, final_lab[pick_t], finals, final_lab, hold_steps)
             total = (w_dynamics * (terms["dynamics"] + terms.get("denoise", 0.0)) + w_outcome * terms.get("outcome", 0.0)
                      + w_hold * terms.get("hold", 0.0))
             opt.zero_grad(set_to_none=True)
