@@ -168,6 +168,16 @@ def test_contrastive_known_values():
     assert float(contrastive_loss(z, torch.tensor([0, 0, 0]), 1.0)) == pytest.approx(8.0, abs=1e-4)
 
 
+def test_contrastive_intra_share_scales_the_within_class_pull_only():
+    # two positives at squared distance 1 (pull 1), a negative at squared distance 0.25 from the first (hinge 0.75)
+    # and 1.25 from the second (hinge 0): inter = 0.75 / 2
+    z = torch.tensor([[0.0, 0.0], [0.0, 1.0], [0.5, 0.0]])
+    y = torch.tensor([1, 1, 0])
+    assert float(contrastive_loss(z, y, 1.0)) == pytest.approx(0.375 + 1.0, abs=1e-5)
+    assert float(contrastive_loss(z, y, 1.0, intra=0.0)) == pytest.approx(0.375, abs=1e-5)  # MORALS: inter only
+    assert float(contrastive_loss(z, y, 1.0, intra=0.5)) == pytest.approx(0.375 + 0.5, abs=1e-5)
+
+
 def test_contrastive_is_a_mean_not_a_sum():
     """Repeating the same configuration (two tight clusters too close together) keeps the loss the same."""
     z = torch.tensor([[0.0, 0.0], [0.3, 0.0]])
@@ -216,6 +226,28 @@ def test_rollout_dynamics_term_is_the_mean_over_the_rollout():
     # without the extra stacks it is the paper's one-step term
     one = pair_losses(model, stacks[0], stacks[1], y, (1.0, 1.0, 1.0, 1.0), 1.0)
     assert float(one["dynamics"]) == pytest.approx(errs[0], rel=1e-4)
+
+
+def test_recon_rollout_decodes_every_rollout_step_against_its_stack():
+    torch.manual_seed(4)
+    model = build_model(_spec())
+    stacks = [(torch.rand(4, 1, 4, 16, 16) > p).float() for p in (0.8, 0.9, 0.5, 0.1)]  # unlike BCEs per step
+    y = torch.tensor([1, 0, 1, 0])
+    w = (1.0, 1.0, 2.0, 0.1)
+    t = pair_losses(model, stacks[0], stacks[1], y, w, 1.0, stacks[2:], recon_rollout=True)
+    roll, errs = model.encode(stacks[0]), []
+    for j in range(1, 4):
+        roll = model.dynamics(roll)
+        errs.append(float(F.binary_cross_entropy(model.decode(roll), stacks[j])))
+    assert float(t["recon_pred"]) == pytest.approx(sum(errs) / 3, rel=1e-4)
+    assert abs(errs[0] - sum(errs) / 3) > 1e-3  # the later steps do count (and the tolerance above tells them)
+    # off (the paper's term): the first step only, whatever the rollout; the other terms are unchanged
+    off = pair_losses(model, stacks[0], stacks[1], y, w, 1.0, stacks[2:])
+    assert float(off["recon_pred"]) == pytest.approx(errs[0], rel=1e-4)
+    for k in ("recon", "dynamics", "contrast"):
+        assert float(off[k]) == pytest.approx(float(t[k]), rel=1e-6)
+    t["total"].backward()
+    assert all(p.grad is not None for p in model.dynamics.parameters())
 
 
 def test_denoise_term_fits_ld_from_perturbed_latents_and_leaves_the_encoder_alone():

@@ -159,6 +159,7 @@ CASES = [
     ("train-lr-nan", ["train", "--lr", "nan"], "--lr must be a finite number", None, 2),
     ("train-epochs-0", ["train", "--epochs", "0"], "--epochs must be at least 1", None, 2),
     ("train-seed-negative", ["train", "--seed", "-1"], "--seed must be at least 0", None, 2),
+    ("train-contrast-intra-negative", ["train", "--contrast-intra", "-1"], "--contrast-intra must be at least 0", None, 2),
     ("train-model-too-large", ["train", *TINY_TRAIN[:2], "--width", "1024", "--hidden", "60000", "--fresh"],
      "parameters allowed: lower --width or --hidden", None, 1),
     ("train-unknown-encoder", ["train", "--encoder", "nope"], "unknown encoder 'nope'", None, 2),

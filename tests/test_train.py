@@ -476,3 +476,24 @@ def test_the_hold_term_is_in_the_refit_settings_only_when_on(tmp_path):
     assert rec["figures"]["refit_hold"] > 0 and all(r["hold"] > 0 for r in ck2["refit"]["history"])
     for k, v in ck["state"]["model"].items():  # the joint networks are not retrained
         torch.testing.assert_close(ck2["state"]["model"][k], v)
+
+
+def test_the_loss_options_reach_the_training_and_are_recorded(tmp_path):
+    """--contrast-intra 0 trains without the within-class pull (a lower contrastive term on the same first batches)
+    and --recon-rollout decodes the rollout (another recon_pred); both are in the record, so `vmorals run` retrains
+    when one changes."""
+    import csv
+
+    def first(proj, **kw):
+        rec = run(proj, _cfg(epochs=1, tau=2, rollout=2, seed=3, **kw))
+        with open(proj.model_dir("vmorals") / "losses.csv") as fh:
+            row = next(r for r in csv.DictReader(fh) if r["split"] == "train")
+        return rec, {k: float(row[k]) for k in ("contrast", "recon_pred")}
+
+    rec0, base = first(make_project(tmp_path / "a"))
+    rec1, inter = first(make_project(tmp_path / "b"), contrast_intra=0.0)
+    rec2, rolled = first(make_project(tmp_path / "c"), recon_rollout=True)
+    assert inter["contrast"] < base["contrast"]
+    assert rolled["recon_pred"] != pytest.approx(base["recon_pred"], rel=1e-6)
+    assert rec1["params"]["contrast_intra"] == 0.0 and rec0["params"]["contrast_intra"] == 1.0
+    assert rec2["params"]["recon_rollout"] is True and rec0["params"]["recon_rollout"] is False

@@ -329,21 +329,22 @@ def build_model(spec: ModelSpec) -> LatentModel:
     return LatentModel(spec, enc, dec, dyn)
 
 
-def contrastive_loss(z: torch.Tensor, labels: torch.Tensor, margin: float) -> torch.Tensor:
-    """Paper eq. 4 with means: mean over (success, failure) pairs of max(0, m - |z_p - z_n|^2), plus the mean
-    squared distance over distinct pairs within the success class and within the failure class. A term whose
-    class (or pair of classes) is absent from ``z`` contributes 0."""
+def contrastive_loss(z: torch.Tensor, labels: torch.Tensor, margin: float, intra: float = 1.0) -> torch.Tensor:
+    """Paper eq. 4 with means: mean over (success, failure) pairs of max(0, m - |z_p - z_n|^2), plus ``intra`` times
+    the mean squared distance over distinct pairs within the success class and within the failure class (1 = the
+    paper; 0 = the inter-class term alone, as in MORALS). A term whose class (or pair of classes) is absent from
+    ``z`` contributes 0."""
     d2 = torch.cdist(z, z).pow(2)
     pos = labels.bool()
     neg = ~pos
     zero = z.new_zeros(())
     inter = F.relu(margin - d2[pos][:, neg]).mean() if pos.any() and neg.any() else zero
     total = inter
-    for cls in (pos, neg):
+    for cls in (pos, neg) if intra > 0 else ():
         n = int(cls.sum())
         if n >= 2:
             block = d2[cls][:, cls]
-            total = total + block.sum() / (n * (n - 1))  # the diagonal is 0: mean over i != j
+            total = total + intra * block.sum() / (n * (n - 1))  # the diagonal is 0: mean over i != j
     return total
 
 
@@ -357,6 +358,8 @@ def pair_losses(
     x_more: list[torch.Tensor] | None = None,
     noise: float = 0.0,
     shard: BatchShard | None = None,
+    recon_rollout: bool = False,
+    intra: float = 1.0,
 ) -> dict[str, torch.Tensor]:
     """The four losses of one batch of pairs (x_k, x_{k+τ}, y) and their weighted total.
 
@@ -373,6 +376,11 @@ def pair_losses(
     the global batch's (over the latents of every process's rows, :meth:`BatchShard.gather`) and the noise is this
     process's rows of the global batch's, so that the processes together compute the global batch's losses and
     gradient (the per-row terms are this process's means; their mean over processes is the global one).
+
+    ``recon_rollout``: the reconstruction-of-prediction term over the rollout too, the mean over j = 1..m of
+    BCE(D(LD^j(z_k)), x_{k+jτ}) (1 + len(x_more) decoded predictions instead of one). Unlike the latent rollout, it
+    cannot be lowered by shrinking the latent, and predicting the frames several steps ahead needs the velocities.
+    ``intra`` scales the contrastive term's within-class pull (:func:`contrastive_loss`).
     """
     b = x.shape[0]
     x_more = list(x_more or [])
@@ -380,23 +388,27 @@ def pair_losses(
     z, z_next = z_all[:b], z_all[b : 2 * b]
     z_pred = model.dynamics(z)
     dyn = F.mse_loss(z_pred, z_next)
-    z_roll = z_pred
+    z_roll, rolled = z_pred, [z_pred]
     for j in range(len(x_more)):
         z_roll = model.dynamics(z_roll)
+        rolled.append(z_roll)
         dyn = dyn + F.mse_loss(z_roll, z_all[(j + 2) * b : (j + 3) * b])
     dyn = dyn / (1 + len(x_more))
-    logits = model.decoder(torch.cat([z, z_pred]))  # one pass for the reconstruction and the prediction
+    decoded = rolled if recon_rollout else rolled[:1]
+    logits = model.decoder(torch.cat([z, *decoded]))  # one pass for the reconstruction and the predictions
+    targets = [x_next, *x_more][: len(decoded)]
     terms = {
         "recon": model.recon_from(logits[:b], x),
         "dynamics": dyn,
-        "recon_pred": model.recon_from(logits[b:], x_next),
+        "recon_pred": sum(model.recon_from(logits[(j + 1) * b : (j + 2) * b], t) for j, t in enumerate(targets))
+        / len(targets),
     }
     if shard is not None:  # the latents and labels of every process's rows, in the global batch's order
         both, labels = shard.gather(torch.cat([z, z_next], dim=1)), shard.gather(labels)
         zc, zc_next = both[:, : z.shape[1]], both[:, z.shape[1] :]
     else:
         zc, zc_next = z, z_next
-    terms["contrast"] = contrastive_loss(torch.cat([zc, zc_next]), torch.cat([labels, labels]), margin)
+    terms["contrast"] = contrastive_loss(torch.cat([zc, zc_next]), torch.cat([labels, labels]), margin, intra)
     if noise > 0:
         eps = torch.randn_like(z) if shard is None else shard.randn_like(z)
         z_in = z.detach() + noise * eps

@@ -74,6 +74,11 @@ class TrainConfig:
                               "so the data attract LD's neighbourhood (0 = off, the paper's objective; see "
                               "docs/training.md).", "--dyn-noise")
     w_contrast: float = option(0.1, "λ4: contrastive loss weight (means over pairs, paper eq. 4).", "--w-contrast")
+    contrast_intra: float = option(1.0, "The share of the contrastive term's within-class pull (1 = the paper's eq. "
+                                   "4; 0 = the inter-class margin alone, as in MORALS).", "--contrast-intra")
+    recon_rollout: bool = option(False, "The reconstruction-of-prediction term over the whole rollout: the decoded "
+                                 "LD^j(z_k) against the stack at k+jτ for j = 1..m (off = j = 1 only, the paper; "
+                                 "docs/training.md).", "--recon-rollout")
     dyn_refit: int = option(0, "E: after the epochs, fit LD alone for E epochs on the trained encoder's fixed "
                             "latents (0 = off; see docs/training.md).", "--dyn-refit")
     w_outcome: float = option(1.0, "λ5: weight of the refit's outcome term: LD rolled from z_k to its trajectory's "
@@ -170,6 +175,7 @@ class TrainConfig:
             ("dyn_noise", 0, 2, "in latent units; the latent space is [-1, 1]^d"),
             ("refit_clip", 0, None, "0 = no clip"),
             ("hold_steps", 1, 256, "LD steps from each last latent"),
+            ("contrast_intra", 0, None, "a share of the within-class pull"),
         ):
             check_range(c, name, low, high, why)
         for name in ("w_recon", "w_dynamics", "w_recon_pred", "w_contrast", "w_outcome", "w_hold"):
@@ -418,7 +424,8 @@ class Trainer:
                 more = [torch.from_numpy(data.batch(g + j * cfg.tau)).to(device, non_blocking=True)
                         for j in range(2, cfg.rollout + 1)]
                 y = torch.from_numpy(data.frame_label[g]).to(device)
-                terms = self.step(x, xn, y, cfg.weights, cfg.margin, more, cfg.dyn_noise, shard=shard)
+                terms = self.step(x, xn, y, cfg.weights, cfg.margin, more, cfg.dyn_noise, shard=shard,
+                                  recon_rollout=cfg.recon_rollout, intra=cfg.contrast_intra)
                 # the global batch's terms (every rank the same numbers, so the same decisions)
                 batch_sums = dist.all_sum(torch.stack([terms[k].detach() for k in LOSS_TERMS]).double() * g.size)
                 if not math.isfinite(batch_sums[LOSS_TERMS.index("total")]):
@@ -471,7 +478,8 @@ class Trainer:
                 x = torch.from_numpy(data.batch(g)).to(device)
                 xn = torch.from_numpy(data.batch(g + cfg.tau)).to(device)
                 y = torch.from_numpy(data.frame_label[g]).to(device)
-                terms = pair_losses(model, x, xn, y, cfg.weights, cfg.margin, noise=cfg.dyn_noise)
+                terms = pair_losses(model, x, xn, y, cfg.weights, cfg.margin, noise=cfg.dyn_noise,
+                                    intra=cfg.contrast_intra)
                 for k, v in terms.items():
                     sums[k] = sums.get(k, 0.0) + float(v) * g.size
                 n += g.size
