@@ -9,6 +9,7 @@ import subprocess
 import numpy as np
 import pytest
 
+from vmorals_cli.callbacks import Callbacks
 from vmorals_cli.fileio import atomic_save_npz, atomic_write_json
 from vmorals_cli.project import Project
 
@@ -348,3 +349,61 @@ def test_map_attractors_keeps_every_attractor_only_when_all_are_trivial(cli, mon
     assert "every attractor of the Morse graph has a trivial Conley index" in " ".join(r.output.split())
     info = json.loads((cli.project / "models/vmorals/roa/roa.json").read_text())
     assert info["all_attractors_trivial"] and info["terminals"] == mg["attractors"]
+
+
+class Spread(torch.nn.Module):
+    """Every point to a far corner and back: each cell's image box spans the whole grid (n^d targets per cell)."""
+
+    def forward(self, z):
+        return torch.where(torch.arange(z.shape[0])[:, None] % 2 == 0, torch.ones_like(z), -torch.ones_like(z))
+
+
+def test_a_cell_graph_with_more_edges_than_the_memory_allows_is_refused_in_one_line(tmp_path):
+    from vmorals_cli import graph
+    from vmorals_cli.errors import ResourceError
+    from vmorals_cli.morse import cellgraph as cg
+    from vmorals_cli.morse.grid import cell_vertices, unit_grid
+
+    grid = unit_grid(2, 4)
+    cells = np.arange(grid.num_cells)
+    verts, corners = cell_vertices(grid, cells)
+    images = Spread()(torch.as_tensor(grid.vertex_coords(verts), dtype=torch.float32)).numpy()
+    full = cg.build_cell_graph(grid, cells, corners, images, 0.0)
+    assert full.num_edges == grid.num_cells ** 2  # every cell reaches every cell
+    with pytest.raises(cg.TooManyEdges) as exc:
+        cg.build_cell_graph(grid, cells, corners, images, 0.0, max_pairs=full.num_edges - 1)
+    assert exc.value.pairs == full.num_edges
+    cg.build_cell_graph(grid, cells, corners, images, 0.0, max_pairs=full.num_edges)  # at the limit: built
+    # the stage: the grid's estimate passes, the edges do not; nothing is recorded
+    proj = make_project(tmp_path / "p")
+    cfg = graph.GraphConfig(subdiv=5, steps=1, delta=0.0, valid_radius="0.3", max_memory_gb=0.002)
+    with pytest.raises(ResourceError, match=r"edges \(about .* GB\), more than the 0.00 GB allowed: use fewer --steps"):
+        graph.run(proj, cfg, dynamics=Spread())
+    assert proj.record("graph:vmorals") is None
+
+
+class Tent(torch.nn.Module):
+    """A tent map z -> 1 - 1.9 |z| on each axis (a slope of 2 would send the grid's dyadic vertices to -1): LD^R's
+    boxes are about 1.9^R cells wide, so a long R has many more edges per cell."""
+
+    def forward(self, z):
+        return 1.0 - 1.9 * z.abs()
+
+
+def test_select_skips_a_candidate_whose_edges_do_not_fit_and_says_so(tmp_path):
+    from vmorals_cli import graph
+
+    proj = make_project(tmp_path / "p")
+    notes = []
+
+    class Notes(Callbacks):
+        def note(self, text):
+            notes.append(text)
+
+    cfg = graph.GraphConfig(subdiv=5, steps=1, delta=0.0, select=True, select_subdiv="5", select_steps="1,8",
+                            max_memory_gb=0.002)
+    graph.run(proj, cfg, callbacks=Notes(), dynamics=Tent())
+    sel = json.loads((proj.model_dir("vmorals") / "graph" / "morse_graph.json").read_text())["selection"]
+    assert {c["steps"] for c in sel["candidates"]} == {1}
+    assert sel["skipped"] and all(s["steps"] == 8 and "edges" in s["reason"] for s in sel["skipped"])
+    assert any("steps 8 skipped" in n and "--select-steps" in n for n in notes)

@@ -178,6 +178,17 @@ def test_contrastive_intra_share_scales_the_within_class_pull_only():
     assert float(contrastive_loss(z, y, 1.0, intra=0.5)) == pytest.approx(0.375 + 0.5, abs=1e-5)
 
 
+def test_contrastive_pull_weights_each_within_class_pair_by_its_two_weights():
+    z = torch.tensor([[0.0, 0.0], [0.0, 1.0], [0.0, 3.0], [5.0, 5.0], [5.0, 6.0]])
+    y = torch.tensor([1, 1, 1, 0, 0])
+    assert float(contrastive_loss(z, y, 1.0, pull=torch.ones(5))) == pytest.approx(float(contrastive_loss(z, y, 1.0)))
+    assert float(contrastive_loss(z, y, 1.0, pull=torch.zeros(5))) == pytest.approx(
+        float(contrastive_loss(z, y, 1.0, intra=0.0)), abs=1e-6)
+    # only the pair (0, 1) of the positives pulled, at weight 0.5 * 1: 2 * 0.5 * 1 / (3 * 2); the negatives not at all
+    w = torch.tensor([0.5, 1.0, 0.0, 0.0, 1.0])
+    assert float(contrastive_loss(z, y, 1.0, pull=w)) == pytest.approx(1.0 / 6.0, abs=1e-6)
+
+
 def test_contrastive_is_a_mean_not_a_sum():
     """Repeating the same configuration (two tight clusters too close together) keeps the loss the same."""
     z = torch.tensor([[0.0, 0.0], [0.3, 0.0]])

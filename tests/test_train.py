@@ -408,6 +408,16 @@ def test_refit_data_indexes_next_rollout_and_last_stacks():
     assert list(frame[rd.finals]) == [8, 15] and list(rd.final_labels) == [1, 0]
 
 
+def test_progress_is_0_at_each_trajectory_first_stack_and_1_at_its_last():
+    from vmorals_cli.dataset import PairData
+
+    arrays = [np.zeros((9, 2), np.float32), np.zeros((5, 2), np.float32), np.zeros((2, 2), np.float32)]
+    data = PairData([0, 1, 2], arrays, [1, 0, 1], "state", 2)  # h = 2: stacks end at frames 1..8, 10..13, 15
+    p = data.progress(np.array([1, 8, 10, 11, 13, 15]))
+    np.testing.assert_allclose(p, [0.0, 1.0, 0.0, 1 / 3, 1.0, 0.0], atol=1e-7)
+    assert p.dtype == np.float32
+
+
 def test_outcome_loss_is_the_distance_to_the_nearest_last_latent_of_the_outcome():
     from vmorals_cli.dynamics_fit import outcome_loss
 
@@ -493,6 +503,9 @@ def test_the_loss_options_reach_the_training_and_are_recorded(tmp_path):
     rec0, base = first(make_project(tmp_path / "a"))
     rec1, inter = first(make_project(tmp_path / "b"), contrast_intra=0.0)
     rec2, rolled = first(make_project(tmp_path / "c"), recon_rollout=True)
+    rec3, ramped = first(make_project(tmp_path / "d"), intra_ramp=True)
+    assert inter["contrast"] < ramped["contrast"] < base["contrast"]
+    assert rec3["params"]["intra_ramp"] is True
     assert inter["contrast"] < base["contrast"]
     assert rolled["recon_pred"] != pytest.approx(base["recon_pred"], rel=1e-6)
     assert rec1["params"]["contrast_intra"] == 0.0 and rec0["params"]["contrast_intra"] == 1.0

@@ -45,6 +45,7 @@ class PairData:
         self.frame_traj = np.repeat(self.ids, self.lengths)
         self.frame_label = np.repeat(self.labels, self.lengths)
         self.frame_last = np.repeat(self.offsets + self.lengths - 1, self.lengths)  # the trajectory's last frame
+        self.frame_len = np.repeat(self.lengths, self.lengths)
         self.mean: np.ndarray | None = None
         self.std: np.ndarray | None = None
 
@@ -78,6 +79,13 @@ class PairData:
             if last >= first:
                 parts.append(self.offsets[i] + np.arange(first, last + 1))
         return np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
+
+    def progress(self, g: np.ndarray) -> np.ndarray:
+        """Where the stacks at global frames ``g`` lie along their trajectories: 0 at the first stack (k = h-1),
+        1 at the last (float32; 0 for a trajectory of a single stack)."""
+        first = self.frame_last[g] - self.frame_len[g] + self.history  # the global frame of the first stack
+        span = np.maximum(self.frame_last[g] - first, 1)
+        return np.clip((g - first) / span, 0.0, 1.0).astype(np.float32)
 
     def stack_index(self, traj_pos: int) -> np.ndarray:
         """Global frame index of every stack (k = h-1 .. T-1) of the trajectory at position ``traj_pos``."""

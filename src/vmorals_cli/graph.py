@@ -204,12 +204,35 @@ class GraphResult:
 
 
 # --------------------------------------------------------------------------------------------- pure parts
+#: Bytes per edge of the cell graph while it is built and decomposed: CSR indices + data, transpose, chunk
+#: temporaries amortised.
+EDGE_BYTES = 4 + 8 + 12 + 24
+
+
+def memory_limit(cfg: GraphConfig) -> float:
+    """The bytes a graph may take: --max-memory-gb, else 80 % of the RAM available now."""
+    return cfg.max_memory_gb * 1e9 if cfg.max_memory_gb is not None else 0.8 * _available_bytes()
+
+
+def edge_guard(grid: Grid, steps: int, limit: float, fix: str):
+    """``build_from_images``'s ``max_edges`` for a graph of ``grid`` and LD^``steps`` within ``limit`` bytes, and the
+    ResourceError that says so when its images cover more cell pairs (``fix``: what to change)."""
+    max_edges = int(limit // EDGE_BYTES)
+
+    def error(exc: cg.TooManyEdges) -> ResourceError:
+        return ResourceError(
+            f"the cell graph of {grid.n}^{grid.dim} cells and g = LD^{steps} has {exc.pairs} edges (about "
+            f"{exc.pairs * EDGE_BYTES / 1e9:.1f} GB), more than the {limit / 1e9:.2f} GB allowed: {fix}")
+
+    return max_edges, error
+
+
 def estimate_bytes(grid: Grid, num_valid: int) -> int:
     """Peak memory of `build`, estimated before it runs (padded boxes assumed about 3 cells wide per axis)."""
     d = grid.dim
     per_cell = 2**d * 8 * 2 + 64 + d * 8 * 4  # corners (+ temporary), flags, image boxes
     per_vertex = d * 8 * 3 + 16
-    per_edge = 4 + 8 + 12 + 24  # CSR indices + data, transpose, chunk temporaries amortised
+    per_edge = EDGE_BYTES
     dense = 0
     if grid.num_cells <= DENSE_LIMIT:
         dense += grid.num_cells * (1 + 8 + 4)
@@ -241,7 +264,7 @@ def check_memory(cfg: GraphConfig, z_train: np.ndarray, rho: float = 0.0) -> tup
     ResourceError with the estimate and the largest --subdiv that fits. The estimate comes first, from counts
     (``_estimate``): nothing over the whole grid is allocated before it."""
     check_grid(cfg.subdiv, z_train.shape[1])
-    limit = cfg.max_memory_gb * 1e9 if cfg.max_memory_gb is not None else 0.8 * _available_bytes()
+    limit = memory_limit(cfg)
     grid = make_grid(cfg, z_train)
     need, count, exact = _estimate(grid, z_train, limit, radius_cells(grid, rho))
     if need <= limit:
@@ -386,16 +409,18 @@ def build_from_images(
     lipschitz_quantile: float = 0.5,
     engine: str = "vmorals",
     g: Callable[[np.ndarray], np.ndarray] | None = None,
+    max_edges: int | None = None,
 ) -> GraphResult:
     """`build` from the vertex images (``vertex_images`` or ``VertexImages.get``): L, δ -> F -> Morse
-    decomposition. ``evaluate_s`` is recorded as the evaluation time; ``g`` is needed by the cmgdb engine only."""
+    decomposition. ``evaluate_s`` is recorded as the evaluation time; ``g`` is needed by the cmgdb engine only.
+    ``max_edges``: :class:`~vmorals_cli.morse.cellgraph.TooManyEdges` before F is made if it would have more."""
     t: dict[str, float] = {"evaluate": evaluate_s}
     t0 = time.perf_counter()
     lip = cg.lipschitz_estimate(grid, verts, images, lipschitz_quantile)
     dlt = float(delta) if delta is not None else cg.delta_from_lipschitz(grid, lip, lipschitz_factor)
     t["lipschitz"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    graph = cg.build_cell_graph(grid, cells, corners, images, dlt)
+    graph = cg.build_cell_graph(grid, cells, corners, images, dlt, max_pairs=max_edges)
     t["edges"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if engine == "cmgdb":
@@ -468,11 +493,17 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
             grids[c.subdiv] = check_memory(c, z_train, rho)
         gr, cl = grids[c.subdiv]
         verts, corners, images, seconds = shared.get(gr, cl, c.steps)
-        return gr, cl, build_from_images(
-            gr, cl, verts, corners, images, seconds, delta=c.delta, lipschitz_factor=c.lipschitz_factor,
-            lipschitz_quantile=c.lipschitz_quantile, engine=c.engine,
-            g=latent_map(dynamics, c.steps, c.device) if c.engine == "cmgdb" else None,
-        )
+        fix = ("drop the longest steps from --select-steps or the finest grid from --select-subdiv" if cfg.select
+               else "use fewer --steps or a smaller --subdiv") + ", or raise --max-memory-gb"
+        max_edges, error = edge_guard(gr, c.steps, memory_limit(c), fix)
+        try:
+            return gr, cl, build_from_images(
+                gr, cl, verts, corners, images, seconds, delta=c.delta, lipschitz_factor=c.lipschitz_factor,
+                lipschitz_quantile=c.lipschitz_quantile, engine=c.engine,
+                g=latent_map(dynamics, c.steps, c.device) if c.engine == "cmgdb" else None, max_edges=max_edges,
+            )
+        except cg.TooManyEdges as exc:
+            raise error(exc) from None
 
     selection = None
     if cfg.select:

@@ -329,11 +329,13 @@ def build_model(spec: ModelSpec) -> LatentModel:
     return LatentModel(spec, enc, dec, dyn)
 
 
-def contrastive_loss(z: torch.Tensor, labels: torch.Tensor, margin: float, intra: float = 1.0) -> torch.Tensor:
+def contrastive_loss(z: torch.Tensor, labels: torch.Tensor, margin: float, intra: float = 1.0,
+                     pull: torch.Tensor | None = None) -> torch.Tensor:
     """Paper eq. 4 with means: mean over (success, failure) pairs of max(0, m - |z_p - z_n|^2), plus ``intra`` times
     the mean squared distance over distinct pairs within the success class and within the failure class (1 = the
-    paper; 0 = the inter-class term alone, as in MORALS). A term whose class (or pair of classes) is absent from
-    ``z`` contributes 0."""
+    paper; 0 = the inter-class term alone, as in MORALS). ``pull`` (one weight in [0, 1] per row of ``z``) weighs
+    each within-class pair (i, j) by pull_i * pull_j. A term whose class (or pair of classes) is absent from ``z``
+    contributes 0."""
     d2 = torch.cdist(z, z).pow(2)
     pos = labels.bool()
     neg = ~pos
@@ -344,6 +346,8 @@ def contrastive_loss(z: torch.Tensor, labels: torch.Tensor, margin: float, intra
         n = int(cls.sum())
         if n >= 2:
             block = d2[cls][:, cls]
+            if pull is not None:
+                block = block * (pull[cls][:, None] * pull[cls][None, :])
             total = total + intra * block.sum() / (n * (n - 1))  # the diagonal is 0: mean over i != j
     return total
 
@@ -360,6 +364,7 @@ def pair_losses(
     shard: BatchShard | None = None,
     recon_rollout: bool = False,
     intra: float = 1.0,
+    pull: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """The four losses of one batch of pairs (x_k, x_{k+τ}, y) and their weighted total.
 
@@ -380,7 +385,8 @@ def pair_losses(
     ``recon_rollout``: the reconstruction-of-prediction term over the rollout too, the mean over j = 1..m of
     BCE(D(LD^j(z_k)), x_{k+jτ}) (1 + len(x_more) decoded predictions instead of one). Unlike the latent rollout, it
     cannot be lowered by shrinking the latent, and predicting the frames several steps ahead needs the velocities.
-    ``intra`` scales the contrastive term's within-class pull (:func:`contrastive_loss`).
+    ``intra`` scales the contrastive term's within-class pull and ``pull`` (the weights of the rows of x, then of
+    x_next) weighs it per latent (:func:`contrastive_loss`).
     """
     b = x.shape[0]
     x_more = list(x_more or [])
@@ -406,9 +412,11 @@ def pair_losses(
     if shard is not None:  # the latents and labels of every process's rows, in the global batch's order
         both, labels = shard.gather(torch.cat([z, z_next], dim=1)), shard.gather(labels)
         zc, zc_next = both[:, : z.shape[1]], both[:, z.shape[1] :]
+        if pull is not None:
+            pull = shard.gather(pull.view(2, -1).T).T.reshape(-1)
     else:
         zc, zc_next = z, z_next
-    terms["contrast"] = contrastive_loss(torch.cat([zc, zc_next]), torch.cat([labels, labels]), margin, intra)
+    terms["contrast"] = contrastive_loss(torch.cat([zc, zc_next]), torch.cat([labels, labels]), margin, intra, pull)
     if noise > 0:
         eps = torch.randn_like(z) if shard is None else shard.randn_like(z)
         z_in = z.detach() + noise * eps

@@ -149,9 +149,9 @@ def _select(cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray, build_o
         variant = dataclasses.replace(cfg, subdiv=k, steps=r, delta=dlt, select=False)
         try:
             grid, cells, res = build_one(variant)
-        except ResourceError as exc:  # a finer candidate grid than the configured one may not fit
+        except ResourceError as exc:  # a finer candidate grid, or a longer LD^R's cell graph, may not fit
             skipped.append({"subdiv": k, "steps": r, "reason": str(exc)})
-            cb.note(f"select {i + 1}: subdiv {k} skipped: {exc}")
+            cb.note(f"select {i + 1}: subdiv {k}, steps {r} skipped: {exc}")
             task.advance()
             continue
         trivial = {j for j, m in enumerate(res.morse.morse_sets)

@@ -76,6 +76,9 @@ class TrainConfig:
     w_contrast: float = option(0.1, "λ4: contrastive loss weight (means over pairs, paper eq. 4).", "--w-contrast")
     contrast_intra: float = option(1.0, "The share of the contrastive term's within-class pull (1 = the paper's eq. "
                                    "4; 0 = the inter-class margin alone, as in MORALS).", "--contrast-intra")
+    intra_ramp: bool = option(False, "Weigh the within-class pull of each latent by its progress along its "
+                              "trajectory (0 at the first stack, 1 at the last): the ends of each outcome are pulled "
+                              "together, the starts are left free (docs/training.md).", "--intra-ramp")
     recon_rollout: bool = option(False, "The reconstruction-of-prediction term over the whole rollout: the decoded "
                                  "LD^j(z_k) against the stack at k+jτ for j = 1..m (off = j = 1 only, the paper; "
                                  "docs/training.md).", "--recon-rollout")
@@ -424,8 +427,10 @@ class Trainer:
                 more = [torch.from_numpy(data.batch(g + j * cfg.tau)).to(device, non_blocking=True)
                         for j in range(2, cfg.rollout + 1)]
                 y = torch.from_numpy(data.frame_label[g]).to(device)
+                pull = (torch.from_numpy(np.concatenate([data.progress(g), data.progress(g + cfg.tau)])).to(device)
+                        if cfg.intra_ramp else None)
                 terms = self.step(x, xn, y, cfg.weights, cfg.margin, more, cfg.dyn_noise, shard=shard,
-                                  recon_rollout=cfg.recon_rollout, intra=cfg.contrast_intra)
+                                  recon_rollout=cfg.recon_rollout, intra=cfg.contrast_intra, pull=pull)
                 # the global batch's terms (every rank the same numbers, so the same decisions)
                 batch_sums = dist.all_sum(torch.stack([terms[k].detach() for k in LOSS_TERMS]).double() * g.size)
                 if not math.isfinite(batch_sums[LOSS_TERMS.index("total")]):
@@ -478,8 +483,10 @@ class Trainer:
                 x = torch.from_numpy(data.batch(g)).to(device)
                 xn = torch.from_numpy(data.batch(g + cfg.tau)).to(device)
                 y = torch.from_numpy(data.frame_label[g]).to(device)
+                pull = (torch.from_numpy(np.concatenate([data.progress(g), data.progress(g + cfg.tau)])).to(device)
+                        if cfg.intra_ramp else None)
                 terms = pair_losses(model, x, xn, y, cfg.weights, cfg.margin, noise=cfg.dyn_noise,
-                                    intra=cfg.contrast_intra)
+                                    intra=cfg.contrast_intra, pull=pull)
                 for k, v in terms.items():
                     sums[k] = sums.get(k, 0.0) + float(v) * g.size
                 n += g.size

@@ -38,8 +38,8 @@ from .artifacts import save_graph, save_map_labels
 from .config import option
 from .errors import DataError, PluginError, ResourceError, UsageError
 from .fileio import file_hash
-from .graph import (GraphConfig, build_from_images, check_grid, estimate_bytes, latent_map, radius_cells,
-                    valid_radius_value)
+from .graph import (GraphConfig, build_from_images, check_grid, edge_guard, estimate_bytes, latent_map, memory_limit,
+                    radius_cells, valid_radius_value)
 from .morse import cellgraph as cg
 from .morse.conley import exit_cells, is_trivial, morse_set_betti
 from .morse.grid import Grid, bounding_grid, cell_vertices, count_valid_cells, unit_grid, valid_cells
@@ -340,9 +340,14 @@ def run(project: Project, cfg: MapGraphConfig, callbacks: cbs.Callbacks | None =
         images = cg.evaluate_vertices(g, grid.vertex_coords(verts), cfg.batch_size)
     except ValueError as exc:
         raise PluginError(f"map {cfg.map!r} on the grid: {exc}") from exc
-    res = build_from_images(grid, cells, verts, corners, images, time.perf_counter() - t0, delta=cfg.delta,
-                            lipschitz_factor=cfg.lipschitz_factor, lipschitz_quantile=cfg.lipschitz_quantile,
-                            engine=cfg.engine, g=g if cfg.engine == "cmgdb" else None)
+    max_edges, error = edge_guard(grid, cfg.steps, memory_limit(cfg),
+                                  "use fewer --steps or a smaller --subdiv, or raise --max-memory-gb")
+    try:
+        res = build_from_images(grid, cells, verts, corners, images, time.perf_counter() - t0, delta=cfg.delta,
+                                lipschitz_factor=cfg.lipschitz_factor, lipschitz_quantile=cfg.lipschitz_quantile,
+                                engine=cfg.engine, g=g if cfg.engine == "cmgdb" else None, max_edges=max_edges)
+    except cg.TooManyEdges as exc:
+        raise error(exc) from None
     adj = res.graph.adjacency
     t0 = time.perf_counter()
     betti = [morse_set_betti(grid, res.cells, adj, s) for s in res.morse.morse_sets]

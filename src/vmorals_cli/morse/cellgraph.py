@@ -43,6 +43,7 @@ __all__ = [
     "delta_from_lipschitz",
     "image_boxes",
     "build_cell_graph",
+    "TooManyEdges",
 ]
 
 #: Cell -> target pairs enumerated per chunk (bounds the temporary memory of the edge construction).
@@ -269,10 +270,22 @@ def _box_targets(base: np.ndarray, widths: list[np.ndarray], strides: list[int])
     return flat
 
 
+class TooManyEdges(MemoryError):
+    """The image boxes cover more (cell, target) pairs than ``build_cell_graph``'s ``max_pairs``: raised before any
+    edge is made."""
+
+    def __init__(self, pairs: int, max_pairs: int):
+        super().__init__(f"{pairs} cell pairs, more than {max_pairs}")
+        self.pairs, self.max_pairs = pairs, max_pairs
+
+
 def build_cell_graph(
-    grid: Grid, cells: np.ndarray, corners: np.ndarray, images: np.ndarray, delta: float
+    grid: Grid, cells: np.ndarray, corners: np.ndarray, images: np.ndarray, delta: float,
+    max_pairs: int | None = None,
 ) -> CellGraph:
-    """F among ``cells`` (sorted flat ids) from the vertex ``images`` (see module doc for the rule)."""
+    """F among ``cells`` (sorted flat ids) from the vertex ``images`` (see module doc for the rule). With
+    ``max_pairs``, :class:`TooManyEdges` is raised, before the edges are made, when the image boxes cover more (cell,
+    target) pairs than that (a map that spreads each cell over many cells can need far more memory than the grid)."""
     if delta < 0:
         raise ValueError("delta must be >= 0")
     d, n = grid.dim, grid.n
@@ -315,6 +328,8 @@ def build_cell_graph(
         width[k][empty] = 0
         np.maximum(width[k], 0, out=width[k])
         counts *= width[k]
+    if max_pairs is not None and int(counts.sum()) > max_pairs:
+        raise TooManyEdges(int(counts.sum()), max_pairs)
     strides = [1 << (grid.subdiv * (d - 1 - k)) for k in range(d)]  # n^(d-1-k): the C-order flat id
     first = jlo[0] * strides[0]
     for k in range(1, d):
