@@ -510,3 +510,20 @@ def test_the_loss_options_reach_the_training_and_are_recorded(tmp_path):
     assert rolled["recon_pred"] != pytest.approx(base["recon_pred"], rel=1e-6)
     assert rec1["params"]["contrast_intra"] == 0.0 and rec0["params"]["contrast_intra"] == 1.0
     assert rec2["params"]["recon_rollout"] is True and rec0["params"]["recon_rollout"] is False
+
+
+def test_the_refit_learning_rate_is_its_own_only_when_set(tmp_path):
+    """--refit-lr 0 (the default) refits at --lr, so the refits made before the option keep their settings (and are
+    reused); a rate of its own is in the settings (the refit is redone, the joint networks kept)."""
+    proj = make_project(tmp_path / "p")
+    run(proj, _cfg(epochs=1, tau=2, dyn_refit=2, lr=1e-3))
+    ck = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert ck["refit"]["settings"]["lr"] == 1e-3
+    run(proj, _cfg(epochs=1, tau=2, dyn_refit=2, lr=1e-3))
+    again = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert again["refit"]["seconds"] == ck["refit"]["seconds"]  # reused, not redone
+    run(proj, _cfg(epochs=1, tau=2, dyn_refit=2, lr=1e-3, refit_lr=1e-4))
+    ck2 = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert ck2["refit"]["settings"]["lr"] == 1e-4 and ck2["refit"]["seconds"] != ck["refit"]["seconds"]
+    for k, v in ck["state"]["model"].items():  # the joint networks are not retrained
+        torch.testing.assert_close(ck2["state"]["model"][k], v)

@@ -92,6 +92,8 @@ class TrainConfig:
                            "so each outcome's final set is invariant under LD (with --dyn-refit; 0 = off; "
                            "docs/training.md).", "--w-hold")
     hold_steps: int = option(12, "J: the steps of LD the hold term follows from each last latent.", "--hold-steps")
+    refit_lr: float = option(0.0, "The refit's Adam learning rate (0 = --lr).", "--refit-lr",
+                             show_default="0: --lr")
     refit_clip: float = option(1.0, "The refit's gradient-norm clip (0 = none): the gradient through LD's long "
                                "rollouts can explode in one step and spoil the epochs after it (docs/training.md).",
                                "--refit-clip")
@@ -177,6 +179,7 @@ class TrainConfig:
             ("margin", 0, None, ""),
             ("dyn_noise", 0, 2, "in latent units; the latent space is [-1, 1]^d"),
             ("refit_clip", 0, None, "0 = no clip"),
+            ("refit_lr", 0, None, "0 = --lr"),
             ("hold_steps", 1, 256, "LD steps from each last latent"),
             ("contrast_intra", 0, None, "a share of the within-class pull"),
         ):
@@ -495,7 +498,7 @@ class Trainer:
 
     def _refit_settings(self) -> dict[str, Any]:
         cfg = self.cfg
-        return {"after_epoch": self.epoch_done, "epochs": cfg.dyn_refit, "seed": cfg.seed, "lr": cfg.lr,
+        return {"after_epoch": self.epoch_done, "epochs": cfg.dyn_refit, "seed": cfg.seed, "lr": cfg.refit_lr or cfg.lr,
                 "w_dynamics": cfg.w_dynamics, "rollout": cfg.rollout, "dyn_noise": cfg.dyn_noise,
                 "w_outcome": cfg.w_outcome, "batch": REFIT_BATCH, "clip": cfg.refit_clip or None,
                 "outcome": "nearest last latent of the outcome", "kept": "the epoch of the lowest total",
@@ -519,8 +522,8 @@ class Trainer:
             with self.callbacks.task(f"LD refit on the final latents ({cfg.dyn_refit} epochs)",
                                      total=cfg.dyn_refit, status="") as task:
                 ld, hist = refit_dynamics(
-                    self.model.dynamics, rd, cfg.dyn_refit, cfg.seed, cfg.lr, cfg.w_dynamics, cfg.dyn_noise,
-                    cfg.w_outcome, self.device, clip=cfg.refit_clip or None, w_hold=cfg.w_hold,
+                    self.model.dynamics, rd, cfg.dyn_refit, cfg.seed, cfg.refit_lr or cfg.lr, cfg.w_dynamics,
+                    cfg.dyn_noise, cfg.w_outcome, self.device, clip=cfg.refit_clip or None, w_hold=cfg.w_hold,
                     hold_steps=cfg.hold_steps,
                     on_epoch=lambda row: task.advance(status=" ".join(
                         f"{k}={row[k]:.4f}" for k in ("dynamics", "denoise", "outcome", "hold"))))
