@@ -430,8 +430,7 @@ class Trainer:
                 more = [torch.from_numpy(data.batch(g + j * cfg.tau)).to(device, non_blocking=True)
                         for j in range(2, cfg.rollout + 1)]
                 y = torch.from_numpy(data.frame_label[g]).to(device)
-                pull = (torch.from_numpy(np.concatenate([data.progress(g), data.progress(g + cfg.tau)])).to(device)
-                        if cfg.intra_ramp else None)
+                pull = self._pull(g)
                 terms = self.step(x, xn, y, cfg.weights, cfg.margin, more, cfg.dyn_noise, shard=shard,
                                   recon_rollout=cfg.recon_rollout, intra=cfg.contrast_intra, pull=pull)
                 # the global batch's terms (every rank the same numbers, so the same decisions)
@@ -486,8 +485,7 @@ class Trainer:
                 x = torch.from_numpy(data.batch(g)).to(device)
                 xn = torch.from_numpy(data.batch(g + cfg.tau)).to(device)
                 y = torch.from_numpy(data.frame_label[g]).to(device)
-                pull = (torch.from_numpy(np.concatenate([data.progress(g), data.progress(g + cfg.tau)])).to(device)
-                        if cfg.intra_ramp else None)
+                pull = self._pull(g)
                 terms = pair_losses(model, x, xn, y, cfg.weights, cfg.margin, noise=cfg.dyn_noise,
                                     intra=cfg.contrast_intra, pull=pull)
                 for k, v in terms.items():
@@ -495,6 +493,15 @@ class Trainer:
                 n += g.size
         model.train()
         return {k: v / n for k, v in sums.items()}
+
+    def _pull(self, g: np.ndarray):
+        """`--intra-ramp`'s weights of a batch's latents (the stacks at g, then at g + τ), or None when off."""
+        if not self.cfg.intra_ramp:
+            return None
+        import torch
+
+        w = np.concatenate([self.data.progress(g), self.data.progress(g + self.cfg.tau)])
+        return torch.from_numpy(w).to(self.device)
 
     def _refit_settings(self) -> dict[str, Any]:
         cfg = self.cfg
