@@ -42,7 +42,10 @@ def main() -> None:
     proj, k = a.project, a.k
     split = json.loads((proj / "split.json").read_text())
     lab = {int(i): int(v) for i, v in split["labels"].items()}
-    h = int(load_checkpoint(proj / "models" / a.model / "checkpoint.pt")["config"]["history"])
+    config = load_checkpoint(proj / "models" / a.model / "checkpoint.pt")["config"]
+    h, stride = int(config["history"]), int(config.get("history_stride", 1))
+    frames = np.arange(h) * stride  # the first stack's masks; it ends at frame lead
+    lead = int(frames[-1])
     lat = np.load(proj / "models" / a.model / "latents.npz")
     row = {int(t): i for i, t in enumerate(lat["traj_index"])}
     tr, va = [int(i) for i in split["train"]], [int(i) for i in split["val"]]
@@ -52,19 +55,19 @@ def main() -> None:
         return binary_metrics(yva, ytr[_knn_idx(x_train, x_val, k)].mean(1) >= 0.5)["f1"]
 
     def masks(ids):
-        return np.stack([np.load(proj / "masks" / f"traj_{i:05d}.npz")["masks"][:h].reshape(-1) > 0 for i in ids])
+        return np.stack([np.load(proj / "masks" / f"traj_{i:05d}.npz")["masks"][frames].reshape(-1) > 0 for i in ids])
 
     def states(ids):
-        return np.stack([np.load(proj / "data" / f"traj_{i:05d}.npz")["states"][h - 1] for i in ids])
+        return np.stack([np.load(proj / "data" / f"traj_{i:05d}.npz")["states"][lead] for i in ids])
 
     s_tr, s_va = states(tr), states(va)
     mu, sd = s_tr.mean(0), s_tr.std(0) + 1e-12
     n_pos = s_tr.shape[1] // 2
     z_tr, z_va = lat["z0"][[row[i] for i in tr]], lat["z0"][[row[i] for i in va]]
     r2 = 1 - ((s_tr[_knn_idx(z_tr, z_va, k)].mean(1) - s_va) ** 2).mean(0) / s_va.var(0)
-    print(f"{proj} model {a.model}: {len(tr)} train / {len(va)} val trajectories, first stack = masks 0..{h - 1}, k = {k}")
+    print(f"{proj} model {a.model}: {len(tr)} train / {len(va)} val trajectories, first stack = masks {frames.tolist()}, k = {k}")
     print(f"  k-NN F1 on the first stack's raw masks: {f1(masks(tr).astype(np.float32), masks(va).astype(np.float32)):.3f}")
-    print(f"  k-NN F1 on the true state at frame {h - 1}: all {f1((s_tr - mu) / sd, (s_va - mu) / sd):.3f}, "
+    print(f"  k-NN F1 on the true state at frame {lead}: all {f1((s_tr - mu) / sd, (s_va - mu) / sd):.3f}, "
           f"positions only {f1(((s_tr - mu) / sd)[:, :n_pos], ((s_va - mu) / sd)[:, :n_pos]):.3f}")
     print(f"  k-NN F1 on z0: {f1(z_tr, z_va):.3f}; z0 std per axis {np.round(lat['z0'].astype(np.float64).std(0), 3).tolist()}")
     print(f"  R^2 of each state component from z0: {np.round(r2, 3).tolist()}")

@@ -287,6 +287,8 @@ def test_train_before_mask(cli):
         (["--latent-dim", "0"], "--latent-dim must be at least 1"),
         (["--observations", "pixels"], "--observations must be image or state"),
         (["--device", "tpu"], "--device must be"),
+        (["--history-stride", "0"], "--history-stride must be at least 1"),
+        (["--history-stride", "6"], "--history 3 at --history-stride 6"),  # spans 11 frames, + τ: T = 12 < 13
     ],
 )
 def test_bad_options_one_line(cli, args, text):
@@ -486,6 +488,57 @@ def test_the_hold_term_is_in_the_refit_settings_only_when_on(tmp_path):
     assert rec["figures"]["refit_hold"] > 0 and all(r["hold"] > 0 for r in ck2["refit"]["history"])
     for k, v in ck["state"]["model"].items():  # the joint networks are not retrained
         torch.testing.assert_close(ck2["state"]["model"][k], v)
+
+
+def test_a_strided_stack_holds_every_s_th_mask_and_the_first_stack_ends_at_lead():
+    from vmorals_cli.dataset import PairData
+    from vmorals_cli.train import all_stacks
+
+    arrays = [np.arange(10, dtype=np.uint8)[:, None, None] * np.ones((1, 2, 2), np.uint8),
+              np.arange(100, 107, dtype=np.uint8)[:, None, None] * np.ones((1, 2, 2), np.uint8)]
+    data = PairData([0, 1], arrays, [1, 0], "image", 3, stride=2)  # stacks of masks k-4, k-2, k
+    assert data.lead == 4
+    assert list(data.stack_index(0)) == [4, 5, 6, 7, 8, 9] and list(data.stack_index(1)) == [14, 15, 16]
+    assert list(data.pair_index([0, 1], 2)) == [4, 5, 6, 7, 14]  # k + τ stays in the trajectory
+    x = data.batch(np.array([4, 9, 16]))
+    assert x.shape == (3, 1, 3, 2, 2)
+    assert x[:, 0, :, 0, 0].tolist() == [[0, 2, 4], [5, 7, 9], [102, 104, 106]]
+    np.testing.assert_allclose(data.progress(np.array([4, 9, 14, 16])), [0, 1, 0, 1])
+    assert all_stacks(data).size == 9
+    flat = PairData([0], [np.zeros((5, 2), np.float32)], [1], "state", 1, stride=2)
+    assert flat.stride == 1 and flat.lead == 0  # a state is one sample: no stack to stride
+
+
+def test_history_stride_encodes_every_s_th_mask_and_is_part_of_the_architecture(tmp_path):
+    """The latents start at the first whole stack (k = (h-1)s) and z0 is the encoding of masks 0, s, 2s; a model
+    trained at one stride is not resumed at another."""
+    from vmorals_cli.data import load_masks
+
+    proj = make_project(tmp_path / "p")
+    rec = run(proj, _cfg(history_stride=2))
+    assert rec["params"]["history_stride"] == 2
+    lat = np.load(proj.model_dir("vmorals") / "latents.npz")
+    assert lat["k"][lat["traj"] == 0].tolist() == list(range(4, T))
+    net, _ = load_model(proj, "vmorals")
+    masks, _ = load_masks(proj.mask_path(0))
+    with torch.no_grad():
+        z0 = net.encode(torch.from_numpy(masks[[0, 2, 4]][None, None].astype(np.float32))).numpy()
+        z0_consecutive = net.encode(torch.from_numpy(masks[[2, 3, 4]][None, None].astype(np.float32))).numpy()
+    np.testing.assert_allclose(lat["z0"][0], z0[0], atol=1e-5)
+    assert not np.allclose(lat["z0"][0], z0_consecutive[0], atol=1e-5)
+    with pytest.raises(UsageError, match="history_stride 2 -> 1"):
+        run(proj, _cfg(history_stride=1))
+
+
+def test_a_checkpoint_from_before_history_stride_resumes_as_stride_1(tmp_path):
+    proj = make_project(tmp_path / "p")
+    run(proj, _cfg())
+    path = proj.model_dir("vmorals") / "checkpoint.pt"
+    ck = torch.load(path, weights_only=False)
+    del ck["config"]["history_stride"]
+    torch.save(ck, path)
+    rec = run(proj, _cfg(epochs=2))
+    assert rec["figures"]["epochs"] == 2
 
 
 def test_the_loss_options_reach_the_training_and_are_recorded(tmp_path):

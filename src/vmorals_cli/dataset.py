@@ -29,18 +29,23 @@ __all__ = [
 class PairData:
     """All trajectories of the project in memory, and the index arrays of their samples.
 
-    Images: ``frames`` uint8 (total_frames, S, S); ``sample(g)`` is the stack ``frames[g-h+1 .. g]``.
+    Images: ``frames`` uint8 (total_frames, S, S); ``sample(g)`` is the stack of ``h`` masks ``frames[g-(h-1)s],
+    ..., frames[g-s], frames[g]``, ``s`` the stride (1: consecutive masks, the paper).
     States: ``frames`` float32 (total_frames, n), normalised; ``sample(g)`` is the state at g.
     ``offsets[i]`` is the first global frame of trajectory ``ids[i]``.
     """
 
-    def __init__(self, ids: list[int], arrays: list[np.ndarray], labels: list[int], observations: str, history: int):
+    def __init__(self, ids: list[int], arrays: list[np.ndarray], labels: list[int], observations: str, history: int,
+                 stride: int = 1):
         self.ids = np.asarray(ids, dtype=np.int64)
         self.labels = np.asarray(labels, dtype=np.int64)
         self.lengths = np.array([a.shape[0] for a in arrays], dtype=np.int64)
         self.offsets = np.concatenate([[0], np.cumsum(self.lengths)[:-1]]).astype(np.int64)
         self.observations = observations
         self.history = history
+        self.stride = stride if observations == "image" else 1
+        #: frames of a trajectory before the first stack's last one: the first stack ends at k = lead
+        self.lead = (history - 1) * self.stride
         self.frames = np.concatenate(arrays)
         self.frame_traj = np.repeat(self.ids, self.lengths)
         self.frame_label = np.repeat(self.labels, self.lengths)
@@ -70,26 +75,26 @@ class PairData:
         self.frames = ((self.frames - self.mean) / self.std).astype(np.float32)
 
     def pair_index(self, traj_ids: list[int] | np.ndarray, tau: int) -> np.ndarray:
-        """Global frame index g of every pair start (k) of the given trajectories: k in [h-1, T-1-τ]."""
+        """Global frame index g of every pair start (k) of the given trajectories: k in [lead, T-1-τ]."""
         pos = {int(t): i for i, t in enumerate(self.ids)}
         parts = []
         for t in traj_ids:
             i = pos[int(t)]
-            first, last = self.history - 1, int(self.lengths[i]) - 1 - tau
+            first, last = self.lead, int(self.lengths[i]) - 1 - tau
             if last >= first:
                 parts.append(self.offsets[i] + np.arange(first, last + 1))
         return np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
 
     def progress(self, g: np.ndarray) -> np.ndarray:
-        """Where the stacks at global frames ``g`` lie along their trajectories: 0 at the first stack (k = h-1),
+        """Where the stacks at global frames ``g`` lie along their trajectories: 0 at the first stack (k = lead),
         1 at the last (float32; 0 for a trajectory of a single stack)."""
-        first = self.frame_last[g] - self.frame_len[g] + self.history  # the global frame of the first stack
+        first = self.frame_last[g] - self.frame_len[g] + 1 + self.lead  # the global frame of the first stack
         span = np.maximum(self.frame_last[g] - first, 1)
         return np.clip((g - first) / span, 0.0, 1.0).astype(np.float32)
 
     def stack_index(self, traj_pos: int) -> np.ndarray:
-        """Global frame index of every stack (k = h-1 .. T-1) of the trajectory at position ``traj_pos``."""
-        return self.offsets[traj_pos] + np.arange(self.history - 1, int(self.lengths[traj_pos]))
+        """Global frame index of every stack (k = lead .. T-1) of the trajectory at position ``traj_pos``."""
+        return self.offsets[traj_pos] + np.arange(self.lead, int(self.lengths[traj_pos]))
 
     def ends(self, g: np.ndarray, tau: int) -> tuple[np.ndarray, np.ndarray]:
         """For samples ending at global frames ``g``: the number n of whole τ-steps to the trajectory's last frame
@@ -101,14 +106,14 @@ class PairData:
         """Samples ending at global frames ``g``: (B, 1, h, S, S) float32 for images, (B, n) for states."""
         if self.observations == "state":
             return self.frames[g]
-        idx = g[:, None] + np.arange(-self.history + 1, 1)[None, :]
+        idx = g[:, None] + np.arange(-self.lead, 1, self.stride)[None, :]
         return self.frames[idx][:, None].astype(np.float32)
 
 
-def load_pair_data(project: Project, observations: str, history: int) -> tuple[PairData, str]:
+def load_pair_data(project: Project, observations: str, history: int, stride: int = 1) -> tuple[PairData, str]:
     """Every trajectory of the project in memory and the manifest key it was read from: for
-    ``observations="image"`` the masks ("mask"), stacks of ``history`` masks; for "state" the true states ("data",
-    hinge angles as (cos, sin)), one state per sample."""
+    ``observations="image"`` the masks ("mask"), stacks of ``history`` masks ``stride`` frames apart; for "state" the
+    true states ("data", hinge angles as (cos, sin)), one state per sample."""
     if observations == "image":
         project.require("mask")
         ids = project.mask_indices()
@@ -126,7 +131,7 @@ def load_pair_data(project: Project, observations: str, history: int) -> tuple[P
             labels.append(label)
         if arrays[0].shape[1] != arrays[0].shape[2]:
             raise DataError(f"masks must be square, got {arrays[0].shape[1:]}: re-run `vmorals mask`")
-        return PairData(ids, arrays, labels, "image", history), "mask"
+        return PairData(ids, arrays, labels, "image", history, stride), "mask"
     project.require("data")
     ids = project.trajectory_indices()
     if not ids:

@@ -46,7 +46,8 @@ from .split import resolve_split
 __all__ = ["TrainConfig", "Trainer", "run", "encode_all", "ARCH_FIELDS"]
 
 #: Config fields that fix the architecture or the meaning of a sample: a checkpoint is resumed only when they match.
-ARCH_FIELDS = ("observations", "latent_dim", "history", "tau", "width", "hidden", "dyn_layers", "encoder")
+ARCH_FIELDS = ("observations", "latent_dim", "history", "history_stride", "tau", "width", "hidden", "dyn_layers",
+               "encoder")
 OBSERVATIONS = ("image", "state")
 DEVICES = ("auto", "cpu", "cuda")
 #: The largest latent dimension: the grid of `vmorals graph` has 2^(subdiv*d) cells (and 3^d neighbours per cell).
@@ -60,6 +61,9 @@ class TrainConfig:
     observations: str = option("image", "image (V-MORALS, masks) or state (MORALS, true states).", "--observations")
     latent_dim: int = option(3, "Latent dimension d (the latent space is [-1, 1]^d).", "--latent-dim", "-d")
     history: int = option(3, "Masks per stack h (forced to 1 for states).", "--history")
+    history_stride: int = option(1, "s: frames between the masks of a stack, which spans (h-1)s+1 frames (1 = "
+                                 "consecutive masks, the paper; a wider stack shows the velocities as larger "
+                                 "motions, docs/training.md).", "--history-stride")
     tau: int = option(1, "τ: frames between the two stacks of a pair.", "--tau")
     rollout: int = option(1, "m: the dynamics loss over LD^1..LD^m against the stacks at k+τ..k+mτ (1 = the "
                           "paper).", "--rollout")
@@ -149,6 +153,7 @@ class TrainConfig:
             self,
             model=self.model or ("morals" if state else "vmorals"),
             history=1 if state else self.history,
+            history_stride=1 if state else self.history_stride,
             encoder=encoder_or_default(self.encoder, self.observations),
         )
 
@@ -162,6 +167,7 @@ class TrainConfig:
         for name, low, high, why in (
             ("latent_dim", 1, MAX_LATENT_DIM, "the Morse graph's grid has 2^(subdiv*d) cells"),
             ("history", 1, 64, ""),
+            ("history_stride", 1, 64, "1 = consecutive masks"),
             ("tau", 1, 10_000, ""),
             ("rollout", 1, 64, ""),
             ("dyn_refit", 0, 100_000, "0 = off"),
@@ -312,14 +318,17 @@ class Trainer:
 
         cfg, project = self.cfg, self.project
         project.model_dir(cfg.model)  # validates the name
-        self.data, self.upstream = load_pair_data(project, cfg.observations, cfg.history)
+        self.data, self.upstream = load_pair_data(project, cfg.observations, cfg.history, cfg.history_stride)
         data = self.data
         min_len = int(data.lengths.min())
         reach = cfg.tau * cfg.rollout
-        if cfg.history + reach > min_len:
+        if data.lead + 1 + reach > min_len:
+            span = f"--history {cfg.history}" + (f" at --history-stride {cfg.history_stride}"
+                                                 if cfg.history_stride > 1 else "")
             raise UsageError(
-                f"--history {cfg.history} + --tau {cfg.tau} x --rollout {cfg.rollout} needs trajectories of at "
-                f"least {cfg.history + reach} frames, the shortest has {min_len}: lower --history, --tau or --rollout"
+                f"{span} + --tau {cfg.tau} x --rollout {cfg.rollout} needs trajectories of at least "
+                f"{data.lead + 1 + reach} frames, the shortest has {min_len}: lower --history, --history-stride, "
+                "--tau or --rollout"
             )
         labels = {int(i): int(y) for i, y in zip(data.ids, data.labels)}
         if len(set(labels.values())) < 2:
@@ -390,6 +399,7 @@ class Trainer:
 
         old = dict(ck["config"])
         old["encoder"] = encoder_or_default(old.get("encoder"), old.get("observations", ""))
+        old.setdefault("history_stride", 1)  # a checkpoint made before --history-stride: consecutive masks
         changed = [f for f in ARCH_FIELDS if old.get(f) != getattr(cfg, f)]
         if changed:
             desc = ", ".join(f"{f} {old.get(f)} -> {getattr(cfg, f)}" for f in changed)
@@ -673,8 +683,9 @@ def encode_all(model, data: PairData, device: str, batch: int = 512) -> dict[str
     import torch
 
     g_all = all_stacks(data)
-    traj = np.repeat(data.ids, data.lengths - (data.history - 1))
-    k = g_all - np.repeat(data.offsets, data.lengths - (data.history - 1))
+    counts = data.lengths - data.lead  # stacks per trajectory
+    traj = np.repeat(data.ids, counts)
+    k = g_all - np.repeat(data.offsets, counts)
     z = np.empty((g_all.size, model.spec.latent_dim), dtype=np.float32)
     model.eval()
     with torch.no_grad():
@@ -682,7 +693,6 @@ def encode_all(model, data: PairData, device: str, batch: int = 512) -> dict[str
             g = g_all[s : s + batch]
             z[s : s + g.size] = model.encode(torch.from_numpy(data.batch(g)).to(device)).cpu().numpy()
     model.train()
-    counts = data.lengths - (data.history - 1)
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])
     out = {
         "z": z,
