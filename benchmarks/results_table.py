@@ -72,14 +72,15 @@ def manifest(project: Path) -> dict:
     return json.loads(p.read_text())["stages"] if p.exists() else {}
 
 
-_STATE_KNN: dict[Path, float | None] = {}
+_STATE_KNN: dict[tuple[Path, int], float | None] = {}
 
 
-def state_knn_f1(project: Path, k: int = 5) -> float | None:
+def state_knn_f1(project: Path, k: int = 5, frame: int = 0) -> float | None:
     """F1 of a k-NN on the TRUE initial state (hinge angles as cos/sin, standardised), train -> val split: how
-    predictable the outcome is from the initial condition at all (a reference ceiling, not a V-MORALS input)."""
-    if project in _STATE_KNN:
-        return _STATE_KNN[project]
+    predictable the outcome is from the initial condition at all (a reference ceiling, not a V-MORALS input).
+    ``frame`` > 0: the true state at that frame instead (the last frame of a model's first stack, which z0 sees)."""
+    if (project, frame) in _STATE_KNN:
+        return _STATE_KNN[(project, frame)]
     import numpy as np
 
     from vmorals_cli import registry
@@ -98,7 +99,8 @@ def state_knn_f1(project: Path, k: int = 5) -> float | None:
     env.close()
 
     def feats(ids):
-        return np.array([angle_features(load_trajectory(project / "data" / f"traj_{int(i):05d}.npz").states[0], hinge)
+        return np.array([angle_features(load_trajectory(project / "data" / f"traj_{int(i):05d}.npz").states[frame],
+                                        hinge)
                          for i in ids])
 
     labels = {int(i): int(v) for i, v in split["labels"].items()}
@@ -106,8 +108,15 @@ def state_knn_f1(project: Path, k: int = 5) -> float | None:
     ytr = np.array([labels[int(i)] for i in split["train"]])
     yva = np.array([labels[int(i)] for i in split["val"]])
     mu, sd = xtr.mean(0), xtr.std(0) + 1e-12
-    _STATE_KNN[project] = binary_metrics(yva, knn_baseline((xtr - mu) / sd, ytr, (xva - mu) / sd, k))["f1"]
-    return _STATE_KNN[project]
+    _STATE_KNN[(project, frame)] = binary_metrics(yva, knn_baseline((xtr - mu) / sd, ytr, (xva - mu) / sd, k))["f1"]
+    return _STATE_KNN[(project, frame)]
+
+
+def first_stack_frame(params: dict) -> int:
+    """The last frame of a model's first stack (train params): (h - 1) s for images, 0 for states."""
+    if params.get("observations", "image") != "image":
+        return 0
+    return (int(params.get("history", 3)) - 1) * int(params.get("history_stride", 1))
 
 
 def model_row(project: Path, model: str) -> dict | None:
@@ -140,6 +149,7 @@ def model_row(project: Path, model: str) -> dict | None:
         "coverage": res["coverage"],
         "success_fraction": stages["data"]["figures"].get("success_fraction"),
         "state_knn": state_knn_f1(project),
+        "state_knn_z0": state_knn_f1(project, frame=first_stack_frame(stages[f"train:{model}"].get("params", {}))),
         "epochs": stages[f"train:{model}"]["figures"].get("epochs"),
         "morse_sets": g["morse_sets"],
         "attractors": g["attractors"],
@@ -178,7 +188,9 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
         "the same initial latent z0, trained on the training split. MORALS = the same pipeline on the true states "
         "(`--observations state`, d=2) on the same trajectories. *k-NN on true state* = a k-NN (k=5) on the true "
         "initial state (angles as cos/sin, standardised): how predictable the outcome is from the initial condition "
-        "at all, a reference that no image method is expected to beat by much.",
+        "at all, a reference that no image method is expected to beat by much. *at z0's frame*: the same on the true "
+        "state at the last frame of the first stack, the moment z0 describes (frame (h-1)s: 2 for 3 consecutive "
+        "masks, 4 with `--history-stride 2`); the outcome is more settled there.",
         "",
         "*always success* = predicting success for every trajectory (its F1 is 2s/(1+s) for a success fraction s; "
         "when successes are the majority it is the majority predictor). Accuracy columns: the Morse graph's and the "
@@ -186,9 +198,9 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
         "",
         "| system | d | seeds | success frac. | MG precision | MG recall | **MG F1** | MG acc. | majority acc. "
         "| majority F1 | always success F1 | logistic F1 "
-        "| k-NN F1 | MORALS (state) F1 | k-NN on true state F1 | paper V-MORALS F1 | paper MORALS F1 | Morse sets "
+        "| k-NN F1 | MORALS (state) F1 | k-NN on true state F1 | at z0's frame | paper V-MORALS F1 | paper MORALS F1 | Morse sets "
         "| attractors | coverage | epochs |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     chosen_lines, target_rows = [], []
     timing_rows = []
@@ -201,7 +213,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
             done = [r for r in rows if r]
             paper = PAPER.get(system, ("–", "–", None))
             if not done:
-                lines.append(f"| {system} | {d} | 0 | – | – | – | not run | – | – | – | – | – | – | – | – | "
+                lines.append(f"| {system} | {d} | 0 | – | – | – | not run | – | – | – | – | – | – | – | – | – | "
                              f"{paper[d - 2]} | {paper[2] or '–'} | – | – | – | – |")
                 continue
             hosts |= {r["host"] for r in done}
@@ -213,7 +225,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
                 f"| {_med(g('majority', 'f1'))} | {_med([r['all_success_f1'] for r in done])} "
                 f"| {_med(g('logistic', 'f1'))} | {_med(g('knn', 'f1'))} "
                 f"| {_med([r['mg']['f1'] for r in morals]) if d == 2 else '–'} | {_med([r['state_knn'] for r in done])} "
-                f"| {paper[d - 2]} | {paper[2] or '–'} "
+                f"| {_med([r['state_knn_z0'] for r in done])} | {paper[d - 2]} | {paper[2] or '–'} "
                 f"| {_med([r['morse_sets'] for r in done])} | {_med([r['attractors'] for r in done])} "
                 f"| {_med([r['coverage'] for r in done])} | {', '.join(str(r['epochs']) for r in done)} |"
             )
