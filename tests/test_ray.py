@@ -56,8 +56,9 @@ def reference(tmp_path_factory) -> dict[str, str]:
     return hashes(root)
 
 
-def _cpus_back(ray, timeout_s: float = 10.0) -> bool:
-    """Whether the cluster's 2 CPUs are free again (the run's actors ended) within ``timeout_s``."""
+def _cpus_back(ray, timeout_s: float = 60.0) -> bool:
+    """Whether the cluster's 2 CPUs are free again (the run's actors ended) within ``timeout_s`` (generous: on a
+    loaded 2-core machine Ray can take seconds to reap a killed actor; the test is that they end, not how fast)."""
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:
         if ray.available_resources().get("CPU", 0) >= 2:
