@@ -577,6 +577,8 @@ def test_the_refit_learning_rate_is_its_own_only_when_set(tmp_path):
     assert again["refit"]["seconds"] == ck["refit"]["seconds"]  # reused, not redone
     run(proj, _cfg(epochs=1, tau=2, dyn_refit=2, lr=1e-3, refit_lr=1e-4))
     ck2 = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
-    assert ck2["refit"]["settings"]["lr"] == 1e-4 and ck2["refit"]["seconds"] != ck["refit"]["seconds"]
+    assert ck2["refit"]["settings"]["lr"] == 1e-4
+    # redone at the new rate: LD's weights move (not the refit's seconds, which a tiny refit can repeat to 0.01 s)
+    assert any(not torch.equal(ck2["refit"]["dynamics"][k], v) for k, v in ck["refit"]["dynamics"].items())
     for k, v in ck["state"]["model"].items():  # the joint networks are not retrained
         torch.testing.assert_close(ck2["state"]["model"][k], v)
