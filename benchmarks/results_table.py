@@ -190,7 +190,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
         "initial state (angles as cos/sin, standardised): how predictable the outcome is from the initial condition "
         "at all, a reference that no image method is expected to beat by much. *at z0's frame*: the same on the true "
         "state at the last frame of the first stack, the moment z0 describes (frame (h-1)s: 2 for 3 consecutive "
-        "masks, 4 with `--history-stride 2`); the outcome is more settled there.",
+        "masks, 4 with `--history-stride 2`).",
         "",
         "*always success* = predicting success for every trajectory (its F1 is 2s/(1+s) for a success fraction s; "
         "when successes are the majority it is the majority predictor). Accuracy columns: the Morse graph's and the "
