@@ -389,6 +389,29 @@ def test_the_refit_clips_the_gradient_norm_and_records_it():
     assert all(torch.equal(ld.state_dict()[k], v) for k, v in before.items())  # the original LD is not changed
 
 
+def test_the_cosine_refit_schedule_takes_the_rate_from_lr_towards_zero():
+    """--refit-schedule cosine: the first step at the full rate, falling monotonically to nearly 0 at the last step
+    (constant keeps it); a refit under it is not the constant one, and an unknown schedule is refused."""
+    from vmorals_cli.dynamics_fit import RefitData, refit_dynamics, refit_rate
+
+    rates = [refit_rate(0.01, i, 100, "cosine") for i in range(100)]
+    assert rates[0] == 0.01 and rates[50] == pytest.approx(0.005)
+    assert all(a > b for a, b in zip(rates, rates[1:])) and 0 < rates[-1] < 1e-5
+    assert {refit_rate(0.01, i, 100, "constant") for i in range(100)} == {0.01}
+    from vmorals_cli.model import LatentDynamics
+
+    torch.manual_seed(0)
+    ld = LatentDynamics(2, hidden=8, layers=1)
+    z = torch.rand(20, 2).numpy() * 2 - 1
+    rd = RefitData(z=z, rows=np.arange(16), targets=np.arange(1, 17)[:, None], steps=np.ones(16, np.int64),
+                   labels=np.arange(16) % 2, finals=np.array([18, 19]), final_labels=np.array([1, 0]))
+    out = {s: refit_dynamics(ld, rd, 2, 0, 0.01, 1.0, 0.0, 1.0, batch=8, schedule=s)[0].state_dict()
+           for s in ("constant", "cosine")}
+    assert any(not torch.equal(out["cosine"][k], v) for k, v in out["constant"].items())
+    with pytest.raises(ValueError, match="unknown refit schedule 'linear'"):
+        refit_dynamics(ld, rd, 1, 0, 0.01, 1.0, 0.0, 1.0, batch=8, schedule="linear")
+
+
 def test_refit_data_indexes_next_rollout_and_last_stacks():
     from vmorals_cli.dataset import PairData
     from vmorals_cli.dynamics_fit import refit_data
@@ -563,6 +586,23 @@ def test_the_loss_options_reach_the_training_and_are_recorded(tmp_path):
     assert rolled["recon_pred"] != pytest.approx(base["recon_pred"], rel=1e-6)
     assert rec1["params"]["contrast_intra"] == 0.0 and rec0["params"]["contrast_intra"] == 1.0
     assert rec2["params"]["recon_rollout"] is True and rec0["params"]["recon_rollout"] is False
+
+
+def test_the_refit_schedule_is_in_the_refit_settings_only_when_not_constant(tmp_path):
+    """A constant-rate refit has the settings of the refits made before --refit-schedule (so those are reused);
+    cosine is in them, so the refit is redone (the joint networks kept) and the preset's bad value is refused."""
+    proj = make_project(tmp_path / "p")
+    run(proj, _cfg(epochs=1, tau=2, dyn_refit=2))
+    ck = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert "schedule" not in ck["refit"]["settings"]
+    run(proj, _cfg(epochs=1, tau=2, dyn_refit=2, refit_schedule="cosine"))
+    ck2 = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert ck2["refit"]["settings"]["schedule"] == "cosine"
+    assert any(not torch.equal(ck2["refit"]["dynamics"][k], v) for k, v in ck["refit"]["dynamics"].items())
+    for k, v in ck["state"]["model"].items():  # the joint networks are not retrained
+        torch.testing.assert_close(ck2["state"]["model"][k], v)
+    with pytest.raises(UsageError, match="--refit-schedule must be constant or cosine, got 'step'"):
+        _cfg(refit_schedule="step").check()
 
 
 def test_the_refit_learning_rate_is_its_own_only_when_set(tmp_path):

@@ -14,6 +14,7 @@ it did. Pure functions on arrays: the Trainer builds the index arrays and stores
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -21,7 +22,7 @@ import numpy as np
 
 from .dataset import PairData
 
-__all__ = ["RefitData", "refit_data", "refit_dynamics", "outcome_loss", "hold_loss", "REFIT_BATCH", "HOLD_BATCH"]
+__all__ = ["RefitData", "refit_data", "refit_dynamics", "refit_rate", "outcome_loss", "hold_loss", "REFIT_BATCH", "HOLD_BATCH"]
 
 #: Rows per batch of the refit (latents only: much cheaper per row than the joint epochs' stacks).
 REFIT_BATCH = 256
@@ -63,14 +64,15 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
                    noise: float, w_outcome: float, device: str = "cpu",
                    batch: int = REFIT_BATCH, on_epoch: Callable[[dict[str, float]], None] | None = None,
                    clip: float | None = None, w_hold: float = 0.0, hold_steps: int = 12,
-                   hold_batch: int = HOLD_BATCH) -> tuple[Any, list[dict[str, float]]]:
+                   hold_batch: int = HOLD_BATCH, schedule: str = "constant") -> tuple[Any, list[dict[str, float]]]:
     """A copy of ``dynamics`` fitted for ``epochs`` epochs on the fixed latents (the original is not changed), and
     the per-epoch mean of each term (and ``total``). The weights returned are those after the epoch with the lowest
     mean total loss (the training objective: the gradient through a long rollout can spike an epoch, and the last
     one must not be such a spike); the history marks it (``kept``) and has each epoch's largest gradient norm
     (``grad_norm_max``, before ``clip``: the gradient's norm is scaled down to ``clip`` where larger). With
     ``w_hold`` > 0 each batch adds the hold term (:func:`hold_loss`) on ``hold_batch`` last latents, drawn in turn
-    from a seeded permutation. Seeded batches and noise (``seed``): the same inputs give the same
+    from a seeded permutation. ``schedule="cosine"`` lowers the rate from ``lr`` to 0 along a cosine over the
+    refit's steps (``"constant"`` keeps ``lr``). Seeded batches and noise (``seed``): the same inputs give the same
     weights."""
     import torch
     import torch.nn.functional as F
@@ -79,6 +81,9 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
 
     ld = copy.deepcopy(dynamics).to(device).train()
     opt = torch.optim.Adam(ld.parameters(), lr=lr)
+    n_steps = epochs * -(-rd.rows.size // batch)
+    refit_rate(lr, 0, n_steps, schedule)  # an unknown schedule: refused before any work
+    step = 0
     z = torch.from_numpy(rd.z).to(device)
     finals = z[torch.from_numpy(rd.finals).to(device)]
     final_lab = torch.from_numpy(rd.final_labels).to(device)
@@ -120,7 +125,10 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
             opt.zero_grad(set_to_none=True)
             total.backward()
             grad_max = max(grad_max, float(torch.nn.utils.clip_grad_norm_(ld.parameters(), clip or float("inf"))))
+            for group in opt.param_groups:
+                group["lr"] = refit_rate(lr, step, n_steps, schedule)
             opt.step()
+            step += 1
             for k, v in (*terms.items(), ("total", total)):
                 sums[k] += float(v.detach()) * sel.size
         history.append({"epoch": epoch, **{k: v / order.size for k, v in sums.items()}, "grad_norm_max": grad_max,
@@ -134,6 +142,17 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
     if best is not None:
         ld.load_state_dict(best[1])
     return ld.eval(), history
+
+
+def refit_rate(lr: float, step: int, steps: int, schedule: str) -> float:
+    """The learning rate of the refit's step ``step`` (0-based) of ``steps``: ``lr`` throughout (``"constant"``),
+    or along half a cosine from ``lr`` at the first step towards 0 after the last (``"cosine"``; the last step is
+    taken at about lr·(π/2·steps)², so the kept weights are not one full-rate step from a minimum)."""
+    if schedule == "constant":
+        return lr
+    if schedule == "cosine":
+        return lr * 0.5 * (1.0 + math.cos(math.pi * step / max(1, steps)))
+    raise ValueError(f"unknown refit schedule {schedule!r} (constant or cosine)")
 
 
 def outcome_loss(z_end: Any, labels: Any, finals: Any, final_labels: Any) -> Any:

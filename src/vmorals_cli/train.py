@@ -50,6 +50,7 @@ ARCH_FIELDS = ("observations", "latent_dim", "history", "history_stride", "tau",
                "encoder")
 OBSERVATIONS = ("image", "state")
 DEVICES = ("auto", "cpu", "cuda")
+REFIT_SCHEDULES = ("constant", "cosine")
 #: The largest latent dimension: the grid of `vmorals graph` has 2^(subdiv*d) cells (and 3^d neighbours per cell).
 MAX_LATENT_DIM = 16
 
@@ -98,6 +99,9 @@ class TrainConfig:
     hold_steps: int = option(12, "J: the steps of LD the hold term follows from each last latent.", "--hold-steps")
     refit_lr: float = option(0.0, "The refit's Adam learning rate (0 = --lr).", "--refit-lr",
                              show_default="0: --lr")
+    refit_schedule: str = option("constant", "The refit's learning rate over its epochs: constant, or cosine (from "
+                                 "the refit's rate down to 0 at its last step: the last epochs settle instead of "
+                                 "jumping by one full-rate step; docs/training.md).", "--refit-schedule")
     refit_clip: float = option(1.0, "The refit's gradient-norm clip (0 = none): the gradient through LD's long "
                                "rollouts can explode in one step and spoil the epochs after it (docs/training.md).",
                                "--refit-clip")
@@ -163,6 +167,8 @@ class TrainConfig:
         check_finite(self)
         if self.observations not in OBSERVATIONS:
             raise UsageError(f"--observations must be image or state, got {self.observations!r}")
+        if self.refit_schedule not in REFIT_SCHEDULES:
+            raise UsageError(f"--refit-schedule must be {' or '.join(REFIT_SCHEDULES)}, got {self.refit_schedule!r}")
         c = self.resolved()
         for name, low, high, why in (
             ("latent_dim", 1, MAX_LATENT_DIM, "the Morse graph's grid has 2^(subdiv*d) cells"),
@@ -520,7 +526,9 @@ class Trainer:
                 "w_outcome": cfg.w_outcome, "batch": REFIT_BATCH, "clip": cfg.refit_clip or None,
                 "outcome": "nearest last latent of the outcome", "kept": "the epoch of the lowest total",
                 # only when on: the refits made before the hold term keep their settings (and are not redone)
-                **({"w_hold": cfg.w_hold, "hold_steps": cfg.hold_steps, "hold_batch": HOLD_BATCH} if cfg.w_hold > 0 else {})}
+                **({"w_hold": cfg.w_hold, "hold_steps": cfg.hold_steps, "hold_batch": HOLD_BATCH} if cfg.w_hold > 0 else {}),
+                # likewise: a constant-rate refit made before the schedule existed keeps its settings
+                **({"schedule": cfg.refit_schedule} if cfg.refit_schedule != "constant" else {})}
 
     def _refit(self) -> None:
         """`--dyn-refit E`: LD alone fitted on the final encoder's latents (dynamics_fit), kept in the checkpoint
@@ -541,7 +549,7 @@ class Trainer:
                 ld, hist = refit_dynamics(
                     self.model.dynamics, rd, cfg.dyn_refit, cfg.seed, cfg.refit_lr or cfg.lr, cfg.w_dynamics,
                     cfg.dyn_noise, cfg.w_outcome, self.device, clip=cfg.refit_clip or None, w_hold=cfg.w_hold,
-                    hold_steps=cfg.hold_steps,
+                    hold_steps=cfg.hold_steps, schedule=cfg.refit_schedule,
                     on_epoch=lambda row: task.advance(status=" ".join(
                         f"{k}={row[k]:.4f}" for k in ("dynamics", "denoise", "outcome", "hold"))))
             self.refit = {"settings": settings, "dynamics": ld.state_dict(), "history": hist,
