@@ -9,7 +9,9 @@ import subprocess
 import numpy as np
 import pytest
 
+from vmorals_cli import artifacts
 from vmorals_cli.callbacks import Callbacks
+from vmorals_cli.errors import UsageError
 from vmorals_cli.fileio import atomic_save_npz, atomic_write_json
 from vmorals_cli.project import Project
 
@@ -221,6 +223,19 @@ def test_valid_radius_widens_the_valid_cells_and_is_recorded(tmp_path):
     assert auto["figures"]["valid_radius"] > 0
     with pytest.raises(Exception, match="--valid-radius"):
         graph.GraphConfig(valid_radius="wide").check()
+    # auto is the --valid-quantile quantile of the training starts' distances (0.99 by default), as the record says
+    lat, split = artifacts.load_latents(proj, "vmorals", "test")
+    train_ids = np.asarray(split["train"], dtype=np.int64)
+    assert auto["params"]["valid_quantile"] == 0.99
+    assert auto["figures"]["valid_radius"] == pytest.approx(graph.start_radius(lat, train_ids, 0.99), abs=1e-6)
+    low = graph.run(proj, graph.GraphConfig(subdiv=5, steps=2, delta=0.0, valid_quantile=0.5), dynamics=Bistable())
+    assert low["figures"]["valid_radius"] == pytest.approx(graph.start_radius(lat, train_ids, 0.5), abs=1e-6)
+    assert low["figures"]["valid_radius"] <= auto["figures"]["valid_radius"]
+    mg = json.loads((proj.model_dir("vmorals") / "graph" / "morse_graph.json").read_text())
+    assert "the 0.5 quantile of the training starts' distances" in mg["valid_rule"]
+    for bad in (0.0, 1.5):
+        with pytest.raises(UsageError, match=f"--valid-quantile must be in \\(0, 1\\] \\(got {bad}\\)"):
+            graph.GraphConfig(valid_quantile=bad).check()
 
 
 def test_select_candidates_share_ld_evaluations_and_get_the_same_images():

@@ -50,9 +50,12 @@ class GraphConfig:
     margin: float = option(0.1, "Margin of the 'data' domain, as a fraction of its extent on each side.")
     valid_radius: str = option("auto", "Valid cells: the cells within ρ of a cell holding a training latent (ρ in "
                                "latent units, rounded up to whole cells per axis; at least the 3^d neighbours). "
-                               "'auto' = the 0.95 quantile of each training start's distance to the latents of the "
-                               "other training trajectories (held-out starts then land in a valid cell about 95 % "
-                               "of the time); 0 = the occupied cells and their neighbours.")
+                               "'auto' = the --valid-quantile quantile of each training start's distance to the "
+                               "latents of the other training trajectories (held-out starts then land in a valid "
+                               "cell about that often); 0 = the occupied cells and their neighbours.")
+    valid_quantile: float = option(0.99, "q of --valid-radius auto: held-out starts land in a valid cell about this "
+                                   "often (a start outside counts as wrong in the basin-only F1; graphs made before "
+                                   "the option used 0.95; docs/graph.md).")
     batch_size: int = option(65536, "Vertices per call of LD.")
     device: str = option("cpu", "Torch device for LD (cpu, cuda).")
     engine: str = option("vmorals", "'vmorals' (numpy + scipy) or 'cmgdb' (Morse sets and graph through CMGDB).")
@@ -70,8 +73,9 @@ class GraphConfig:
     @staticmethod
     def record_defaults(recorded: dict[str, Any]) -> dict[str, Any]:
         """What a graph record made before --valid-radius ran with: the occupied cells and their neighbours ("0"),
-        not the default "auto" (see TrainConfig.record_defaults)."""
-        return {"valid_radius": "0"}
+        not the default "auto", and the 0.95 quantile of "auto" before --valid-quantile (see
+        TrainConfig.record_defaults)."""
+        return {"valid_radius": "0", "valid_quantile": 0.95}
 
     def check(self) -> None:
         """A one-line UsageError for a bad value, naming the allowed range (NaN and inf refused for every number);
@@ -96,6 +100,8 @@ class GraphConfig:
         if not 0.0 < self.lipschitz_quantile <= 1.0:
             raise UsageError(f"--lipschitz-quantile must be in (0, 1] (got {self.lipschitz_quantile})")
         valid_radius_value(self.valid_radius)
+        if not 0.0 < self.valid_quantile <= 1.0:
+            raise UsageError(f"--valid-quantile must be in (0, 1] (got {self.valid_quantile})")
         if self.domain not in ("unit", "data"):
             raise UsageError(f"--domain must be 'unit' or 'data' (got {self.domain!r})")
         if self.engine not in ("vmorals", "cmgdb"):
@@ -129,8 +135,8 @@ def valid_radius_value(text: str) -> float | None:
     return value
 
 
-#: --valid-radius auto: this quantile of the training starts' leave-one-trajectory-out distances.
-VALID_QUANTILE = 0.95
+#: --valid-radius auto: by default this quantile of the training starts' leave-one-trajectory-out distances.
+VALID_QUANTILE = 0.99
 
 
 def start_radius(lat: dict[str, np.ndarray], train_ids: np.ndarray, quantile: float = VALID_QUANTILE) -> float:
@@ -479,7 +485,7 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
         raise DataError(f"a training latent lies outside the grid [-1, 1]^d (|z| = {worst:.3g}): use --domain data")
     rho = valid_radius_value(cfg.valid_radius)
     if rho is None:
-        rho = start_radius(lat, np.asarray(split["train"], dtype=np.int64))
+        rho = start_radius(lat, np.asarray(split["train"], dtype=np.int64), cfg.valid_quantile)
     grid, cells = check_memory(cfg, z_train, rho)
     if dynamics is None:
         dynamics = _load_dynamics(project, cfg.model, cfg.device)
@@ -542,7 +548,7 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
         "delta": res.delta,
         "lipschitz": res.lipschitz,
         "valid_rule": (f"cells within {radius_cells(grid, rho)} cell(s) per axis of a cell holding a training latent "
-                       f"(ρ = {rho:.4g}" + (", the 0.95 quantile of the training starts' distances to the other "
+                       f"(ρ = {rho:.4g}" + (f", the {cfg.valid_quantile:g} quantile of the training starts' distances to the other "
                                             "training trajectories' latents)" if cfg.valid_radius == "auto" else ")")),
         "delta_rule": "set by hand" if delta_set else (
             f"{cfg.lipschitz_factor} * L * half cell diagonal, L = "
