@@ -37,6 +37,10 @@ MAX_STEPS = 1000
 MAX_FLAT_IDS = 1 << 62
 
 
+#: --valid-radius auto: by default this quantile of the training starts' leave-one-trajectory-out distances.
+VALID_QUANTILE = 0.99
+
+
 @dataclass
 class GraphConfig:
     model: str = option("vmorals", "Trained model (models/<model>/).", "--model", "-m")
@@ -53,9 +57,9 @@ class GraphConfig:
                                "'auto' = the --valid-quantile quantile of each training start's distance to the "
                                "latents of the other training trajectories (held-out starts then land in a valid "
                                "cell about that often); 0 = the occupied cells and their neighbours.")
-    valid_quantile: float = option(0.99, "q of --valid-radius auto: held-out starts land in a valid cell about this "
-                                   "often (a start outside counts as wrong in the basin-only F1; graphs made before "
-                                   "the option used 0.95; docs/graph.md).")
+    valid_quantile: float = option(VALID_QUANTILE, "q of --valid-radius auto: held-out starts land in a valid "
+                                   "cell about this often (a start outside counts as wrong in the basin-only F1; "
+                                   "graphs made before the option used 0.95; docs/graph.md).")
     batch_size: int = option(65536, "Vertices per call of LD.")
     device: str = option("cpu", "Torch device for LD (cpu, cuda).")
     engine: str = option("vmorals", "'vmorals' (numpy + scipy) or 'cmgdb' (Morse sets and graph through CMGDB).")
@@ -133,10 +137,6 @@ def valid_radius_value(text: str) -> float | None:
     if not np.isfinite(value) or not 0 <= value <= 2:
         raise UsageError(f"--valid-radius must be 'auto' or a latent distance in [0, 2] (got {text!r})")
     return value
-
-
-#: --valid-radius auto: by default this quantile of the training starts' leave-one-trajectory-out distances.
-VALID_QUANTILE = 0.99
 
 
 def start_radius(lat: dict[str, np.ndarray], train_ids: np.ndarray, quantile: float = VALID_QUANTILE) -> float:
