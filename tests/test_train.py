@@ -590,7 +590,7 @@ def test_the_loss_options_reach_the_training_and_are_recorded(tmp_path):
 
 def test_the_refit_schedule_is_in_the_refit_settings_only_when_not_constant(tmp_path):
     """A constant-rate refit has the settings of the refits made before --refit-schedule (so those are reused);
-    cosine is in them, so the refit is redone (the joint networks kept) and the preset's bad value is refused."""
+    cosine is in them, so the refit is redone (the joint networks kept); an unknown schedule is refused."""
     proj = make_project(tmp_path / "p")
     run(proj, _cfg(epochs=1, tau=2, dyn_refit=2))
     ck = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)

@@ -22,8 +22,11 @@ import numpy as np
 
 from .dataset import PairData
 
-__all__ = ["RefitData", "refit_data", "refit_dynamics", "refit_rate", "outcome_loss", "hold_loss", "REFIT_BATCH", "HOLD_BATCH"]
+__all__ = ["RefitData", "refit_data", "refit_dynamics", "refit_rate", "outcome_loss", "hold_loss", "REFIT_BATCH",
+           "HOLD_BATCH", "REFIT_SCHEDULES"]
 
+#: The refit's learning-rate schedules (`train --refit-schedule`; :func:`refit_rate`).
+REFIT_SCHEDULES = ("constant", "cosine")
 #: Rows per batch of the refit (latents only: much cheaper per row than the joint epochs' stacks).
 REFIT_BATCH = 256
 #: Last latents per batch that the hold term follows (each is followed about 10 times an epoch on the CartPole
@@ -152,7 +155,7 @@ def refit_rate(lr: float, step: int, steps: int, schedule: str) -> float:
         return lr
     if schedule == "cosine":
         return lr * 0.5 * (1.0 + math.cos(math.pi * step / max(1, steps)))
-    raise ValueError(f"unknown refit schedule {schedule!r} (constant or cosine)")
+    raise ValueError(f"unknown refit schedule {schedule!r} ({' or '.join(REFIT_SCHEDULES)})")
 
 
 def outcome_loss(z_end: Any, labels: Any, finals: Any, final_labels: Any) -> Any:

@@ -548,8 +548,9 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
         "delta": res.delta,
         "lipschitz": res.lipschitz,
         "valid_rule": (f"cells within {radius_cells(grid, rho)} cell(s) per axis of a cell holding a training latent "
-                       f"(ρ = {rho:.4g}" + (f", the {cfg.valid_quantile:g} quantile of the training starts' distances to the other "
-                                            "training trajectories' latents)" if cfg.valid_radius == "auto" else ")")),
+                       f"(ρ = {rho:.4g}" + (f", the {cfg.valid_quantile:g} quantile of the training starts' distances "
+                                            "to the other training trajectories' latents)"
+                                            if cfg.valid_radius == "auto" else ")")),
         "delta_rule": "set by hand" if delta_set else (
             f"{cfg.lipschitz_factor} * L * half cell diagonal, L = "
             + ("max" if cfg.lipschitz_quantile >= 1 else f"{cfg.lipschitz_quantile} quantile")

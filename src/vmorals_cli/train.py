@@ -37,7 +37,7 @@ from . import distributed
 from .artifacts import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint, save_latents
 from .config import check_finite, check_range, option
 from .dataset import PairData, balanced_batches, load_pair_data, spaced
-from .dynamics_fit import HOLD_BATCH, REFIT_BATCH
+from .dynamics_fit import HOLD_BATCH, REFIT_BATCH, REFIT_SCHEDULES
 from .errors import TrainingError, UsageError
 from .fileio import kill_point
 from .project import Project, library_versions
@@ -50,7 +50,6 @@ ARCH_FIELDS = ("observations", "latent_dim", "history", "history_stride", "tau",
                "encoder")
 OBSERVATIONS = ("image", "state")
 DEVICES = ("auto", "cpu", "cuda")
-REFIT_SCHEDULES = ("constant", "cosine")
 #: The largest latent dimension: the grid of `vmorals graph` has 2^(subdiv*d) cells (and 3^d neighbours per cell).
 MAX_LATENT_DIM = 16
 
