@@ -431,6 +431,7 @@ def test_refit_data_indexes_next_rollout_and_last_stacks():
     assert np.all(last - end < 2) and np.all(end <= last)
     assert np.array_equal(rd.labels, np.where(train_g < 9, 1, 0))
     assert list(frame[rd.finals]) == [8, 15] and list(rd.final_labels) == [1, 0]
+    assert list(train_g[rd.starts]) == [1, 10]  # each trajectory's earliest training sample, trajectory by trajectory
 
 
 def test_progress_is_0_at_each_trajectory_first_stack_and_1_at_its_last():
@@ -586,6 +587,76 @@ def test_the_loss_options_reach_the_training_and_are_recorded(tmp_path):
     assert rolled["recon_pred"] != pytest.approx(base["recon_pred"], rel=1e-6)
     assert rec1["params"]["contrast_intra"] == 0.0 and rec0["params"]["contrast_intra"] == 1.0
     assert rec2["params"]["recon_rollout"] is True and rec0["params"]["recon_rollout"] is False
+
+
+class _Shift(torch.nn.Module):
+    """LD that moves every latent by +0.5 along z1."""
+
+    def forward(self, z):
+        return z + torch.tensor([0.5, 0.0])
+
+
+def test_starts_home_counts_the_training_starts_ld_carries_to_their_own_outcome():
+    """Each start rolled its n steps and classed by the nearest last latent: of the four starts two end nearer their
+    own outcome's last latent; the samples that are not starts do not count."""
+    from vmorals_cli.dynamics_fit import RefitData, starts_home
+
+    z = np.array([[0.0, 0], [-0.9, 0], [-0.6, 0], [-0.8, 0], [1.0, 0], [-1.0, 0], [0.9, 0]], np.float32)
+    # samples 0-3 start trajectories (labels 1, 0, 0, 1; 1, 0, 2, 1 steps), sample 4 (row 6) is a later one
+    rd = RefitData(z=z, rows=np.array([0, 1, 2, 3, 6]), targets=np.zeros((5, 1), np.int64),
+                   steps=np.array([1, 0, 2, 1, 0]), labels=np.array([1, 0, 0, 1, 0]), finals=np.array([4, 5]),
+                   final_labels=np.array([1, 0]), starts=np.array([0, 1, 2, 3]))
+    # 0 -> 0.5 (success: home); -0.9 stays (failure: home); -0.6 -> 0.4 (a failure at the success end); -0.8 -> -0.3
+    assert starts_home(_Shift(), rd) == 0.5
+    rd.starts = np.array([0, 1])
+    assert starts_home(_Shift(), rd) == 1.0
+
+
+def test_refit_keep_starts_keeps_the_epoch_carrying_most_starts_home():
+    """--refit-keep starts: every epoch's fraction in the history, the kept epoch the one with the most (ties to the
+    lower total) and the LD returned that epoch's; keep=loss keeps the lowest total and has no fraction; an unknown
+    rule is refused."""
+    from vmorals_cli.dynamics_fit import RefitData, refit_dynamics, starts_home
+    from vmorals_cli.model import LatentDynamics
+
+    torch.manual_seed(5)  # a draw where the fraction moves between epochs
+    ld = LatentDynamics(2, hidden=8, layers=1)
+    z = torch.rand(40, 2).numpy() * 2 - 1
+    rows = np.arange(36)
+    rd = RefitData(z=z, rows=rows, targets=(rows + 1)[:, None], steps=np.tile([3, 2, 1, 0], 9),
+                   labels=np.repeat(np.arange(9) % 2, 4), finals=np.array([38, 39]), final_labels=np.array([1, 0]),
+                   starts=np.arange(0, 36, 4))
+    out, hist = refit_dynamics(ld, rd, 8, 0, 0.05, 1.0, 0.0, 1.0, batch=8, keep="starts")
+    home = [r["starts_home"] for r in hist]
+    kept = [r for r in hist if r["kept"]]
+    assert len(kept) == 1 and kept[0]["starts_home"] == max(home)
+    assert kept[0]["total"] == min(r["total"] for r in hist if r["starts_home"] == max(home))
+    assert starts_home(out, rd) == max(home)
+    _, by_loss = refit_dynamics(ld, rd, 8, 0, 0.05, 1.0, 0.0, 1.0, batch=8)
+    assert "starts_home" not in by_loss[0]
+    kept_loss = [r for r in by_loss if r["kept"]][0]
+    assert kept_loss["total"] == min(r["total"] for r in by_loss)
+    # the same epochs (the rule only picks among them): here the rules keep different ones
+    assert [r["total"] for r in by_loss] == [r["total"] for r in hist] and kept_loss["epoch"] != kept[0]["epoch"]
+    with pytest.raises(ValueError, match="unknown refit keep rule 'last'"):
+        refit_dynamics(ld, rd, 1, 0, 0.01, 1.0, 0.0, 1.0, batch=8, keep="last")
+
+
+def test_the_refit_keep_rule_is_in_the_refit_settings(tmp_path):
+    """A refit kept by the other rule is redone (the joint networks kept); an unknown rule is refused."""
+    proj = make_project(tmp_path / "p")
+    run(proj, _cfg(epochs=1, tau=2, dyn_refit=2, refit_keep="loss"))
+    ck = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert ck["refit"]["settings"]["kept"] == "the epoch of the lowest total"
+    assert "starts_home" not in ck["refit"]["history"][0]
+    run(proj, _cfg(epochs=1, tau=2, dyn_refit=2, refit_keep="starts"))
+    ck2 = torch.load(proj.model_dir("vmorals") / "checkpoint.pt", weights_only=False)
+    assert ck2["refit"]["settings"]["kept"] == "the epoch carrying the most training starts home"
+    assert 0.0 <= ck2["refit"]["history"][0]["starts_home"] <= 1.0
+    for k, v in ck["state"]["model"].items():  # the joint networks are not retrained
+        torch.testing.assert_close(ck2["state"]["model"][k], v)
+    with pytest.raises(UsageError, match="--refit-keep must be loss or starts, got 'last'"):
+        _cfg(refit_keep="last").check()
 
 
 def test_the_refit_schedule_is_in_the_refit_settings_only_when_not_constant(tmp_path):

@@ -23,10 +23,13 @@ import numpy as np
 from .dataset import PairData
 
 __all__ = ["RefitData", "refit_data", "refit_dynamics", "refit_rate", "outcome_loss", "hold_loss", "REFIT_BATCH",
-           "HOLD_BATCH", "REFIT_SCHEDULES"]
+           "HOLD_BATCH", "REFIT_SCHEDULES", "REFIT_KEEPS", "starts_home"]
 
 #: The refit's learning-rate schedules (`train --refit-schedule`; :func:`refit_rate`).
 REFIT_SCHEDULES = ("constant", "cosine")
+#: Which epoch's weights the refit keeps (`train --refit-keep`): the lowest mean total loss, or the most training
+#: starts that LD carries to their own outcome's last latents (:func:`starts_home`), ties to the lower loss.
+REFIT_KEEPS = ("loss", "starts")
 #: Rows per batch of the refit (latents only: much cheaper per row than the joint epochs' stacks).
 REFIT_BATCH = 256
 #: Last latents per batch that the hold term follows (each is followed about 10 times an epoch on the CartPole
@@ -48,6 +51,7 @@ class RefitData:
     labels: np.ndarray  # (P,) the sample's trajectory's outcome (1 success)
     finals: np.ndarray  # (F,) rows of the last stacks of the training trajectories
     final_labels: np.ndarray  # (F,) their outcomes
+    starts: np.ndarray | None = None  # (T,) per training trajectory its earliest sample (an index into rows)
 
 
 def refit_data(data: PairData, z: np.ndarray, g_all: np.ndarray, train_g: np.ndarray, tau: int,
@@ -59,19 +63,26 @@ def refit_data(data: PairData, z: np.ndarray, g_all: np.ndarray, train_g: np.nda
     steps, _ = data.ends(train_g, tau)
     targets = np.stack([row_of[train_g + j * tau] for j in range(1, rollout + 1)], axis=1)
     last = np.unique(data.frame_last[train_g])  # the last frame of every training trajectory
+    traj = data.frame_traj[train_g]
+    by = np.lexsort((train_g, traj))  # by trajectory, then by frame
+    starts = by[np.r_[True, traj[by][1:] != traj[by][:-1]]]
     return RefitData(np.asarray(z, np.float32), row_of[train_g], targets, steps,
-                     data.frame_label[train_g].astype(np.int64), row_of[last], data.frame_label[last].astype(np.int64))
+                     data.frame_label[train_g].astype(np.int64), row_of[last], data.frame_label[last].astype(np.int64),
+                     starts)
 
 
 def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: float, w_dynamics: float,
                    noise: float, w_outcome: float, device: str = "cpu",
                    batch: int = REFIT_BATCH, on_epoch: Callable[[dict[str, float]], None] | None = None,
                    clip: float | None = None, w_hold: float = 0.0, hold_steps: int = 12,
-                   hold_batch: int = HOLD_BATCH, schedule: str = "constant") -> tuple[Any, list[dict[str, float]]]:
+                   hold_batch: int = HOLD_BATCH, schedule: str = "constant",
+                   keep: str = "loss") -> tuple[Any, list[dict[str, float]]]:
     """A copy of ``dynamics`` fitted for ``epochs`` epochs on the fixed latents (the original is not changed), and
     the per-epoch mean of each term (and ``total``). The weights returned are those after the epoch with the lowest
     mean total loss (the training objective: the gradient through a long rollout can spike an epoch, and the last
-    one must not be such a spike); the history marks it (``kept``) and has each epoch's largest gradient norm
+    one must not be such a spike), or with ``keep="starts"`` after the epoch whose LD carries the most training
+    starts to their own outcome (:func:`starts_home`, each epoch's fraction in the history as ``starts_home``; ties
+    to the lower total); the history marks it (``kept``) and has each epoch's largest gradient norm
     (``grad_norm_max``, before ``clip``: the gradient's norm is scaled down to ``clip`` where larger). With
     ``w_hold`` > 0 each batch adds the hold term (:func:`hold_loss`) on ``hold_batch`` last latents, drawn in turn
     from a seeded permutation. ``schedule="cosine"`` lowers the rate from ``lr`` to 0 along a cosine over the
@@ -86,13 +97,15 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
     opt = torch.optim.Adam(ld.parameters(), lr=lr)
     n_steps = epochs * -(-rd.rows.size // batch)
     refit_rate(lr, 0, n_steps, schedule)  # an unknown schedule: refused before any work
+    if keep not in REFIT_KEEPS:
+        raise ValueError(f"unknown refit keep rule {keep!r} ({' or '.join(REFIT_KEEPS)})")
     step = 0
     z = torch.from_numpy(rd.z).to(device)
     finals = z[torch.from_numpy(rd.finals).to(device)]
     final_lab = torch.from_numpy(rd.final_labels).to(device)
     gen = torch.Generator(device="cpu").manual_seed(int(seed))
     history: list[dict[str, float]] = []
-    best: tuple[float, dict[str, Any]] | None = None
+    best: tuple[tuple[float, float], dict[str, Any]] | None = None
     for epoch in range(1, epochs + 1):
         order = np.random.default_rng([int(seed), epoch]).permutation(rd.rows.size)
         sums = {"dynamics": 0.0, "denoise": 0.0, "outcome": 0.0, "hold": 0.0, "total": 0.0}
@@ -136,8 +149,12 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
                 sums[k] += float(v.detach()) * sel.size
         history.append({"epoch": epoch, **{k: v / order.size for k, v in sums.items()}, "grad_norm_max": grad_max,
                         "kept": 0})
-        if best is None or history[-1]["total"] < best[0]:
-            best = (history[-1]["total"], copy.deepcopy(ld.state_dict()))
+        rank = (0.0, history[-1]["total"])
+        if keep == "starts":
+            history[-1]["starts_home"] = starts_home(ld, rd, device)
+            rank = (-history[-1]["starts_home"], history[-1]["total"])
+        if best is None or rank < best[0]:
+            best = (rank, copy.deepcopy(ld.state_dict()))
             for row in history:
                 row["kept"] = int(row is history[-1])
         if on_epoch is not None:
@@ -145,6 +162,27 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
     if best is not None:
         ld.load_state_dict(best[1])
     return ld.eval(), history
+
+
+def starts_home(ld: Any, rd: RefitData, device: str = "cpu") -> float:
+    """The fraction of the training trajectories whose earliest sample LD carries, in its n τ-steps to the
+    trajectory's end, nearer to a last latent of the trajectory's own outcome than to any of the other outcome: what
+    the Morse graph's basins are asked to do for a start (the graph's attractors hold those last latents)."""
+    import torch
+
+    from .model import rollout_to
+
+    was = ld.training
+    ld.eval()
+    with torch.no_grad():
+        sel = torch.from_numpy(rd.starts).to(device)
+        z = torch.from_numpy(rd.z).to(device)
+        rows = torch.from_numpy(rd.rows).to(device)[sel]
+        end = rollout_to(ld, z[rows], torch.from_numpy(rd.steps).to(device)[sel])
+        nearest = torch.cdist(end, z[torch.from_numpy(rd.finals).to(device)]).argmin(dim=1)
+        home = torch.from_numpy(rd.final_labels).to(device)[nearest] == torch.from_numpy(rd.labels).to(device)[sel]
+    ld.train(was)
+    return float(home.float().mean())
 
 
 def refit_rate(lr: float, step: int, steps: int, schedule: str) -> float:

@@ -37,7 +37,7 @@ from . import distributed
 from .artifacts import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint, save_latents
 from .config import check_finite, check_range, option
 from .dataset import PairData, balanced_batches, load_pair_data, spaced
-from .dynamics_fit import HOLD_BATCH, REFIT_BATCH, REFIT_SCHEDULES
+from .dynamics_fit import HOLD_BATCH, REFIT_BATCH, REFIT_KEEPS, REFIT_SCHEDULES
 from .errors import TrainingError, UsageError
 from .fileio import kill_point
 from .project import Project, library_versions
@@ -50,6 +50,8 @@ ARCH_FIELDS = ("observations", "latent_dim", "history", "history_stride", "tau",
                "encoder")
 OBSERVATIONS = ("image", "state")
 DEVICES = ("auto", "cpu", "cuda")
+#: The refit record's words for each --refit-keep (a refit kept by another rule is redone: its settings differ).
+KEPT_RULES = {"loss": "the epoch of the lowest total", "starts": "the epoch carrying the most training starts home"}
 #: The largest latent dimension: the grid of `vmorals graph` has 2^(subdiv*d) cells (and 3^d neighbours per cell).
 MAX_LATENT_DIM = 16
 
@@ -101,6 +103,9 @@ class TrainConfig:
     refit_schedule: str = option("constant", "The refit's learning rate over its epochs: constant, or cosine (from "
                                  "the refit's rate down to 0 at its last step: the last epochs settle instead of "
                                  "jumping by one full-rate step; docs/training.md).", "--refit-schedule")
+    refit_keep: str = option("starts", "Which refit epoch's LD is kept: loss (the lowest mean total loss) or starts "
+                             "(the most training starts LD carries to their own outcome's last latents, ties to the "
+                             "lower loss; docs/training.md).", "--refit-keep")
     refit_clip: float = option(1.0, "The refit's gradient-norm clip (0 = none): the gradient through LD's long "
                                "rollouts can explode in one step and spoil the epochs after it (docs/training.md).",
                                "--refit-clip")
@@ -168,6 +173,8 @@ class TrainConfig:
             raise UsageError(f"--observations must be image or state, got {self.observations!r}")
         if self.refit_schedule not in REFIT_SCHEDULES:
             raise UsageError(f"--refit-schedule must be {' or '.join(REFIT_SCHEDULES)}, got {self.refit_schedule!r}")
+        if self.refit_keep not in REFIT_KEEPS:
+            raise UsageError(f"--refit-keep must be {' or '.join(REFIT_KEEPS)}, got {self.refit_keep!r}")
         c = self.resolved()
         for name, low, high, why in (
             ("latent_dim", 1, MAX_LATENT_DIM, "the Morse graph's grid has 2^(subdiv*d) cells"),
@@ -523,7 +530,7 @@ class Trainer:
         return {"after_epoch": self.epoch_done, "epochs": cfg.dyn_refit, "seed": cfg.seed, "lr": cfg.refit_lr or cfg.lr,
                 "w_dynamics": cfg.w_dynamics, "rollout": cfg.rollout, "dyn_noise": cfg.dyn_noise,
                 "w_outcome": cfg.w_outcome, "batch": REFIT_BATCH, "clip": cfg.refit_clip or None,
-                "outcome": "nearest last latent of the outcome", "kept": "the epoch of the lowest total",
+                "outcome": "nearest last latent of the outcome", "kept": KEPT_RULES[cfg.refit_keep],
                 # only when on: the refits made before the hold term keep their settings (and are not redone)
                 **({"w_hold": cfg.w_hold, "hold_steps": cfg.hold_steps, "hold_batch": HOLD_BATCH} if cfg.w_hold > 0 else {}),
                 # likewise: a constant-rate refit made before the schedule existed keeps its settings
@@ -548,7 +555,7 @@ class Trainer:
                 ld, hist = refit_dynamics(
                     self.model.dynamics, rd, cfg.dyn_refit, cfg.seed, cfg.refit_lr or cfg.lr, cfg.w_dynamics,
                     cfg.dyn_noise, cfg.w_outcome, self.device, clip=cfg.refit_clip or None, w_hold=cfg.w_hold,
-                    hold_steps=cfg.hold_steps, schedule=cfg.refit_schedule,
+                    hold_steps=cfg.hold_steps, schedule=cfg.refit_schedule, keep=cfg.refit_keep,
                     on_epoch=lambda row: task.advance(status=" ".join(
                         f"{k}={row[k]:.4f}" for k in ("dynamics", "denoise", "outcome", "hold"))))
             self.refit = {"settings": settings, "dynamics": ld.state_dict(), "history": hist,
@@ -621,7 +628,7 @@ class Trainer:
             figures["refit_seconds"] = self.refit["seconds"]
             kept = next(r for r in self.refit["history"] if r.get("kept"))
             figures["refit_kept_epoch"] = kept["epoch"]
-            for k in ("dynamics", "denoise", "outcome", "hold", "total"):
+            for k in ("dynamics", "denoise", "outcome", "hold", "total", "starts_home"):
                 if k in kept:
                     figures[f"refit_{k}"] = round(float(kept[k]), 6)
         elif cfg.dyn_refit > 0:
