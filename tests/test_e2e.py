@@ -135,8 +135,8 @@ def test_a_config_field_added_later_does_not_redo_a_finished_stage(cli):
 
 
 def test_a_record_made_before_an_option_that_changes_the_result_is_redone(cli):
-    """A refit recorded before --refit-clip was not clipped, a training before --dyn-noise had no denoising term and a
-    graph before --valid-radius used the neighbours only: `vmorals run` redoes them rather than take them for runs
+    """A refit recorded before --refit-clip was not clipped (and one before --refit-keep kept its lowest-total epoch),
+    a training before --dyn-noise had no denoising term and a graph before --valid-radius used the neighbours only: `vmorals run` redoes them rather than take them for runs
     of today's defaults (and one before --valid-quantile took the 0.95 quantile); a record without a refit, or that
     states the field, is kept."""
     from vmorals_cli import pipeline
@@ -158,6 +158,10 @@ def test_a_record_made_before_an_option_that_changes_the_result_is_redone(cli):
     without = {k: v for k, v in train.items() if k != "refit_clip"}
     assert skip(without, graph) == ["", ""]  # an unclipped refit: train runs again (and so does the graph of it)
     assert skip({k: v for k, v in train.items() if k != "dyn_noise"}, graph) == ["", ""]
+    # a refit made before --refit-keep kept its lowest-total epoch: redone by today's rule
+    assert train["refit_keep"] == "starts"
+    assert skip({k: v for k, v in train.items() if k != "refit_keep"}, graph) == ["", ""]
+    assert skip({**train, "refit_keep": "loss"}, graph) == ["", ""]
     assert skip(train, {k: v for k, v in graph.items() if k != "valid_radius"}) == [done, ""]
     # a graph made before --valid-quantile took the 0.95 quantile: redone at today's 0.99
     assert graph["valid_quantile"] == 0.99

@@ -145,10 +145,12 @@ class TrainConfig:
     def record_defaults(recorded: dict[str, Any]) -> dict[str, Any]:
         """What a train record made before an option existed ran with, where the option's default would not
         reproduce it (`vmorals run` compares a record with the planned parameters, a field the record lacks counting
-        as its default otherwise): no denoising term before --dyn-noise, no clip in a refit before --refit-clip."""
+        as its default otherwise): no denoising term before --dyn-noise, no clip in a refit before --refit-clip, a
+        refit kept by its lowest total before --refit-keep."""
         out: dict[str, Any] = {"dyn_noise": 0.0}
         if recorded.get("dyn_refit"):
             out["refit_clip"] = 0.0
+            out["refit_keep"] = "loss"
         return out
 
     def resolved(self) -> TrainConfig:
