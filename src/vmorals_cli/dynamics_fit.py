@@ -99,6 +99,8 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
     refit_rate(lr, 0, n_steps, schedule)  # an unknown schedule: refused before any work
     if keep not in REFIT_KEEPS:
         raise ValueError(f"unknown refit keep rule {keep!r} ({' or '.join(REFIT_KEEPS)})")
+    if keep == "starts" and rd.starts is None:
+        raise ValueError("keep='starts' needs RefitData.starts (refit_data fills it)")
     step = 0
     z = torch.from_numpy(rd.z).to(device)
     finals = z[torch.from_numpy(rd.finals).to(device)]
