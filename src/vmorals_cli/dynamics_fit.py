@@ -28,8 +28,9 @@ __all__ = ["RefitData", "refit_data", "refit_dynamics", "refit_rate", "outcome_l
 #: The refit's learning-rate schedules (`train --refit-schedule`; :func:`refit_rate`).
 REFIT_SCHEDULES = ("constant", "cosine")
 #: Which epoch's weights the refit keeps (`train --refit-keep`): the lowest mean total loss, or the most training
-#: starts that LD carries to their own outcome's last latents (:func:`starts_home`), ties to the lower loss.
-REFIT_KEEPS = ("loss", "starts")
+#: starts that LD carries to their own outcome's last latents (:func:`starts_home`), ties to the lower loss; each
+#: with the words of the refit's settings (``kept``: a refit kept by another rule is redone).
+REFIT_KEEPS = {"loss": "the epoch of the lowest total", "starts": "the epoch carrying the most training starts home"}
 #: Rows per batch of the refit (latents only: much cheaper per row than the joint epochs' stacks).
 REFIT_BATCH = 256
 #: Last latents per batch that the hold term follows (each is followed about 10 times an epoch on the CartPole
@@ -65,7 +66,8 @@ def refit_data(data: PairData, z: np.ndarray, g_all: np.ndarray, train_g: np.nda
     last = np.unique(data.frame_last[train_g])  # the last frame of every training trajectory
     traj = data.frame_traj[train_g]
     by = np.lexsort((train_g, traj))  # by trajectory, then by frame
-    starts = by[np.r_[True, traj[by][1:] != traj[by][:-1]]]
+    ordered = traj[by]
+    starts = by[np.r_[True, ordered[1:] != ordered[:-1]]]
     return RefitData(np.asarray(z, np.float32), row_of[train_g], targets, steps,
                      data.frame_label[train_g].astype(np.int64), row_of[last], data.frame_label[last].astype(np.int64),
                      starts)
@@ -106,6 +108,11 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
     finals = z[torch.from_numpy(rd.finals).to(device)]
     final_lab = torch.from_numpy(rd.final_labels).to(device)
     gen = torch.Generator(device="cpu").manual_seed(int(seed))
+    if keep == "starts":  # the training starts, their steps and outcomes: the same every epoch
+        start_sel = torch.from_numpy(rd.starts).to(device)
+        start_z = z[torch.from_numpy(rd.rows).to(device)[start_sel]]
+        start_steps = torch.from_numpy(rd.steps).to(device)[start_sel]
+        start_lab = torch.from_numpy(rd.labels).to(device)[start_sel]
     history: list[dict[str, float]] = []
     best: tuple[tuple[float, float], dict[str, Any]] | None = None
     for epoch in range(1, epochs + 1):
@@ -153,7 +160,7 @@ def refit_dynamics(dynamics: Any, rd: RefitData, epochs: int, seed: int, lr: flo
                         "kept": 0})
         rank = (0.0, history[-1]["total"])
         if keep == "starts":
-            history[-1]["starts_home"] = starts_home(ld, rd, device)
+            history[-1]["starts_home"] = _home_fraction(ld, start_z, start_steps, start_lab, finals, final_lab)
             rank = (-history[-1]["starts_home"], history[-1]["total"])
         if best is None or rank < best[0]:
             best = (rank, copy.deepcopy(ld.state_dict()))
@@ -172,17 +179,24 @@ def starts_home(ld: Any, rd: RefitData, device: str = "cpu") -> float:
     the Morse graph's basins are asked to do for a start (the graph's attractors hold those last latents)."""
     import torch
 
+    z = torch.from_numpy(rd.z).to(device)
+    sel = torch.from_numpy(rd.starts).to(device)
+    return _home_fraction(ld, z[torch.from_numpy(rd.rows).to(device)[sel]], torch.from_numpy(rd.steps).to(device)[sel],
+                          torch.from_numpy(rd.labels).to(device)[sel], z[torch.from_numpy(rd.finals).to(device)],
+                          torch.from_numpy(rd.final_labels).to(device))
+
+
+def _home_fraction(ld: Any, z0: Any, steps: Any, labels: Any, finals: Any, final_labels: Any) -> float:
+    """:func:`starts_home` on tensors: the fraction of rows whose LD^steps(z0) is nearest a final of its label."""
+    import torch
+
     from .model import rollout_to
 
     was = ld.training
     ld.eval()
     with torch.no_grad():
-        sel = torch.from_numpy(rd.starts).to(device)
-        z = torch.from_numpy(rd.z).to(device)
-        rows = torch.from_numpy(rd.rows).to(device)[sel]
-        end = rollout_to(ld, z[rows], torch.from_numpy(rd.steps).to(device)[sel])
-        nearest = torch.cdist(end, z[torch.from_numpy(rd.finals).to(device)]).argmin(dim=1)
-        home = torch.from_numpy(rd.final_labels).to(device)[nearest] == torch.from_numpy(rd.labels).to(device)[sel]
+        nearest = torch.cdist(rollout_to(ld, z0, steps), finals).argmin(dim=1)
+        home = final_labels[nearest] == labels
     ld.train(was)
     return float(home.float().mean())
 

@@ -50,8 +50,6 @@ ARCH_FIELDS = ("observations", "latent_dim", "history", "history_stride", "tau",
                "encoder")
 OBSERVATIONS = ("image", "state")
 DEVICES = ("auto", "cpu", "cuda")
-#: The refit record's words for each --refit-keep (a refit kept by another rule is redone: its settings differ).
-KEPT_RULES = {"loss": "the epoch of the lowest total", "starts": "the epoch carrying the most training starts home"}
 #: The largest latent dimension: the grid of `vmorals graph` has 2^(subdiv*d) cells (and 3^d neighbours per cell).
 MAX_LATENT_DIM = 16
 
@@ -532,7 +530,7 @@ class Trainer:
         return {"after_epoch": self.epoch_done, "epochs": cfg.dyn_refit, "seed": cfg.seed, "lr": cfg.refit_lr or cfg.lr,
                 "w_dynamics": cfg.w_dynamics, "rollout": cfg.rollout, "dyn_noise": cfg.dyn_noise,
                 "w_outcome": cfg.w_outcome, "batch": REFIT_BATCH, "clip": cfg.refit_clip or None,
-                "outcome": "nearest last latent of the outcome", "kept": KEPT_RULES[cfg.refit_keep],
+                "outcome": "nearest last latent of the outcome", "kept": REFIT_KEEPS[cfg.refit_keep],
                 # only when on: the refits made before the hold term keep their settings (and are not redone)
                 **({"w_hold": cfg.w_hold, "hold_steps": cfg.hold_steps, "hold_batch": HOLD_BATCH} if cfg.w_hold > 0 else {}),
                 # likewise: a constant-rate refit made before the schedule existed keeps its settings
