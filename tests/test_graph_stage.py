@@ -422,3 +422,39 @@ def test_select_skips_a_candidate_whose_edges_do_not_fit_and_says_so(tmp_path):
     assert {c["steps"] for c in sel["candidates"]} == {1}
     assert sel["skipped"] and all(s["steps"] == 8 and "edges" in s["reason"] for s in sel["skipped"])
     assert any("steps 8 skipped" in n and "--select-steps" in n for n in notes)
+
+
+class SpuriousSink(torch.nn.Module):
+    """Bistable's flow, but with an extra stable point at x = 0.5 (unstable one at 0.25) that the data only pass:
+    x -> x + 0.3 x (1 - x^2) (x - 0.25)(x - 0.5) / 0.1 on x > 0 (the fixture's trajectories come from Bistable)."""
+
+    def forward(self, z):
+        x, y = z[:, :1], z[:, 1:]
+        f = x * (1 - x**2)
+        f = torch.where(x > 0, f * (x - 0.25) * (x - 0.5) / 0.1, f)
+        return torch.cat([x + 0.3 * f, 0.5 * y], dim=1)
+
+
+def test_an_attractor_where_no_trajectory_ends_is_labelled_by_the_trajectories_passing_it(cli, monkeypatch):
+    import vmorals_cli.graph as graph_mod
+
+    monkeypatch.setattr(graph_mod, "_load_dynamics", lambda project, model, device: SpuriousSink())
+    make_project(cli.project, n=40)
+    assert cli("graph", "--subdiv", "5", "--steps", "1", "--delta", "0").exit_code == 0
+    r = cli("roa")
+    assert r.exit_code == 0, r.output
+    info = json.loads((cli.project / "models/vmorals/roa/roa.json").read_text())
+    passing = info["labelled_by_passing"]
+    assert len(passing) == 1, info
+    (sink, votes), = passing.items()
+    # the sink near x = 0.5: no final latent there (every one is at x = +-1), but successes pass it on their way
+    assert info["final_latent_counts"][sink] == {"success": 0, "failure": 0}
+    assert votes["success"] > 0 and votes["failure"] == 0 and int(sink) in info["success_terminals"]
+    assert "labelled success by the" in " ".join(r.output.split())
+    r = cli("score", "--split", "train")
+    assert r.exit_code == 0, r.output
+    g = json.loads((cli.project / "models/vmorals/score/score_train.json").read_text())["graph"]
+    att = {a["id"]: a for a in g["attractors"]}
+    assert att[int(sink)]["outcome"] == "success" and att[int(sink)]["labelled_by"] == "passing trajectories"
+    assert g["outcomes_as_attractors"]  # the x = +-1 attractors, which the final latents label
+    assert "(passing)" in cli("export-dot").stdout

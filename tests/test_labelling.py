@@ -142,3 +142,53 @@ def test_morse_sets_of_groups_cells_by_their_set():
 
     sets = morse_sets_of(np.array([-1, 2, 0, 0, -1, 1, 2, 2]), 4)
     assert [x.tolist() for x in sets] == [[2, 3], [5], [1, 6, 7], []]
+
+
+def _two_sinks():
+    """0 (self-loop, attractor) <- 3; 1 (self-loop, attractor) <- 2."""
+    edges = [(0, 0), (1, 1), (2, 1), (3, 0)]
+    r, c = zip(*edges)
+    return sp.csr_matrix((np.ones(len(edges)), (r, c)), shape=(4, 4))
+
+
+def test_an_attractor_no_final_latent_reaches_is_labelled_by_the_trajectories_passing_through_it():
+    from vmorals_cli.labelling import passing_counts
+
+    adj = _two_sinks()
+    d = ms.morse_decomposition(adj)
+    assert len(d.attractors) == 2
+    a0, a1 = int(d.morse_of_cell[0]), int(d.morse_of_cell[1])
+    terms = terminal_sets(d.attractors, d.morse_of_cell, np.array([0, 0, 0]), "attractors")
+    b = ms.basins(adj, d.morse_sets, terms)
+    # three trajectories end in cell 0: two failures, one success; none ends in cell 1
+    final_pos, labels = np.array([0, 0, 0]), np.array([0, 0, 1])
+    plain = label_terminals(terms, d.morse_of_cell, b.basin, final_pos, labels)
+    assert plain["counts"][a1] == [0, 0] and plain["success"] == {a0: False, a1: False} and plain["passing"] == {}
+    # every latent of those trajectories: the success (id 7) passes through cells 2 and 1 (twice in cell 1), a
+    # failure (id 5) through cell 1 once; so two trajectories pass cell 1: one success, one failure -> a tie
+    pos = np.array([2, 1, 1, 0, 3, 1, 0, 3, 0])
+    traj = np.array([7, 7, 7, 7, 5, 5, 5, 6, 6])
+    y = np.array([1, 1, 1, 1, 0, 0, 0, 0, 0])
+    assert passing_counts(a1, d.morse_of_cell, pos, traj, y) == [1, 1]  # each trajectory once
+    tie = label_terminals(terms, d.morse_of_cell, b.basin, final_pos, labels, (pos, traj, y))
+    assert tie["passing"] == {a1: [1, 1]} and tie["success"][a1] is False  # ties mean failure
+    # without the failure's visit, cell 1 is passed by the success alone: a success set, decided on those votes
+    pos[5] = 0
+    lab = label_terminals(terms, d.morse_of_cell, b.basin, final_pos, labels, (pos, traj, y))
+    assert lab["success"] == {a0: False, a1: True} and lab["votes"][a1] == [1, 0]
+    assert lab["counts"][a1] == [0, 0] and lab["votes"][a0] == lab["counts"][a0] == [1, 2]
+    # a start in cell 2 (basin of the cell-1 sink) is now predicted success; cell 3 stays failure
+    assert list(cell_success(b.reach, terms, {a1}, lab["votes"], "weighted")) == [False, True, True, False]
+    # a set that final latents reach keeps their label, whatever passes through it
+    held = label_terminals(terms, d.morse_of_cell, b.basin, np.array([0, 0, 1]), np.array([0, 0, 0]), (pos, traj, y))
+    assert held["passing"] == {} and held["success"] == {a0: False, a1: False}
+
+
+def test_the_drawn_morse_graph_marks_a_set_labelled_by_passing_trajectories():
+    from vmorals_cli.dot import morse_graph_dot
+
+    mg = {"morse_sets": [{"id": 0, "size": 3}, {"id": 1, "size": 1}], "attractors": [0, 1], "edges": []}
+    text = morse_graph_dot(mg, {0: False, 1: True}, terminals=[0, 1], passing={1})
+    node1 = next(line for line in text.splitlines() if line.strip().startswith("1 ["))
+    node0 = next(line for line in text.splitlines() if line.strip().startswith("0 ["))
+    assert "attractor: success\\n(passing)" in node1 and "(passing)" not in node0

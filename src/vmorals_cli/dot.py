@@ -62,12 +62,14 @@ def morse_graph_dot(
     name: str = "MorseGraph",
     terminals: list[int] | None = None,
     full: bool = False,
+    passing: set[int] | frozenset[int] = frozenset(),
 ) -> str:
     """DOT text: one node per Morse set (id, size in cells, attractor / success / failure), the reduced edges.
 
     ``terminals`` (default: the attractors that end paths, labelling.map_attractors) are the Morse sets coloured as in the ROA plot; a terminal set that is
     not an attractor (`roa --terminals data`) is marked "terminal". Trivial Morse sets are hidden unless ``full``
-    (:func:`shown_morse_sets`); the graph's label says how many."""
+    (:func:`shown_morse_sets`); the graph's label says how many. ``passing``: the terminal sets that no final latent
+    reaches, labelled by the trajectories passing through them (labelling.py), marked "(passing)"."""
     atts = [int(a) for a in morse_graph.get("attractors", [])]
     ends = map_attractors(atts, trivial_sets(morse_graph))[0] if terminals is None else [int(t) for t in terminals]
     colours = attractor_colours(ends, success)
@@ -94,6 +96,8 @@ def morse_graph_dot(
                 label += f"\\n{kind}"
             else:
                 label += f"\\n{kind}: " + ("success" if success.get(i, False) else "failure")
+                if i in passing:  # no trajectory ends here: the label is the passing trajectories' (labelling.py)
+                    label += "\\n(passing)"
                 attrs["peripheries"] = "2" if success.get(i, False) else "1"
         elif i in atts and ms.get("trivial", False):  # shown by --full only: a leaf that ends no path
             label += "\\nleaf, trivial index"

@@ -16,8 +16,16 @@ Terminal sets (``terminals=``):
 
 Success (the paper's "L_s vs L_f" majority rule): every labelling final latent is assigned to the terminal set whose
 cells hold it, else to the unique terminal basin of its cell, else to none (counted as unassigned). A terminal set
-is a success set when it holds strictly more final latents of successful than of failed trajectories (ties, 0 = 0
-included, mean failure).
+is a success set when it holds strictly more final latents of successful than of failed trajectories (ties mean
+failure).
+
+A terminal set that no final latent reaches (0 = 0) is an attractor of the learned map where no trajectory ends:
+LD has a sink, or a flow slower than the grid resolves, where the real trajectories only pass. The paper's rule
+calls it failure, which then takes every start of its basin for failure. With ``passing`` (the cell of every latent
+of the labelling trajectories, and its trajectory) such a set is labelled instead by the trajectories that pass
+through its cells, each counted once: success when more of them succeeded than failed (ties, and none passing, mean
+failure). The result says which sets were so labelled (``passing``), and roa says so in one line. The paper's
+fixed-setting rule (score's ``morse_graph_paper_rules``) keeps the final latents alone.
 
 A cell reaching several terminal sets (``ambiguous=``): ``"strict"`` predicts success iff every one is a success
 set, ``"lenient"`` iff any is, ``"weighted"`` iff the final latents held by the sets it reaches are more often
@@ -32,7 +40,7 @@ import numpy as np
 
 from .morse.grid import Grid, cell_positions
 
-__all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "map_attractors", "trivial_sets", "morse_sets_of", "terminal_sets", "label_terminals", "label_graph",
+__all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "map_attractors", "trivial_sets", "morse_sets_of", "terminal_sets", "label_terminals", "label_graph", "passing_counts", "passing_of",
            "cell_success", "morse_predict", "chosen_rule"]
 
 TERMINAL_RULES = ("attractors", "data")
@@ -83,9 +91,13 @@ def terminal_sets(
 
 
 def label_terminals(
-    terminals: list[int], morse_of_cell: np.ndarray, basin: np.ndarray, final_pos: np.ndarray, labels: np.ndarray
+    terminals: list[int], morse_of_cell: np.ndarray, basin: np.ndarray, final_pos: np.ndarray, labels: np.ndarray,
+    passing: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> dict[str, Any]:
-    """Majority rule (module doc): {"success": {t: bool}, "counts": {t: [n_success, n_failure]}, "unassigned"}."""
+    """Majority rule (module doc): {"success": {t: bool}, "counts": {t: [n_success, n_failure]} (final latents),
+    "votes": the counts the label was decided on (the final latents', or for a set none reaches, with ``passing``
+    = (cell position of each latent, -1 outside; its trajectory id; its trajectory's label), the passing
+    trajectories'), "passing": {t: [n_success, n_failure]} of the sets labelled so, "unassigned"}."""
     term = set(int(a) for a in terminals)
     counts = {int(a): [0, 0] for a in terminals}
     unassigned = 0
@@ -98,20 +110,51 @@ def label_terminals(
             unassigned += 1
             continue
         counts[a][0 if int(y) == 1 else 1] += 1
-    success = {a: c[0] > c[1] for a, c in counts.items()}
-    return {"success": success, "counts": counts, "unassigned": unassigned}
+    votes = {a: list(c) for a, c in counts.items()}
+    passed: dict[int, list[int]] = {}
+    if passing is not None:
+        for a in (a for a, c in counts.items() if c == [0, 0]):
+            passed[a] = votes[a] = passing_counts(a, morse_of_cell, *passing)
+    success = {a: c[0] > c[1] for a, c in votes.items()}
+    return {"success": success, "counts": counts, "votes": votes, "passing": passed, "unassigned": unassigned}
+
+
+def passing_counts(
+    morse_set: int, morse_of_cell: np.ndarray, pos: np.ndarray, traj: np.ndarray, labels: np.ndarray
+) -> list[int]:
+    """[n_success, n_failure] of the trajectories with a latent in ``morse_set``'s cells, each trajectory once
+    (``pos``: each latent's cell position, -1 outside; ``traj``, ``labels``: its trajectory and that one's label)."""
+    pos = np.asarray(pos)
+    inside = pos >= 0
+    hit = np.zeros(pos.shape, dtype=bool)
+    hit[inside] = np.asarray(morse_of_cell)[pos[inside]] == morse_set
+    ids, first = np.unique(np.asarray(traj)[hit], return_index=True)
+    y = np.asarray(labels)[hit][first]
+    return [int(np.sum(y == 1)), int(np.sum(y != 1))]
 
 
 def label_graph(
     adjacency: Any, morse_sets: list[np.ndarray], attractors: list[int], morse_of_cell: np.ndarray,
     final_pos: np.ndarray, labels: np.ndarray, rule: str,
+    passing: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
 ) -> tuple[list[int], Any, dict[str, Any]]:
     """(terminal sets, their basins (morse.Basins), label_terminals' result) of one cell graph under ``rule``."""
     from .morse import morse as ms
 
     terminals = terminal_sets(attractors, morse_of_cell, final_pos, rule)
     b = ms.basins(adjacency, morse_sets, terminals)
-    return terminals, b, label_terminals(terminals, morse_of_cell, b.basin, final_pos, labels)
+    return terminals, b, label_terminals(terminals, morse_of_cell, b.basin, final_pos, labels, passing)
+
+
+def passing_of(grid: Grid, cells: np.ndarray, lat: dict[str, np.ndarray], ids: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``passing`` for label_terminals from latents.npz: every latent of the trajectories ``ids`` (their cell
+    positions, trajectory ids, trajectory labels)."""
+    sel = np.isin(lat["traj"], np.asarray(ids))
+    traj = lat["traj"][sel]
+    order = np.argsort(lat["traj_index"], kind="stable")
+    labels = np.asarray(lat["traj_label"])[order][np.searchsorted(lat["traj_index"][order], traj)]
+    return cell_positions(grid, cells, lat["z"][sel].astype(np.float64)), traj, labels.astype(np.int64)
 
 
 def cell_success(

@@ -31,7 +31,8 @@ from .callbacks import Callbacks, of
 from .config import option
 from .errors import DataError, UsageError
 from .fileio import atomic_write_bytes, atomic_write_text
-from .labelling import TERMINAL_RULES, chosen_rule, label_graph, map_attractors, morse_sets_of, trivial_sets
+from .labelling import (TERMINAL_RULES, chosen_rule, label_graph, map_attractors, morse_sets_of, passing_of,
+                        trivial_sets)
 from .roa_plots import plot_roa
 from .morse.grid import cell_positions
 from .project import Project
@@ -80,25 +81,27 @@ def drawn_morse_sets(mg: dict[str, Any], morse_of_cell: np.ndarray, terminals: l
 
 def _labelling_points(project: Project, cfg: RoaConfig, mg: dict[str, Any], dim: int) -> tuple[Any, ...]:
     """(the points labelling the terminal sets, their 0/1 outcomes, the plot's (initial, final, labels), whether
-    there are outcomes): the final latents of the --labels-from trajectories, the training ones in the plot; for the
-    graph of a user's map (graph --map, no trajectories) its --labels points, or none."""
+    there are outcomes, (latents.npz, the --labels-from trajectory ids) or None): the final latents of the
+    --labels-from trajectories, the training ones in the plot; for the graph of a user's map (graph --map, no
+    trajectories) its --labels points, or none."""
     if mg.get("map") is not None:
         pts, y = (load_map_labels(project, cfg.model) if mg["map"].get("labels")
                   else (np.zeros((0, dim)), np.zeros(0, dtype=np.int64)))
-        return pts, y, (pts, pts[:0], y), bool(mg["map"].get("labels"))
+        return pts, y, (pts, pts[:0], y), bool(mg["map"].get("labels")), None
     lat, split = load_latents(project, cfg.model, "roa")
     sel = np.isin(lat["traj_index"], np.asarray(split[cfg.labels_from], dtype=np.int64))
     if not np.any(sel):
         raise DataError(f"split '{cfg.labels_from}' has no trajectory in latents.npz: re-run `vmorals train`")
     sel_all = np.isin(lat["traj_index"], np.asarray(split["train"], dtype=np.int64))
     plotted = (lat["z0"][sel_all].astype(np.float64), lat["zT"][sel_all].astype(np.float64), lat["traj_label"][sel_all])
-    return lat["zT"][sel].astype(np.float64), lat["traj_label"][sel], plotted, True
+    ids = np.asarray(split[cfg.labels_from], dtype=np.int64)
+    return lat["zT"][sel].astype(np.float64), lat["traj_label"][sel], plotted, True, (lat, ids)
 
 
 def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
     cfg.check()
     grid, arrs, mg = load_graph(project, cfg.model, "roa")
-    zT, yT, plotted, outcomes = _labelling_points(project, cfg, mg, grid.dim)
+    zT, yT, plotted, outcomes, trajs = _labelling_points(project, cfg, mg, grid.dim)
     attractors = [int(a) for a in mg["attractors"]]
     if not attractors:
         raise DataError(
@@ -116,9 +119,15 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
     if all_trivial:
         of(callbacks).note(f"every attractor of the Morse graph has a trivial Conley index (paths leave the model): "
                            f"all {len(ends)} end paths, as leaves of the graph (roa.json all_attractors_trivial)")
-    terminals, b, lab = label_graph(adj, sets_pos, ends, morse_of_cell, final_pos, yT, rule)
+    passing = passing_of(grid, cells, *trajs) if trajs is not None else None
+    terminals, b, lab = label_graph(adj, sets_pos, ends, morse_of_cell, final_pos, yT, rule, passing)
     success = lab["success"] if outcomes else {}
-    counts_arr = np.array([lab["counts"][t] for t in terminals], dtype=np.int64).reshape(len(terminals), 2)
+    for t, (n_s, n_f) in lab["passing"].items():
+        of(callbacks).note(f"M{t} is an attractor where no final latent lies (LD has a sink where the trajectories "
+                           f"only pass): labelled {'success' if success.get(t) else 'failure'} by the {n_s + n_f} "
+                           f"{cfg.labels_from} trajectories through its cells ({n_s} success, {n_f} failure; roa.json "
+                           f"labelled_by_passing)")
+    counts_arr = np.array([lab["votes"][t] for t in terminals], dtype=np.int64).reshape(len(terminals), 2)
     counts = b.counts()
     info = {
         "attractors": attractors,
@@ -131,11 +140,14 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
         "success_attractors": [a for a in attractors if success.get(a)],
         "final_latent_counts": {str(a): {"success": c[0], "failure": c[1]} for a, c in lab["counts"].items()},
         "unassigned_final_latents": lab["unassigned"],
+        # terminal sets no final latent reaches, labelled by the trajectories that pass through them (labelling.py)
+        "labelled_by_passing": {str(a): {"success": c[0], "failure": c[1]} for a, c in lab["passing"].items()},
         "labels_from": cfg.labels_from,
         "rule": f"paths end at the terminal sets ({rule}: "
         + ("the attractors with a non-trivial Conley index" if rule == "attractors" else "those attractors and the "
            "Morse sets holding > 5 % of the final latents") + "); a terminal set means success when more final latents of successful than of "
-        f"failed {cfg.labels_from} trajectories fall in it (its cells, else its unique basin); ties mean failure",
+        f"failed {cfg.labels_from} trajectories fall in it (its cells, else its unique basin); ties mean failure; a set "
+        f"no final latent reaches by the {cfg.labels_from} trajectories passing through its cells",
         "cells": counts,
     }
     if mg.get("map") is not None:  # the graph of the user's own map (graph --map): its --labels points, if any
@@ -145,7 +157,7 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
             "your map without --labels: basins by attractor, no success or failure")
     outputs = save_roa(project, cfg.model, {"basin": b.basin, "reach": b.reach, "attractors": np.asarray(attractors),
                                             "terminals": np.asarray(terminals), "counts": counts_arr}, info)
-    dot_text = morse_graph_dot(mg, success if outcomes else None, terminals=terminals)
+    dot_text = morse_graph_dot(mg, success if outcomes else None, terminals=terminals, passing=set(lab["passing"]))
     outputs.append(atomic_write_text(project.path("morse_graph_dot", cfg.model), dot_text))
     if cfg.plot:
         shown = drawn_morse_sets(mg, morse_of_cell, terminals)
@@ -163,6 +175,8 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
         "ambiguous_cells": counts["ambiguous"],
         "cells_without_attractor": counts["none"],
         "unassigned_final_latents": lab["unassigned"],
+        # terminal sets no final latent reaches, labelled by the trajectories that pass through them (labelling.py)
+        "labelled_by_passing": {str(a): {"success": c[0], "failure": c[1]} for a, c in lab["passing"].items()},
     }
     return rec.finish(
         inputs=[project.path("graph", cfg.model)] + ([project.path("latents", cfg.model)] if "map" not in mg else []),

@@ -130,21 +130,25 @@ def authors_count(grid: Any, cells: np.ndarray, reach: np.ndarray, terminals: li
 
 
 def _graph_measures(mg: dict[str, Any], terminals: list[int], attractor_success: dict[int, bool],
-                    paper_case: np.ndarray, left_out: int) -> dict[str, Any]:
-    """What the Morse graph itself says (issue: a true graph, not only a score)."""
+                    paper_case: np.ndarray, left_out: int, passing: dict[int, bool] | None = None) -> dict[str, Any]:
+    """What the Morse graph itself says (issue: a true graph, not only a score). ``passing``: roa's label of each
+    attractor that no final latent reaches, given by the trajectories passing through it (labelling.py)."""
     sets = mg.get("morse_sets", [])
     has_index = all("trivial" in m for m in sets)
-    outcomes = {int(a): ("success" if ok else "failure") for a, ok in attractor_success.items()}
+    passing = passing or {}
+    outcomes = {int(a): ("success" if passing.get(int(a), ok) else "failure") for a, ok in attractor_success.items()}
     # an attractor with a trivial index (its paths all leave the model) is a leaf of the graph, not of the map: it
-    # has no outcome (labelling.map_attractors) unless every attractor is trivial, and then it does not count here
-    true = [o for a, o in outcomes.items() if not sets[a].get("trivial", False)]
+    # has no outcome (labelling.map_attractors) unless every attractor is trivial, and then it does not count here;
+    # nor does one labelled by passing trajectories: no trajectory ends there
+    true = [o for a, o in outcomes.items() if not sets[a].get("trivial", False) and a not in passing]
     return {
         "morse_sets": len(sets),
         "nontrivial_morse_sets": sum(not m["trivial"] for m in sets) if has_index else None,
         "trivial_attractors": left_out,  # roa's: the trivial leaves that end no path (none when all are trivial)
         # closed: F maps the set into itself (an attracting block of the model); else some of its paths leave
         "attractors": [{"id": a, "size": int(sets[a]["size"]), "outcome": o, "trivial": bool(sets[a].get("trivial")),
-                        "closed": sets[a].get("exit_cells") == 0 if "exit_cells" in sets[a] else None}
+                        "closed": sets[a].get("exit_cells") == 0 if "exit_cells" in sets[a] else None,
+                        **({"labelled_by": "passing trajectories"} if a in passing else {})}
                        for a, o in sorted(outcomes.items())],
         "success_attractors": true.count("success"),
         "failure_attractors": true.count("failure"),
@@ -165,7 +169,8 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
     lat, split = load_latents(project, cfg.model, "score")
     terminals = [int(a) for a in roa["terminals"]] if "terminals" in roa else [int(a) for a in roa["attractors"]]
     success = {int(a) for a in info.get("success_terminals", info["success_attractors"])}
-    fc = info.get("final_latent_counts", {})
+    # the counts each terminal set's label was decided on (a set no final latent reaches: its passing trajectories)
+    fc = {**info.get("final_latent_counts", {}), **info.get("labelled_by_passing", {})}
     counts = {t: [int(fc[str(t)]["success"]), int(fc[str(t)]["failure"])] for t in terminals if str(t) in fc}
     ambiguous = chosen_rule(mg, "ambiguous", cfg.ambiguous, "strict")
     ids = _split_ids(split, cfg.split)
@@ -204,7 +209,8 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
         "success_attractors": sorted(success),
         "methods": methods,
         "graph": _graph_measures(mg, terminals, attractor_success, paper_case,
-                                 len(info.get("trivial_attractors", []))),
+                                 len(info.get("trivial_attractors", [])),
+                                 {int(t): int(t) in success for t in info.get("labelled_by_passing", {})}),
     }
     out = save_score(project, cfg.model, cfg.split, result)
     mm = methods["morse_graph"]

@@ -26,7 +26,7 @@ import numpy as np
 
 from .callbacks import Callbacks, Task, of
 from .errors import ResourceError, UsageError
-from .labelling import TERMINAL_RULES, label_graph, map_attractors, morse_predict
+from .labelling import TERMINAL_RULES, label_graph, map_attractors, morse_predict, passing_of
 from .metrics import SELECT_METRICS, binary_metrics, selection_metric
 from .morse import morse as ms
 from .morse.conley import exit_cells, is_trivial, morse_set_betti
@@ -83,14 +83,16 @@ def score_labelling(
     if not decomp.attractors:
         return out
     ends, _ = map_attractors(decomp.attractors, set(trivial))  # the trivial leaves end no path (as in roa)
+    passing = passing_of(grid, cells, lat, train_ids)  # labels a terminal set no final latent reaches (as in roa)
     for terminal_rule in TERMINAL_RULES:
         terms, b, lab = label_graph(adjacency, decomp.morse_sets, ends, decomp.morse_of_cell, final_pos, y,
-                                    terminal_rule)
+                                    terminal_rule, passing)
         success = {t for t, s in lab["success"].items() if s}
-        held = {t: ok for t, ok in lab["success"].items() if t not in trivial}
+        # both outcomes held by attractors the final latents label (a set labelled by passing trajectories is not)
+        held = {t: ok for t, ok in lab["success"].items() if t not in trivial and t not in lab["passing"]}
         both = terminal_rule == "attractors" and any(held.values()) and not all(held.values())
         for ambiguous in AMBIGUOUS_TRIED:
-            pred, case = morse_predict(grid, cells, b.reach, terms, success, z0, ambiguous, "nearest", lab["counts"])
+            pred, case = morse_predict(grid, cells, b.reach, terms, success, z0, ambiguous, "nearest", lab["votes"])
             m = binary_metrics(y, pred)
             # the graph alone: a start outside a unique basin counts as wrong (score's morse_graph_basin_only)
             m_basin = binary_metrics(y, np.where(case == "basin", pred, y != 1))

@@ -22,13 +22,14 @@ def export_dot(
     project = project_of(ctx)
     project.require("graph", model)
     mg = load_morse_graph(project, model, "export-dot")
-    success, terminals = None, None
+    success, terminals, passing = None, None, set()
     info = load_roa_info(project, model) if project.record(f"roa:{model}") is not None else None
     if info is not None:
         terminals = [int(t) for t in info.get("terminals", info["attractors"])]
         good = set(info.get("success_terminals", info["success_attractors"]))
         success = {t: t in good for t in terminals} if info.get("outcomes", True) else None  # a map, no labels
+        passing = {int(t) for t in info.get("labelled_by_passing", {})}
     else:
         err_console.print("note: no `vmorals roa` yet, attractors are not marked success/failure")
-    sys.stdout.write(morse_graph_dot(mg, success, terminals=terminals, full=full))
+    sys.stdout.write(morse_graph_dot(mg, success, terminals=terminals, full=full, passing=passing))
     sys.stdout.flush()

@@ -52,7 +52,8 @@ def report(project, rec: dict) -> None:
     g = res.get("graph")
     if g:
         atts = ", ".join(f"M{a['id']} {a['outcome']} ({a['size']} cells{', trivial' if a.get('trivial') else ''}"
-                         f"{', paths leave the model' if a.get('closed') is False else ''})"
+                         f"{', paths leave the model' if a.get('closed') is False else ''}"
+                         f"{', no trajectory ends here: labelled by those passing' if a.get('labelled_by') else ''})"
                          for a in g["attractors"]) or "none"
         nontrivial = g["nontrivial_morse_sets"] if g["nontrivial_morse_sets"] is not None else "?"
         verdict = ("both outcomes are attractors" if g["outcomes_as_attractors"] else
