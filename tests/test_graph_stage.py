@@ -458,3 +458,16 @@ def test_an_attractor_where_no_trajectory_ends_is_labelled_by_the_trajectories_p
     assert att[int(sink)]["outcome"] == "success" and att[int(sink)]["labelled_by"] == "passing trajectories"
     assert g["outcomes_as_attractors"]  # the x = +-1 attractors, which the final latents label
     assert "(passing)" in cli("export-dot").stdout
+
+
+def test_the_vision_cartpole_preset_trains_as_the_cartpole_preset():
+    """The same system and frames under another controller: the training chosen on CartPole seed 0 (the wider
+    stack, the refit with the hold term) applies to both, and MORALS' state stacks stay 1 apart in both."""
+    from vmorals_cli.pipeline import resolve_preset
+
+    for d in (2, 3):
+        lqr, vision = resolve_preset("cartpole", latent_dim=d)[0], resolve_preset("cartpole-vision", latent_dim=d)[0]
+        assert vision["train"] == lqr["train"] and vision["train"]["history_stride"] == 2
+        assert vision["train"]["dyn_refit"] == 20 and vision["train"]["w_hold"] == 1.0
+        assert vision["train_state"]["history_stride"] == lqr["train_state"]["history_stride"] == 1
+    assert resolve_preset("humanoid")[0]["train"]["dyn_refit"] == 20
