@@ -192,3 +192,20 @@ def test_the_drawn_morse_graph_marks_a_set_labelled_by_passing_trajectories():
     node1 = next(line for line in text.splitlines() if line.strip().startswith("1 ["))
     node0 = next(line for line in text.splitlines() if line.strip().startswith("0 ["))
     assert "attractor: success\\n(passing)" in node1 and "(passing)" not in node0
+
+
+def test_the_passing_latents_are_looked_up_only_when_a_set_no_final_latent_reaches_exists():
+    adj = _two_sinks()
+    d = ms.morse_decomposition(adj)
+    terms = terminal_sets(d.attractors, d.morse_of_cell, np.array([0, 1]), "attractors")
+    b = ms.basins(adj, d.morse_sets, terms)
+    calls = []
+
+    def lazy():
+        calls.append(1)
+        return np.array([1]), np.array([0]), np.array([1])
+
+    label_terminals(terms, d.morse_of_cell, b.basin, np.array([0, 1]), np.array([0, 1]), lazy)
+    assert calls == []  # both sinks hold a final latent
+    lab = label_terminals(terms, d.morse_of_cell, b.basin, np.array([0, 0]), np.array([0, 1]), lazy)
+    assert calls == [1] and lab["success"][int(d.morse_of_cell[1])] is True

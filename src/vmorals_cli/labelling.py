@@ -34,7 +34,7 @@ successes than failures.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable, Union
 
 import numpy as np
 
@@ -44,6 +44,9 @@ __all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "map_attractors", "trivial_sets"
            "cell_success", "morse_predict", "chosen_rule"]
 
 TERMINAL_RULES = ("attractors", "data")
+#: label_terminals' ``passing``: (cell positions, trajectory ids, trajectory labels) of every latent, or a function
+#: returning them (the positions cost a lookup per latent, so callers pass it lazily)
+Passing = Union[tuple[np.ndarray, np.ndarray, np.ndarray], Callable[[], tuple[np.ndarray, np.ndarray, np.ndarray]]]
 AMBIGUOUS_RULES = ("strict", "lenient", "weighted")
 MIN_SHARE = 0.05
 
@@ -92,12 +95,13 @@ def terminal_sets(
 
 def label_terminals(
     terminals: list[int], morse_of_cell: np.ndarray, basin: np.ndarray, final_pos: np.ndarray, labels: np.ndarray,
-    passing: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    passing: Passing | None = None,
 ) -> dict[str, Any]:
     """Majority rule (module doc): {"success": {t: bool}, "counts": {t: [n_success, n_failure]} (final latents),
     "votes": the counts the label was decided on (the final latents', or for a set none reaches, with ``passing``
-    = (cell position of each latent, -1 outside; its trajectory id; its trajectory's label), the passing
-    trajectories'), "passing": {t: [n_success, n_failure]} of the sets labelled so, "unassigned"}."""
+    = (cell position of each latent, -1 outside; its trajectory id; its trajectory's label), or a function
+    returning them, called only when such a set exists: the passing trajectories'), "passing": {t: [n_success,
+    n_failure]} of the sets labelled so, "unassigned"}."""
     term = set(int(a) for a in terminals)
     counts = {int(a): [0, 0] for a in terminals}
     unassigned = 0
@@ -112,9 +116,11 @@ def label_terminals(
         counts[a][0 if int(y) == 1 else 1] += 1
     votes = {a: list(c) for a, c in counts.items()}
     passed: dict[int, list[int]] = {}
-    if passing is not None:
-        for a in (a for a, c in counts.items() if c == [0, 0]):
-            passed[a] = votes[a] = passing_counts(a, morse_of_cell, *passing)
+    empty = [a for a, c in counts.items() if c == [0, 0]]
+    if passing is not None and empty:
+        data = passing() if callable(passing) else passing
+        for a in empty:
+            passed[a] = votes[a] = passing_counts(a, morse_of_cell, *data)
     success = {a: c[0] > c[1] for a, c in votes.items()}
     return {"success": success, "counts": counts, "votes": votes, "passing": passed, "unassigned": unassigned}
 
@@ -135,8 +141,7 @@ def passing_counts(
 
 def label_graph(
     adjacency: Any, morse_sets: list[np.ndarray], attractors: list[int], morse_of_cell: np.ndarray,
-    final_pos: np.ndarray, labels: np.ndarray, rule: str,
-    passing: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    final_pos: np.ndarray, labels: np.ndarray, rule: str, passing: Passing | None = None,
 ) -> tuple[list[int], Any, dict[str, Any]]:
     """(terminal sets, their basins (morse.Basins), label_terminals' result) of one cell graph under ``rule``."""
     from .morse import morse as ms

@@ -119,7 +119,7 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
     if all_trivial:
         of(callbacks).note(f"every attractor of the Morse graph has a trivial Conley index (paths leave the model): "
                            f"all {len(ends)} end paths, as leaves of the graph (roa.json all_attractors_trivial)")
-    passing = passing_of(grid, cells, *trajs) if trajs is not None else None
+    passing = (lambda: passing_of(grid, cells, *trajs)) if trajs is not None else None
     terminals, b, lab = label_graph(adj, sets_pos, ends, morse_of_cell, final_pos, yT, rule, passing)
     success = lab["success"] if outcomes else {}
     for t, (n_s, n_f) in lab["passing"].items():

@@ -19,6 +19,7 @@ the paper's rules (attractors, strict) comes first. A candidate grid that does n
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 from typing import Any, Callable
 
@@ -83,7 +84,8 @@ def score_labelling(
     if not decomp.attractors:
         return out
     ends, _ = map_attractors(decomp.attractors, set(trivial))  # the trivial leaves end no path (as in roa)
-    passing = passing_of(grid, cells, lat, train_ids)  # labels a terminal set no final latent reaches (as in roa)
+    # labels a terminal set no final latent reaches (as in roa); the latents' cells are looked up only for one
+    passing = functools.cache(lambda: passing_of(grid, cells, lat, train_ids))
     for terminal_rule in TERMINAL_RULES:
         terms, b, lab = label_graph(adjacency, decomp.morse_sets, ends, decomp.morse_of_cell, final_pos, y,
                                     terminal_rule, passing)
