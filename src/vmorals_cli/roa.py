@@ -89,12 +89,12 @@ def _labelling_points(project: Project, cfg: RoaConfig, mg: dict[str, Any], dim:
                   else (np.zeros((0, dim)), np.zeros(0, dtype=np.int64)))
         return pts, y, (pts, pts[:0], y), bool(mg["map"].get("labels")), None
     lat, split = load_latents(project, cfg.model, "roa")
-    sel = np.isin(lat["traj_index"], np.asarray(split[cfg.labels_from], dtype=np.int64))
+    ids = np.asarray(split[cfg.labels_from], dtype=np.int64)
+    sel = np.isin(lat["traj_index"], ids)
     if not np.any(sel):
         raise DataError(f"split '{cfg.labels_from}' has no trajectory in latents.npz: re-run `vmorals train`")
     sel_all = np.isin(lat["traj_index"], np.asarray(split["train"], dtype=np.int64))
     plotted = (lat["z0"][sel_all].astype(np.float64), lat["zT"][sel_all].astype(np.float64), lat["traj_label"][sel_all])
-    ids = np.asarray(split[cfg.labels_from], dtype=np.int64)
     return lat["zT"][sel].astype(np.float64), lat["traj_label"][sel], plotted, True, (lat, ids)
 
 
@@ -128,6 +128,8 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
                            f"{cfg.labels_from} trajectories through its cells ({n_s} success, {n_f} failure; roa.json "
                            f"labelled_by_passing)")
     counts_arr = np.array([lab["votes"][t] for t in terminals], dtype=np.int64).reshape(len(terminals), 2)
+    # terminal sets no final latent reaches, labelled by the trajectories that pass through them (labelling.py)
+    by_passing = {str(a): {"success": c[0], "failure": c[1]} for a, c in lab["passing"].items()}
     counts = b.counts()
     info = {
         "attractors": attractors,
@@ -140,8 +142,7 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
         "success_attractors": [a for a in attractors if success.get(a)],
         "final_latent_counts": {str(a): {"success": c[0], "failure": c[1]} for a, c in lab["counts"].items()},
         "unassigned_final_latents": lab["unassigned"],
-        # terminal sets no final latent reaches, labelled by the trajectories that pass through them (labelling.py)
-        "labelled_by_passing": {str(a): {"success": c[0], "failure": c[1]} for a, c in lab["passing"].items()},
+        "labelled_by_passing": by_passing,
         "labels_from": cfg.labels_from,
         "rule": f"paths end at the terminal sets ({rule}: "
         + ("the attractors with a non-trivial Conley index" if rule == "attractors" else "those attractors and the "
@@ -175,8 +176,7 @@ def run(project: Project, cfg: RoaConfig, callbacks: Callbacks | None = None) ->
         "ambiguous_cells": counts["ambiguous"],
         "cells_without_attractor": counts["none"],
         "unassigned_final_latents": lab["unassigned"],
-        # terminal sets no final latent reaches, labelled by the trajectories that pass through them (labelling.py)
-        "labelled_by_passing": {str(a): {"success": c[0], "failure": c[1]} for a, c in lab["passing"].items()},
+        "labelled_by_passing": by_passing,
     }
     return rec.finish(
         inputs=[project.path("graph", cfg.model)] + ([project.path("latents", cfg.model)] if "map" not in mg else []),
