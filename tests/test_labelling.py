@@ -59,7 +59,7 @@ def test_select_ignores_validation_labels_and_picks_the_best_training_f1(cli, pa
             assert r.exit_code == 0, r.output
             mg = json.loads((cli.project / "models/vmorals/graph/morse_graph.json").read_text())
             sel = mg["selection"]
-            assert len(sel["candidates"]) == 2 * 2 * 2 * 4  # subdiv x steps x delta x labelling
+            assert len(sel["candidates"]) == 2 * 2 * 2 * 6  # subdiv x steps x delta x labelling (2 terminal x 3 ambiguous rules)
             if rank == "score":  # the truth rank trades a little training F1 for a truer graph (test_selection_rank)
                 best = max(c["train_f1"] for c in sel["candidates"])
                 assert sel["chosen"]["train_f1"] == best

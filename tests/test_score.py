@@ -63,3 +63,37 @@ def test_baselines():
     assert np.mean(knn_baseline(x, y, xt, 5) == yt) >= 0.85
     assert majority_baseline(y, 3).tolist() == [bool(np.mean(y) >= 0.5)] * 3
     assert knn_baseline(x, y, x[:5], 1).tolist() == y[:5].astype(bool).tolist()
+
+
+def test_the_orbit_rule_follows_an_ambiguous_start_until_it_enters_a_unique_basin():
+    from vmorals_cli.labelling import ORBIT_STEPS, orbit_points
+
+    # starts: cell 0 (basin of 7), and three in the ambiguous cell 2
+    z0 = np.array([[-0.5, -0.5], [0.5, -0.5], [0.6, -0.6], [0.7, -0.7]])
+    orbit = np.array([
+        # step 1: start 1 still in cell 2, start 2 in cell 1 (basin of 9), start 3 outside the grid
+        [[0.5, 0.5], [0.5, -0.4], [-0.5, 0.5], [3.0, 3.0]],
+        # step 2: start 1 in cell 0 (basin of 7); start 3 in cell 3, which reaches nothing; start 0 never looked at
+        [[0.5, 0.5], [-0.5, -0.5], [-0.5, -0.5], [0.5, 0.5]],
+    ])
+    pred, case = morse_predict(GRID, CELLS, REACH, ATT, {7}, z0, "orbit", "nearest", orbit=orbit)
+    assert case.tolist() == ["basin", "ambiguous", "ambiguous", "ambiguous"]  # the start's own cell's case
+    # start 1: success (its first unique basin is 7's); start 2: failure (9's, not the later 7); start 3: never in a
+    # unique basin: strict (cell 2 reaches a failure set)
+    assert pred.tolist() == [True, True, False, False]
+    strict, _ = morse_predict(GRID, CELLS, REACH, ATT, {7}, z0, "strict", "nearest")
+    assert strict.tolist() == [True, False, False, False]
+    # the orbits may come from a function (called only when an ambiguous start exists)
+    calls = []
+    lazy = lambda: calls.append(1) or orbit  # noqa: E731
+    assert morse_predict(GRID, CELLS, REACH, ATT, {7}, z0, "orbit", "nearest", orbit=lazy)[0].tolist() == pred.tolist()
+    morse_predict(GRID, CELLS, REACH, ATT, {7}, z0[:1], "orbit", "nearest", orbit=lazy)
+    assert len(calls) == 1
+    with pytest.raises(ValueError, match="orbit"):
+        morse_predict(GRID, CELLS, REACH, ATT, {7}, z0, "orbit", "nearest")
+    # orbit_points: g applied K = ceil(ORBIT_STEPS / R) times, each point kept
+    pts = orbit_points(lambda z: z * 0.5, z0, steps=ORBIT_STEPS // 4)
+    assert pts.shape == (4, 4, 2)
+    np.testing.assert_allclose(pts[0], z0 * 0.5)
+    np.testing.assert_allclose(pts[3], z0 / 16)
+    assert orbit_points(lambda z: z, z0, steps=ORBIT_STEPS + 1).shape[0] == 1

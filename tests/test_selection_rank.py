@@ -59,3 +59,45 @@ def test_select_on_the_bistable_map_chooses_a_true_graph(cli, patched):  # noqa:
     assert all("nontrivial" in c and "closed" in c and "train_basin_score" in c for c in sel["candidates"])
     bad = cli("graph", "--select", "--select-rank", "best")
     assert bad.exit_code == 2 and "--select-rank must be one of truth, score" in bad.output
+
+
+def test_the_chosen_graph_takes_its_best_ambiguous_rule_ties_to_the_earlier():
+    def lab(score, ambiguous, subdiv, nontrivial):
+        return {**row(score, nontrivial=nontrivial, subdiv=subdiv), "ambiguous": ambiguous, "steps": 12,
+                "delta": 0.0, "delta_rule": "set", "terminals": "attractors", "train_basin_score": 0.95}
+
+    table = [lab(0.95, "strict", 6, 5), lab(0.97, "weighted", 6, 5), lab(0.97, "orbit", 6, 5),
+             lab(0.95, "strict", 7, 3), lab(0.96, "weighted", 7, 3), lab(0.97, "orbit", 7, 3)]
+    # the graph: subdiv 7 (fewer non-trivial sets; the rule changes no graph measure); then its best rule
+    assert choose(table, "truth") == (5, "")
+    table[5]["train_score"] = 0.96  # a tie with weighted: the earlier rule
+    assert choose(table, "truth") == (4, "")
+    table[4]["train_score"] = table[5]["train_score"] = 0.95
+    assert choose(table, "truth") == (3, "")
+    table[3]["terminals"] = "data"  # another terminal rule is another labelling: not a row of this graph
+    assert choose(table, "truth")[0] == 3
+
+
+def test_select_tries_the_orbit_rule_and_score_follows_the_starts_ld_orbits(cli, patched):  # noqa: F811
+    """On the bistable map (the fixture's LD is the true dynamics) each start's own orbit goes to its true end, so
+    the orbit rule gets every start of an ambiguous cell right, where strict calls them failures."""
+    make_project(cli.project, n=40)
+    assert cli("graph", "--select", "--subdiv", "3", "--steps", "1", "--select-subdiv", "3",
+               "--select-steps", "1").exit_code == 0
+    sel = json.loads((cli.project / "models/vmorals/graph/morse_graph.json").read_text())["selection"]
+    rules = {c["ambiguous"] for c in sel["candidates"]}
+    assert rules == {"strict", "weighted", "orbit"}
+    assert cli("roa").exit_code == 0
+    scores = {}
+    for rule in ("strict", "orbit"):
+        r = cli("score", "--split", "all", "--ambiguous", rule)
+        assert r.exit_code == 0, r.output
+        scores[rule] = json.loads((cli.project / "models/vmorals/score/score_all.json").read_text())
+    strict, orbit = (scores[k]["methods"]["morse_graph"]["confusion"] for k in ("strict", "orbit"))
+    assert scores["orbit"]["cases"]["ambiguous"] > 0  # the coarse grid leaves starts in ambiguous cells
+    assert orbit["fn"] == 0 and orbit["fp"] == 0 and strict["fn"] > 0
+    # the graph's own count is the same under both rules: the orbit rule moves no start into a basin
+    assert scores["orbit"]["methods"]["morse_graph_basin_only"] == scores["strict"]["methods"]["morse_graph_basin_only"]
+    assert scores["orbit"]["rule"]["ambiguous"] == "orbit" and "orbit" in scores["orbit"]["rule"]["text"]
+    bad = cli("score", "--ambiguous", "path")
+    assert bad.exit_code == 2 and "orbit" in bad.output

@@ -29,7 +29,11 @@ fixed-setting rule (score's ``morse_graph_paper_rules``) keeps the final latents
 
 A cell reaching several terminal sets (``ambiguous=``): ``"strict"`` predicts success iff every one is a success
 set, ``"lenient"`` iff any is, ``"weighted"`` iff the final latents held by the sets it reaches are more often
-successes than failures.
+successes than failures, ``"orbit"`` follows the start's own LD orbit (``orbit_points``: LD^R applied to the point,
+not to its cell) until it enters a cell of a unique basin and predicts that basin's outcome (strict where the orbit
+enters none within ``ORBIT_STEPS`` LD steps). Why: the cell graph is an outer approximation, so a cell whose image
+straddles the boundary reaches both outcomes, while the point itself has one orbit; in a unique basin the graph's
+prediction is LD's own (docs/graph.md, "Ambiguous cells").
 """
 
 from __future__ import annotations
@@ -41,14 +45,16 @@ import numpy as np
 from .morse.grid import Grid, cell_positions
 
 __all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "map_attractors", "trivial_sets", "morse_sets_of", "terminal_sets", "label_terminals", "label_graph", "passing_counts", "passing_of",
-           "cell_success", "morse_predict", "chosen_rule"]
+           "cell_success", "morse_predict", "chosen_rule", "orbit_points", "ORBIT_STEPS"]
 
 TERMINAL_RULES = ("attractors", "data")
 #: label_terminals' ``passing``: (cell positions, trajectory ids, trajectory labels) of every latent, or a function
 #: returning them (the positions cost a lookup per latent, so callers pass it lazily)
 Passing = Union[tuple[np.ndarray, np.ndarray, np.ndarray], Callable[[], tuple[np.ndarray, np.ndarray, np.ndarray]]]
-AMBIGUOUS_RULES = ("strict", "lenient", "weighted")
+AMBIGUOUS_RULES = ("strict", "lenient", "weighted", "orbit")
 MIN_SHARE = 0.05
+#: The orbit rule follows a start for at most this many LD steps (ceil(ORBIT_STEPS / R) applications of LD^R).
+ORBIT_STEPS = 400
 
 
 def map_attractors(attractors: list[int], trivial: set[int]) -> tuple[list[int], list[int]]:
@@ -170,7 +176,7 @@ def cell_success(
         raise ValueError(f"unknown ambiguous rule {ambiguous!r}")
     succ_col = np.array([int(a) in success for a in terminals], dtype=bool)
     nreach = reach.sum(axis=1)
-    if ambiguous == "strict":
+    if ambiguous in ("strict", "orbit"):  # orbit: per cell as strict; morse_predict moves its starts (module doc)
         return (nreach > 0) & np.all(reach <= succ_col[None, :], axis=1)
     if ambiguous == "lenient":
         return np.any(reach & succ_col[None, :], axis=1)
@@ -192,11 +198,16 @@ def morse_predict(
     ambiguous: str = "strict",
     outside: str = "nearest",
     counts: dict[int, list[int]] | None = None,
+    orbit: np.ndarray | Callable[[], np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(prediction (n,) bool, case (n,) str: 'basin' | 'ambiguous' | 'outside') by the module's rule.
 
     ``attractors`` are the terminal sets (the columns of ``reach``); ``counts`` their [success, failure] final
-    latents (the weighted rule needs them)."""
+    latents (the weighted rule needs them); ``orbit`` the starts' LD orbits (``orbit_points``, or a function
+    returning them; the orbit rule needs them). The case is the start's own cell's: an ambiguous start that the
+    orbit rule resolves stays "ambiguous" (the basin-only count does not take it)."""
+    if ambiguous == "orbit" and orbit is None:
+        raise ValueError("the orbit rule needs the starts' LD orbits (orbit_points)")
     nreach = reach.sum(axis=1)
     cell_pred = cell_success(reach, attractors, success, counts, ambiguous)
     pos = cell_positions(grid, cells, z0)
@@ -213,7 +224,28 @@ def morse_predict(
         tree = cKDTree(grid.cell_centers(cells[cand]))
         _, j = tree.query(np.asarray(z0, dtype=np.float64)[miss])
         pred[miss] = cell_pred[cand[j]]
+    left = np.flatnonzero(case == "ambiguous") if ambiguous == "orbit" else np.zeros(0, dtype=np.int64)
+    if left.size:
+        for points in (orbit() if callable(orbit) else orbit):  # the first point of each orbit in a unique basin
+            at = cell_positions(grid, cells, np.asarray(points, dtype=np.float64)[left])
+            done = at >= 0
+            done[done] = nreach[at[done]] == 1
+            pred[left[done]] = cell_pred[at[done]]
+            left = left[~done]
+            if not left.size:
+                break
     return pred, case
+
+
+def orbit_points(g: Callable[[np.ndarray], np.ndarray], z0: np.ndarray, steps: int) -> np.ndarray:
+    """(K, n, d): the points g^k(z0), k = 1..K, for g = LD^``steps`` (graph.latent_map), K = ceil(ORBIT_STEPS /
+    steps): the orbits the orbit rule follows (morse_predict)."""
+    z = np.asarray(z0, dtype=np.float64)
+    out = np.empty((-(-ORBIT_STEPS // max(1, int(steps))), *z.shape))
+    for k in range(out.shape[0]):
+        z = np.asarray(g(z), dtype=np.float64)
+        out[k] = z
+    return out
 
 
 def chosen_rule(mg: dict[str, Any], name: str, value: str, default: str) -> str:

@@ -5,8 +5,9 @@ Decision rule (written into every score file):
   Morse set where the data end): predict success iff A is a success set.
 - ambiguous cell (reaches several terminal sets): ``ambiguous="strict"`` predicts success iff EVERY set it
   reaches is a success set; ``"lenient"`` iff ANY is; ``"weighted"`` iff the final latents held by the sets it
-  reaches are more often successes than failures; ``"auto"`` (default) = the rule `graph --select` chose, else
-  strict.
+  reaches are more often successes than failures; ``"orbit"`` follows z0's own LD orbit (LD^R of the graph applied
+  to the point) until it enters a valid cell with a unique basin and predicts that basin's outcome (strict where it
+  enters none within 400 LD steps); ``"auto"`` (default) = the rule `graph --select` chose, else strict.
 - z0 outside the grid, in a cell that is not valid, or in a valid cell that reaches no terminal set:
   ``outside="nearest"`` (default) uses the valid cell reaching a terminal set whose centre is nearest to z0 (then
   the rules above); ``outside="failure"`` predicts failure.
@@ -24,6 +25,7 @@ label it is judged on, so it is an upper bound, kept only to compare with the pa
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 from typing import Any
 
@@ -34,7 +36,7 @@ from .callbacks import Callbacks
 from .config import check_range, option
 from .errors import DataError, UsageError
 from .labelling import (AMBIGUOUS_RULES, cell_success, chosen_rule, label_graph, map_attractors, morse_predict,
-                        morse_sets_of, trivial_sets)
+                        morse_sets_of, orbit_points, trivial_sets)
 from .morse.grid import cell_positions
 from .metrics import binary_metrics, knn_baseline, logistic_baseline, majority_baseline
 from .project import Project, stage_key
@@ -49,8 +51,9 @@ RULE = __doc__.split("Decision rule (written into every score file):\n", 1)[1].s
 class ScoreConfig:
     model: str = option("vmorals", "Trained model (models/<model>/).", "--model", "-m")
     split: str = option("val", "Trajectories to score: val, train or all.")
-    ambiguous: str = option("auto", "Ambiguous cells: strict (all reached sets succeed), lenient (any), weighted, or "
-                            "auto (graph --select's choice, else strict).")
+    ambiguous: str = option("auto", "Ambiguous cells: strict (all reached sets succeed), lenient (any), weighted, "
+                            "orbit (z0's own LD orbit until it enters a unique basin), or auto (graph --select's "
+                            "choice, else strict).")
     outside: str = option("nearest", "z0 outside the valid cells / reaching no attractor: nearest (the nearest valid "
                           "cell's basin) or failure.")
     knn_k: int = option(5, "k of the k-NN baseline.")
@@ -59,7 +62,7 @@ class ScoreConfig:
         if self.split not in ("val", "train", "all"):
             raise UsageError(f"--split must be val, train or all (got {self.split!r})")
         if self.ambiguous not in AMBIGUOUS_RULES + ("auto",):
-            raise UsageError(f"--ambiguous must be strict, lenient, weighted or auto (got {self.ambiguous!r})")
+            raise UsageError(f"--ambiguous must be strict, lenient, weighted, orbit or auto (got {self.ambiguous!r})")
         if self.outside not in ("nearest", "failure"):
             raise UsageError(f"--outside must be nearest or failure (got {self.outside!r})")
         if self.knn_k < 1:
@@ -181,8 +184,16 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
     z_tr, y_tr = lat["z0"][tr].astype(np.float64), lat["traj_label"][tr].astype(np.int64)
     _check_classes(y_tr, "train", "the baselines need both classes in the training split")
     rec = project.start("score", cfg.model, params=dataclasses.asdict(cfg))
+    orbit, inputs = None, [project.path("roa", cfg.model), project.path("latents", cfg.model), project.split_path]
+    if ambiguous == "orbit":  # the graph's own LD^R, applied to the points (the trained LD; graph --map refused above)
+        from . import graph as graph_stage
+
+        steps = int(mg["steps"])
+        ld = graph_stage._load_dynamics(project, cfg.model, "cpu")  # the graph stage's loader: the LD it evaluated
+        orbit = functools.partial(orbit_points, graph_stage.latent_map(ld, steps), z0, steps)
+        inputs.append(project.path("checkpoint", cfg.model))
     pred, case = morse_predict(grid, arrs["cells"], roa["reach"], terminals, success, z0, ambiguous, cfg.outside,
-                               counts)
+                               counts, orbit)
     paper_pred, paper_case, attractor_success, paper_reach = _paper_rules(grid, arrs, mg, lat, split, z0)
     lenient_pred, kept = authors_count(grid, arrs["cells"], *paper_reach, z0, y)
     methods = {
@@ -232,7 +243,7 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
     }
     upstream = upstream_keys("score", cfg.model)
     rec_out = rec.finish(
-        inputs=[project.path("roa", cfg.model), project.path("latents", cfg.model), project.split_path],
+        inputs=inputs,
         outputs=[out],
         figures=figures,
         upstream=upstream,

@@ -11,8 +11,11 @@ trajectories are never looked at.
 
 Candidates: every ``subdiv`` (default K+1 .. K-3) x ``steps`` (default 1, 2, R/4, R/2, R, 2R, 4R) x δ (the
 configured δ and δ = 0; the Lipschitz rule instead of 0 when δ = 0 is configured) x terminal rule ("attractors",
-"data") x ambiguous rule ("strict", "weighted"). Ties keep the earliest candidate, and the configured setting with
-the paper's rules (attractors, strict) comes first. A candidate grid that does not fit the memory limit is skipped
+"data") x ambiguous rule ("strict", "weighted", and "orbit" when the graph stage passes the starts' LD orbits).
+Ties keep the earliest candidate, and the configured setting with the paper's rules (attractors, strict) comes
+first. The ambiguous rule changes no graph measure (it predicts only the starts of ambiguous cells), so once a
+graph and terminal rule are chosen, its ambiguous rule is the one with the best training score of that graph (ties
+to the earlier: strict, weighted, orbit). A candidate grid that does not fit the memory limit is skipped
 (and listed). The table of all candidates goes into morse_graph.json.
 """
 
@@ -39,8 +42,9 @@ __all__ = ["SELECT_METRICS", "SELECT_RANKS", "parse_ints", "candidate_settings",
 SELECT_RANKS = ("truth", "score")
 #: "truth" ranking: candidates within this much of the best training score count as equally good.
 NEAR = 0.02
-#: Ambiguous rules tried with every terminal rule (TERMINAL_RULES); the paper's (attractors, strict) comes first.
-AMBIGUOUS_TRIED = ("strict", "weighted")
+#: Ambiguous rules tried with every terminal rule (TERMINAL_RULES); the paper's (attractors, strict) comes first
+#: ("orbit" only with the starts' orbits).
+AMBIGUOUS_TRIED = ("strict", "weighted", "orbit")
 
 
 def parse_ints(text: str, name: str) -> list[int]:
@@ -72,10 +76,13 @@ def candidate_settings(cfg: Any) -> list[tuple[int, int, float | None]]:
 def score_labelling(
     grid: Any, cells: np.ndarray, adjacency: Any, decomp: ms.MorseDecomposition, lat: dict[str, np.ndarray],
     train_ids: np.ndarray, metric: str = "f1", trivial: set[int] = frozenset(),
+    orbit: Callable[[], np.ndarray] | None = None,
 ) -> list[dict[str, Any]]:
     """Training-split F1 (and ``metric``, as "train_score") of every labelling (terminal rule x AMBIGUOUS_TRIED)
     of one cell graph, and whether both outcomes are held by attractors with a non-trivial index (``trivial`` =
-    the ids of the trivial Morse sets: a leaf whose paths all leave the model is not an attractor of the map)."""
+    the ids of the trivial Morse sets: a leaf whose paths all leave the model is not an attractor of the map).
+    ``orbit``: a function giving the training starts' LD orbits under this graph's LD^R (labelling.orbit_points, in
+    the order of the training rows of ``lat``); without it the orbit rule is not tried."""
     tr = np.isin(lat["traj_index"], train_ids)
     final_pos = cell_positions(grid, cells, lat["zT"][tr].astype(np.float64))
     y = lat["traj_label"][tr]
@@ -94,7 +101,10 @@ def score_labelling(
         held = {t: ok for t, ok in lab["success"].items() if t not in trivial and t not in lab["passing"]}
         both = terminal_rule == "attractors" and any(held.values()) and not all(held.values())
         for ambiguous in AMBIGUOUS_TRIED:
-            pred, case = morse_predict(grid, cells, b.reach, terms, success, z0, ambiguous, "nearest", lab["votes"])
+            if ambiguous == "orbit" and orbit is None:
+                continue
+            pred, case = morse_predict(grid, cells, b.reach, terms, success, z0, ambiguous, "nearest", lab["votes"],
+                                       orbit)
             m = binary_metrics(y, pred)
             # the graph alone: a start outside a unique basin counts as wrong (score's morse_graph_basin_only)
             m_basin = binary_metrics(y, np.where(case == "basin", pred, y != 1))
@@ -113,7 +123,21 @@ def choose(table: list[dict[str, Any]], rank: str, near: float = NEAR) -> tuple[
     start outside a unique basin counts as wrong, so the graph must predict it by itself), those whose non-trivial
     attractors are all closed (``closed``: F maps each into itself, no path leaves the model), then the fewest
     non-trivial Morse sets, then the finest grid, then the higher basin-only score, then the earliest row.
-    Without such a row: the "score" choice, and a note saying so."""
+    Without such a row: the "score" choice, and a note saying so. Then the chosen graph's ambiguous rule: its row of
+    the same terminal rule with the best training score (ties: the earliest)."""
+    pick, note = _choose_graph(table, rank, near)
+    if pick is None:
+        return None, note
+    same = [i for i, r in enumerate(table) if all(r.get(k) == table[pick].get(k) for k in _GRAPH_KEYS)]
+    return max(same, key=lambda i: (table[i]["train_score"], -i)), note
+
+
+#: The columns of a candidate row that name its graph and terminal rule (the rows that differ only by the ambiguous
+#: rule share them).
+_GRAPH_KEYS = ("subdiv", "steps", "delta", "delta_rule", "terminals")
+
+
+def _choose_graph(table: list[dict[str, Any]], rank: str, near: float) -> tuple[int | None, str]:
     if not table:
         return None, ""
     by_score = max(range(len(table)), key=lambda i: (table[i]["train_score"], -i))
@@ -136,19 +160,25 @@ def choose(table: list[dict[str, Any]], rank: str, near: float = NEAR) -> tuple[
 def select(
     cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray,
     build_one: Callable[[Any], tuple[Any, np.ndarray, Any]], callbacks: Callbacks | None = None,
+    orbit_of: Callable[[np.ndarray, int], np.ndarray] | None = None,
 ) -> tuple[Any, Any, dict[str, Any]]:
     """Build every candidate (``build_one(cfg_variant) -> (grid, cells, GraphResult)``) and keep the best.
+    ``orbit_of(z0, R)``: the LD orbits of the points z0 under LD^R (labelling.orbit_points), for the orbit rule;
+    each R's orbits of the training starts are computed once, when a candidate of that R first needs them.
 
     Returns (the chosen GraphResult, the config it was built with, the selection record for morse_graph.json).
     A progress task counts the candidates; each candidate's best score is a detail line (``--verbose``)."""
     cb = of(callbacks)
     with cb.task("graph --select", total=len(candidate_settings(cfg))) as task:
-        return _select(cfg, lat, train_ids, build_one, cb, task)
+        return _select(cfg, lat, train_ids, build_one, cb, task, orbit_of)
 
 
 def _select(cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray, build_one: Callable, cb: Callbacks,
-            task: Task) -> tuple[Any, Any, dict[str, Any]]:
+            task: Task, orbit_of: Callable[[np.ndarray, int], np.ndarray] | None = None
+            ) -> tuple[Any, Any, dict[str, Any]]:
     table, skipped, variants = [], [], []
+    z0_train = lat["z0"][np.isin(lat["traj_index"], train_ids)].astype(np.float64)
+    orbits = functools.cache(lambda r: orbit_of(z0_train, r)) if orbit_of is not None else None
     for i, (k, r, dlt) in enumerate(candidate_settings(cfg)):
         variant = dataclasses.replace(cfg, subdiv=k, steps=r, delta=dlt, select=False)
         try:
@@ -160,7 +190,8 @@ def _select(cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray, build_o
             continue
         trivial = {j for j, m in enumerate(res.morse.morse_sets)
                    if is_trivial(morse_set_betti(grid, cells, res.graph.adjacency, m))}
-        rows = score_labelling(grid, cells, res.graph.adjacency, res.morse, lat, train_ids, cfg.select_metric, trivial)
+        rows = score_labelling(grid, cells, res.graph.adjacency, res.morse, lat, train_ids, cfg.select_metric, trivial,
+                               functools.partial(orbits, r) if orbits is not None else None)
         nontrivial = res.morse.num_morse_sets - len(trivial)
         # every non-trivial attractor is an attracting block of the model: F maps it into itself
         closed = all(exit_cells(res.graph.adjacency, res.morse.morse_sets[a]) == 0
