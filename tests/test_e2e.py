@@ -177,3 +177,18 @@ def test_a_record_made_before_an_option_that_changes_the_result_is_redone(cli):
     assert train["w_hold"] == 1.0
     assert skip(train, graph) == [done, done]
     assert skip({k: v for k, v in train.items() if k not in ("w_hold", "hold_steps")}, graph) == ["", ""]
+
+
+def test_set_none_unsets_a_field_that_may_be_unset_and_is_refused_elsewhere(cli):
+    """TOML has no null: `--set graph.delta=none` takes the preset's δ = 0 back to the Lipschitz rule."""
+    from vmorals_cli.pipeline import apply_override
+
+    preset = {"graph": {"delta": 0.0}}
+    apply_override(preset, "graph.delta=none")
+    assert preset["graph"]["delta"] is None
+    apply_override(preset, "graph.delta=0.01")
+    assert preset["graph"]["delta"] == 0.01
+    res = cli("run", "--preset", "pendulum", "--set", "graph.delta=none", "--dry-run")
+    assert res.exit_code == 0, res.output
+    res = cli("run", "--preset", "pendulum", "--set", "train.epochs=none", "--dry-run")  # not a field that may be unset
+    assert res.exit_code != 0 and "epochs" in res.output and "Traceback" not in res.output

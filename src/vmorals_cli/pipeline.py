@@ -114,7 +114,17 @@ def apply_override(preset: dict[str, Any], assignment: str) -> None:
     if fld not in fields:
         raise UsageError(f"--set {assignment}: preset table [{stage}] has unknown key(s) {fld}; "
                          f"valid: {', '.join(sorted(fields))}")
-    preset.setdefault(stage, {})[fld] = parse_value(raw)
+    cls = stage_table.get(stage).config_class()
+    # TOML has no null: `none` unsets a field that may be unset (the preset's δ = 0 back to the Lipschitz rule)
+    unset = raw.strip().lower() == "none" and _optional(cls, fld)
+    preset.setdefault(stage, {})[fld] = None if unset else parse_value(raw)
+
+
+def _optional(cls: type, name: str) -> bool:
+    """Whether the config field ``name`` may be None."""
+    import typing
+
+    return type(None) in typing.get_args(typing.get_type_hints(cls).get(name))
 
 
 def _field_names(cls: type) -> set[str]:
