@@ -33,7 +33,7 @@ successes than failures, ``"orbit"`` follows the start's own LD orbit (``orbit_p
 not to its cell) until it enters a cell of a unique basin and predicts that basin's outcome (strict where the orbit
 enters none within ``ORBIT_STEPS`` LD steps). Why: the cell graph is an outer approximation, so a cell whose image
 straddles the boundary reaches both outcomes, while the point itself has one orbit; in a unique basin the graph's
-prediction is LD's own (docs/graph.md, "Ambiguous cells").
+prediction is LD's own (docs/graph.md, "score — the decision rule").
 """
 
 from __future__ import annotations
