@@ -75,6 +75,7 @@ def test_the_chosen_graph_takes_its_best_ambiguous_rule_ties_to_the_earlier():
     table[4]["train_score"] = table[5]["train_score"] = 0.95
     assert choose(table, "truth") == (3, "")
     table[3]["terminals"] = "data"  # another terminal rule is another labelling: not a row of this graph
+    table[4]["train_score"] = 0.97  # better, but of the other labelling: not taken
     assert choose(table, "truth")[0] == 3
 
 

@@ -519,10 +519,7 @@ def run(project: Project, cfg: GraphConfig, callbacks: cbs.Callbacks | None = No
         y_tr = lat["traj_label"][np.isin(lat["traj_index"], train_ids)]
         if np.all(y_tr == 1) or np.all(y_tr != 1):
             raise DataError("--select needs both outcomes among the training trajectories: collect more, or drop it")
-        from .labelling import orbit_points
-
-        res, used, selection = select(cfg, lat, train_ids, build_one, cb,
-                                      lambda z, r: orbit_points(latent_map(dynamics, r, cfg.device), z, r))
+        res, used, selection = select(cfg, lat, train_ids, build_one, cb, latent_map(dynamics, 1, cfg.device))
     else:
         res, used = build_one(cfg)[2], cfg
     grid, steps, delta_set = res.grid, used.steps, used.delta is not None

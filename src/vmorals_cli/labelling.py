@@ -45,7 +45,7 @@ import numpy as np
 from .morse.grid import Grid, cell_positions
 
 __all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "map_attractors", "trivial_sets", "morse_sets_of", "terminal_sets", "label_terminals", "label_graph", "passing_counts", "passing_of",
-           "cell_success", "morse_predict", "chosen_rule", "orbit_points", "ORBIT_STEPS"]
+           "cell_success", "morse_predict", "chosen_rule", "orbit_points", "orbit_length", "ORBIT_STEPS"]
 
 TERMINAL_RULES = ("attractors", "data")
 #: label_terminals' ``passing``: (cell positions, trajectory ids, trajectory labels) of every latent, or a function
@@ -237,11 +237,17 @@ def morse_predict(
     return pred, case
 
 
-def orbit_points(g: Callable[[np.ndarray], np.ndarray], z0: np.ndarray, steps: int) -> np.ndarray:
-    """(K, n, d): the points g^k(z0), k = 1..K, for g = LD^``steps`` (graph.latent_map), K = ceil(ORBIT_STEPS /
-    steps): the orbits the orbit rule follows (morse_predict)."""
+def orbit_length(steps: int) -> int:
+    """K = ceil(ORBIT_STEPS / R): how many applications of LD^R the orbit rule follows."""
+    return -(-ORBIT_STEPS // max(1, int(steps)))
+
+
+def orbit_points(g: Callable[[np.ndarray], np.ndarray], z0: np.ndarray, steps: int, k: int | None = None
+                 ) -> np.ndarray:
+    """(K, n, d): the points g^k(z0), k = 1..K, for g = LD^``steps`` (graph.latent_map), K = ``k`` or
+    orbit_length(steps): the orbits the orbit rule follows (morse_predict)."""
     z = np.asarray(z0, dtype=np.float64)
-    out = np.empty((-(-ORBIT_STEPS // max(1, int(steps))), *z.shape))
+    out = np.empty((orbit_length(steps) if k is None else int(k), *z.shape))
     for k in range(out.shape[0]):
         z = np.asarray(g(z), dtype=np.float64)
         out[k] = z

@@ -30,7 +30,7 @@ import numpy as np
 
 from .callbacks import Callbacks, Task, of
 from .errors import ResourceError, UsageError
-from .labelling import TERMINAL_RULES, label_graph, map_attractors, morse_predict, passing_of
+from .labelling import TERMINAL_RULES, label_graph, map_attractors, morse_predict, orbit_length, orbit_points, passing_of
 from .metrics import SELECT_METRICS, binary_metrics, selection_metric
 from .morse import morse as ms
 from .morse.conley import exit_cells, is_trivial, morse_set_betti
@@ -45,6 +45,9 @@ NEAR = 0.02
 #: Ambiguous rules tried with every terminal rule (TERMINAL_RULES); the paper's (attractors, strict) comes first
 #: ("orbit" only with the starts' orbits).
 AMBIGUOUS_TRIED = ("strict", "weighted", "orbit")
+#: The columns of a candidate row that name its graph and terminal rule (the rows that differ only by the ambiguous
+#: rule share them).
+_GRAPH_KEYS = ("subdiv", "steps", "delta", "delta_rule", "terminals")
 
 
 def parse_ints(text: str, name: str) -> list[int]:
@@ -132,10 +135,6 @@ def choose(table: list[dict[str, Any]], rank: str, near: float = NEAR) -> tuple[
     return max(same, key=lambda i: (table[i]["train_score"], -i)), note
 
 
-#: The columns of a candidate row that name its graph and terminal rule (the rows that differ only by the ambiguous
-#: rule share them).
-_GRAPH_KEYS = ("subdiv", "steps", "delta", "delta_rule", "terminals")
-
 
 def _choose_graph(table: list[dict[str, Any]], rank: str, near: float) -> tuple[int | None, str]:
     if not table:
@@ -160,26 +159,33 @@ def _choose_graph(table: list[dict[str, Any]], rank: str, near: float) -> tuple[
 def select(
     cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray,
     build_one: Callable[[Any], tuple[Any, np.ndarray, Any]], callbacks: Callbacks | None = None,
-    orbit_of: Callable[[np.ndarray, int], np.ndarray] | None = None,
+    ld_step: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> tuple[Any, Any, dict[str, Any]]:
     """Build every candidate (``build_one(cfg_variant) -> (grid, cells, GraphResult)``) and keep the best.
-    ``orbit_of(z0, R)``: the LD orbits of the points z0 under LD^R (labelling.orbit_points), for the orbit rule;
-    each R's orbits of the training starts are computed once, when a candidate of that R first needs them.
+    ``ld_step``: LD itself on (n, d) arrays (graph.latent_map with R = 1), for the orbit rule. The training starts'
+    orbit under it is computed once, when a candidate first needs it, and each R's orbit is every R-th point of it.
 
     Returns (the chosen GraphResult, the config it was built with, the selection record for morse_graph.json).
     A progress task counts the candidates; each candidate's best score is a detail line (``--verbose``)."""
     cb = of(callbacks)
     with cb.task("graph --select", total=len(candidate_settings(cfg))) as task:
-        return _select(cfg, lat, train_ids, build_one, cb, task, orbit_of)
+        return _select(cfg, lat, train_ids, build_one, cb, task, ld_step)
 
 
 def _select(cfg: Any, lat: dict[str, np.ndarray], train_ids: np.ndarray, build_one: Callable, cb: Callbacks,
-            task: Task, orbit_of: Callable[[np.ndarray, int], np.ndarray] | None = None
+            task: Task, ld_step: Callable[[np.ndarray], np.ndarray] | None = None
             ) -> tuple[Any, Any, dict[str, Any]]:
     table, skipped, variants = [], [], []
-    z0_train = lat["z0"][np.isin(lat["traj_index"], train_ids)].astype(np.float64)
-    orbits = functools.cache(lambda r: orbit_of(z0_train, r)) if orbit_of is not None else None
-    for i, (k, r, dlt) in enumerate(candidate_settings(cfg)):
+    settings = candidate_settings(cfg)
+    orbits = None
+    if ld_step is not None:  # one orbit under LD, sliced per R: LD^{kR}(z0) is its (kR)-th point
+        z0_train = lat["z0"][np.isin(lat["traj_index"], train_ids)].astype(np.float64)
+        longest = max(r * orbit_length(r) for _, r, _ in settings)
+        base = functools.cache(lambda: orbit_points(ld_step, z0_train, 1, longest))
+
+        def orbits(r: int) -> np.ndarray:
+            return base()[r - 1 : r * orbit_length(r) : r]
+    for i, (k, r, dlt) in enumerate(settings):
         variant = dataclasses.replace(cfg, subdiv=k, steps=r, delta=dlt, select=False)
         try:
             grid, cells, res = build_one(variant)
