@@ -5,7 +5,10 @@ trajectory i's seed, ``--init``, ``--success``, the early-termination rule), the
 - the success fraction,
 - the F1 of a k-NN (k=5) on the standardised true initial state (angles as cos/sin), trained on the first
   trajectories and tested on the last ``--test`` ones, for several training sizes,
-- the fraction of outcomes that flip when every start coordinate is moved by +eps (sensitivity to the start).
+- the fraction of outcomes that flip when every start coordinate is moved by +eps (sensitivity to the start),
+- how many of the successes are held: meet a final-state success predicate on each of their last states too
+  (vmorals_cli.success.held_fraction; collect records the same as ``success_held``). Under 0.9 the label is likely
+  the phase of a motion that passes the goal, not an attractor (docs/environments.md, held successes).
 No image method can be expected to beat the k-NN on the true state by much: it bounds what the results table can
 reach on that task. A controller that does not act from frames gets a blank frame instead of a render (the outcomes
 are the same, the run faster: the humanoid renders at a few ms a frame); the env is built at 16 px or its own
@@ -71,7 +74,7 @@ def main() -> None:
     from vmorals_cli import registry
     from vmorals_cli.collect import (env_scope, load_init, make_controller, make_env, parse_controller_options, rollout,
                                      trajectory_seed)
-    from vmorals_cli.success import make_predicate
+    from vmorals_cli.success import held_fraction, held_steps, make_predicate, state_predicate
     from vmorals_cli.metrics import binary_metrics, knn_baseline
     from vmorals_cli.dataset import angle_features
 
@@ -130,6 +133,11 @@ def main() -> None:
     extra = "".join(f", {k} {v}" for k, v in (("init", a.init), ("success", a.success), ("options", options)) if v)
     print(f"{a.env} / {name} ({cut}{extra}), {steps} steps, {env.size} px frames, {a.n} starts (seed {a.seed}): "
           f"success {y.mean():.3f}")
+    held_of = state_predicate(success, env)
+    if held_of is not None:
+        held = held_fraction([t.states for t in trajs], [int(v) for v in y], held_of, steps)
+        print(f"  successes held (success.held_fraction; last {held_steps(steps)} states): "
+              + ("- (no success)" if held is None else f"{held:.3f}"))
     for ntr in sorted({min(n, a.n - a.test) for n in (a.n // 3, (a.n - a.test) // 2, a.n - a.test)}):
         m = binary_metrics(y[test], knn_baseline(X[:ntr], y[:ntr], X[test], k=5))
         f1 = float("nan") if m["f1"] is None else m["f1"]

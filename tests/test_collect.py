@@ -279,3 +279,42 @@ def test_executors():
         it = ex.map_unordered(None, (), _square, [1, 2, 3], _closed)
         assert next(it) == 1
     assert _CLOSED == [True, True]
+
+
+def test_success_held_marks_a_label_that_is_only_the_phase_of_a_spin(tmp_path, monkeypatch):
+    """A pendulum spinning freely through the top: `upright:theta:0.3` of the final state is a success by phase
+    only (no two consecutive states of a success are both in the window), so success_held is 0 and collect says so in
+    one line; the LQR holding the pendulum at the top keeps every success held; `alive` has no such figure."""
+    (tmp_path / "spin_env.py").write_text(
+        "import numpy as np\nfrom vmorals_cli.envs.pendulum import PendulumEnv\n\n"
+        "class Spinning(PendulumEnv):\n    default_steps = 10\n"
+        "    def sample_initial_state(self, rng):\n        return np.array([0.0, rng.uniform(10.0, 14.0)])\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    res = cli("-p", tmp_path / "spin", "collect", "--env", "spin_env:Spinning", "--controller", "zero", "--success",
+              "upright:theta:0.3", "-n", 30, "--size", 16, "--no-progress")
+    assert res.exit_code == 0, res.output
+    figures = Project(tmp_path / "spin").record("data")["figures"]
+    assert 0 < figures["success_fraction"] < 1 and figures["success_held"] == 0.0
+    assert "0% of the successes stay" in res.output and "fewer than their last 2 states" in " ".join(res.output.split())
+    res = cli("-p", tmp_path / "lqr", "collect", "--env", "pendulum", "-n", 6, "--steps", 20, "--size", 16,
+              "--no-progress")
+    assert res.exit_code == 0, res.output
+    figures = Project(tmp_path / "lqr").record("data")["figures"]
+    assert figures["success_fraction"] > 0 and figures["success_held"] == 1.0
+    assert "successes stay" not in res.output
+
+
+def test_held_fraction_counts_the_last_states_of_successes_only():
+    from vmorals_cli.success import held_fraction, held_steps, held_warning
+
+    assert held_steps(100) == 20 and held_steps(3) == 2
+    up = lambda s: abs(s[0]) < 0.1  # noqa: E731
+    held = np.zeros((11, 1))  # in the goal all along
+    passing = np.zeros((11, 1))
+    passing[3:-1, 0] = 1.0  # in the goal, out, and back for the last state only: a pass through the goal
+    late = np.ones((11, 1))
+    late[-1, 0] = 0.0  # reaches the goal on the last state, for the first time: held
+    never = np.ones((11, 1))  # a failure: not counted
+    assert held_fraction([held, passing, late, never], [1, 1, 1, 0], up, 10) == round(2 / 3, 4)
+    assert held_fraction([never], [0], up, 10) is None
+    assert held_warning(0.5, 10) is not None and held_warning(0.95, 10) is None and held_warning(None, 10) is None

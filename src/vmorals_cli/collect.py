@@ -22,7 +22,8 @@ reset) instead of the env's own distribution. Early termination (an env whose ``
 trajectory keeps its ``steps + 1`` frames; from the state the terminating step produced on, the last frame and state
 are repeated, no action is applied (the action rows are 0) and the controller is not called; the file records
 ``terminated_at``, the index of that state. The label is ``--success`` (success.py) when given, else the env's own
-``is_success(final state)``.
+``is_success(final state)``. For a predicate of the final state, the record's figure ``success_held`` is the share of
+successes that stay in the goal (success.held_fraction), with a one-line note when it is low.
 
 Segmentation masks (``--segmentation``, on by default): with each frame, the env's ``render_segmentation()`` (MuJoCo's
 segmentation rendering of the same view) gives the exact mask of the system: the pixels showing a geom of the bodies
@@ -48,15 +49,15 @@ import numpy as np
 from . import callbacks as _callbacks
 from . import registry
 from .callbacks import Callbacks
-from .data import (Trajectory, has_segmentation, load_label, load_terminated_at, load_trajectory, save_trajectory,
-                   trajectory_bytes)
+from .data import (Trajectory, has_segmentation, load_label, load_states, load_terminated_at, load_trajectory,
+                   save_trajectory, trajectory_bytes)
 from .config import check_range, option, parse_value
 from .controllers import sb3
 from .errors import DataError, PluginError, UsageError, VmoralsError
 from .executors import address_option, backend_option, check_backend, make_executor
 from .fileio import atomic_write_bytes, atomic_write_json, file_hash, kill_point, read_json
 from .project import Project
-from .success import check_spec, make_predicate, rules_text, trajectory_view
+from .success import check_spec, held_fraction, held_warning, make_predicate, rules_text, state_predicate, trajectory_view
 
 __all__ = [
     "CollectConfig", "run", "trajectory_seed", "rollout", "make_env", "make_controller", "env_scope",
@@ -597,6 +598,12 @@ def _run(project: Project, cfg: CollectConfig, cb: Callbacks, stack: contextlib.
     }
     if any(v is not None for v in terminated.values()):  # an env that can terminate early
         figures["terminated_early"] = sum(1 for v in terminated.values() if v is not None and v >= 0)
+    held = _success_held(cfg, paths, labels)
+    if held is not None:
+        figures["success_held"] = held
+        warning = held_warning(held, cfg.steps)
+        if warning:
+            cb.note(warning)
     extra = {"state_names": state_names, "angles": angles}
     if segment is not None:
         lacking = [i for i in sorted(done) if not has_segmentation(paths[i])]  # the new ones have them
@@ -609,6 +616,20 @@ def _run(project: Project, cfg: CollectConfig, cb: Callbacks, stack: contextlib.
     if cfg.controller_files:  # a changed policy file makes this dataset (and all after it) stale
         extra["sources"] = {project.relpath(p): h for p, h in cfg.controller_files.items()}
     return rec.finish(outputs=paths, figures=figures, command="collect", extra=extra)
+
+
+def _success_held(cfg: CollectConfig, paths: list[Path], labels: dict[int, int]) -> float | None:
+    """The share of the successes that meet a final-state predicate on each of their last states too
+    (success.held_fraction); None for a predicate of the whole trajectory or without a success."""
+    env = make_env(cfg.env, cfg.size, cfg.camera)
+    try:
+        held_of = state_predicate(make_predicate(cfg.success, env), env)
+        if held_of is None:
+            return None
+        succ = [i for i in range(cfg.n) if labels[i]]
+        return held_fraction([load_states(paths[i]) for i in succ], [1] * len(succ), held_of, cfg.steps)
+    finally:
+        env.close()
 
 
 def _segmented_bodies(model: Any, geoms: np.ndarray) -> list[str]:

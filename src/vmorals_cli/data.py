@@ -25,12 +25,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
 import numpy as np
 
 from .errors import DataError
 from .fileio import atomic_save_npz, atomic_write_bytes, load_npz, npz_bytes
 
-__all__ = ["Trajectory", "save_trajectory", "trajectory_bytes", "load_trajectory", "save_masks", "load_masks", "load_label",
+__all__ = ["Trajectory", "save_trajectory", "trajectory_bytes", "load_trajectory", "save_masks", "load_masks", "load_label", "load_states",
            "load_terminated_at", "has_segmentation"]
 
 TRAJ_KEYS = ("frames", "states", "actions", "label", "seed", "name")
@@ -118,22 +120,28 @@ def load_masks(path: Path) -> tuple[np.ndarray, int]:
     return masks, int(d["label"])
 
 
-def load_label(path: Path) -> int:
-    """The label of a trajectory or mask file, without decompressing its frames."""
+def _read(path: Path, fn: Any) -> Any:
+    """``fn(npz)`` on a trajectory or mask file, opened without pickles; a corrupt file is a one-line DataError."""
     try:
         with np.load(path, allow_pickle=False) as npz:
-            return int(npz["label"])
+            return fn(npz)
     except Exception as exc:
         raise DataError(f"file {path} is corrupt or truncated ({type(exc).__name__}): delete it and re-run") from exc
+
+
+def load_label(path: Path) -> int:
+    """The label of a trajectory or mask file, without decompressing its frames."""
+    return _read(path, lambda npz: int(npz["label"]))
 
 
 def load_terminated_at(path: Path) -> int | None:
     """A trajectory file's ``terminated_at`` (None when it has none), without decompressing its frames."""
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            return int(npz["terminated_at"]) if "terminated_at" in npz.files else None
-    except Exception as exc:
-        raise DataError(f"file {path} is corrupt or truncated ({type(exc).__name__}): delete it and re-run") from exc
+    return _read(path, lambda npz: int(npz["terminated_at"]) if "terminated_at" in npz.files else None)
+
+
+def load_states(path: Path) -> np.ndarray:
+    """A trajectory file's states (T, n), without decompressing its frames."""
+    return _read(path, lambda npz: np.asarray(npz["states"], dtype=np.float64))
 
 
 def has_segmentation(path: Path) -> bool:

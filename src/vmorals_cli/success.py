@@ -14,6 +14,17 @@
 
 Without ``--success`` a built-in env labels with its own ``is_success(final state)``; an env by id (gym:/dmc:) has
 no success of its own, so collect requires ``--success``.
+
+**Held successes.** A predicate of the final state can be true by phase: a controller that swings the system
+through the goal over and over is a "success" whenever the last step happens to fall on a pass. Such a label is a
+function of the start (a k-NN on the start predicts it) but not an attractor, and the Morse graph then rightly
+shows no success attractor. :func:`held_fraction` measures it: the share of the successes that are held, whose
+predicate holds on each of the last :func:`held_steps` states (the last :data:`HELD_SHARE` of the trajectory) or
+that reached the goal for the first time at the end (a late arrival). A success that met the predicate before, left
+and is back for only those last few states is a pass. collect
+records it as the figure ``success_held`` and says so in one line when it is under :data:`HELD_WARN`;
+``benchmarks/predictability.py`` prints it. A predicate of the whole trajectory (``alive``, or a function whose
+first parameter is ``trajectory``) has no such check.
 """
 
 from __future__ import annotations
@@ -26,10 +37,15 @@ import numpy as np
 
 from .errors import PluginError, UsageError
 
-__all__ = ["RULES", "UPRIGHT_TOL", "Predicate", "check_spec", "make_predicate", "trajectory_view", "rules_text"]
+__all__ = ["RULES", "UPRIGHT_TOL", "Predicate", "check_spec", "make_predicate", "trajectory_view", "rules_text",
+           "HELD_SHARE", "HELD_WARN", "held_steps", "state_predicate", "held_fraction", "held_warning"]
 
 #: The default tolerance of ``upright:<joint>`` (radians, about 11.5 degrees).
 UPRIGHT_TOL = 0.2
+#: The share of the last states on which a success's predicate must also hold to count as held.
+HELD_SHARE = 0.2
+#: collect says so in one line when fewer of the successes than this are held.
+HELD_WARN = 0.9
 #: The built-in rules, as a user names them.
 RULES = {
     "alive": "the env never signalled termination",
@@ -186,3 +202,46 @@ def trajectory_view(states: np.ndarray, actions: np.ndarray, frames: np.ndarray,
     return {"states": frozen(states), "actions": frozen(actions), "frames": frozen(frames),
             "final_state": frozen(states[-1]), "terminated_at": terminated_at, "state_names": tuple(state_names),
             "seed": int(seed)}
+
+
+def held_steps(steps: int) -> int:
+    """How many of the last states a held success satisfies its predicate on: HELD_SHARE of ``steps + 1`` states,
+    at least 2."""
+    return max(2, int(round(HELD_SHARE * (int(steps) + 1))))
+
+
+def state_predicate(predicate: Predicate | None, env: Any) -> Callable[[np.ndarray], bool] | None:
+    """The success predicate as a function of one state: the env's own ``is_success`` (``predicate`` None), a rule
+    or function of the final state; None for a predicate of the whole trajectory (``alive`` among them)."""
+    if predicate is None:
+        return lambda state: bool(env.is_success(state))
+    if predicate.wants_trajectory:
+        return None
+    return lambda state: predicate({"final_state": state})
+
+
+def held_fraction(states: list[np.ndarray], labels: list[int], predicate: Callable[[np.ndarray], bool],
+                  steps: int) -> float | None:
+    """The share of the successes (label 1) that are held (``states``: one (T, n) array per trajectory); None
+    without a success. A success is held when its predicate holds on each of its last ``held_steps(steps)`` states,
+    or when its last run of states meeting the predicate is its first (it arrived late and has not left). It is not
+    held when it met the predicate before, left, and is back for fewer than that at the end: a pass."""
+    k = held_steps(steps)
+    held = []
+    for st, y in zip(states, labels):
+        if not y:
+            continue
+        meets = [bool(predicate(s)) for s in st]
+        start = len(meets) - next((i for i, m in enumerate(reversed(meets)) if not m), len(meets))
+        held.append(len(meets) - start >= k or not any(meets[:start]))
+    return round(float(np.mean(held)), 4) if held else None
+
+
+def held_warning(fraction: float | None, steps: int) -> str | None:
+    """The one line collect says when ``fraction`` is under HELD_WARN (None otherwise)."""
+    if fraction is None or fraction >= HELD_WARN:
+        return None
+    return (f"only {fraction:.0%} of the successes stay: the others met the success predicate before, left, and meet it "
+            f"again on fewer than their last {held_steps(steps)} states. The label may be the phase of a motion passing "
+            "the goal, not a state the system stays in; the Morse graph then has no success attractor "
+            "(docs/environments.md, held successes)")
