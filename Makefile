@@ -35,7 +35,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_ddp.py
 
 results: $(STAMP)
-	$(PY) benchmarks/results_table.py
+	$(PY) benchmarks/results_table.py --noise
 
 clean:
 	rm -rf $(VENV) $(DEMO_DIR) .pytest_cache

@@ -34,6 +34,16 @@ PAPER = {  # F1 on validation from the V-MORALS paper (V-MORALS d=2, d=3, MORALS
     "humanoid": (0.54, 0.84, 0.91),  # the paper's Humanoid under SAC (ours: the balance controller)
 }
 NOISE_LEVELS = (25.0, 50.0)
+#: The noise-robustness rows are the paper's noise study: the Humanoid, d = 3. sigma = 50 + denoise on every seed (the
+#: issue-15 target is their median), the other three on the first seed. Each noise project starts from the base
+#: project's collected trajectories and stored split (``seed_from``): the same trajectories, collect not re-run.
+NOISE_SYSTEM = "humanoid"
+NOISE_TARGET = (50.0, True, 0.85)
+#: Systems whose outcome is nearly chaotic in the start (docs/environments.md): reported in their own table, out of
+#: the headline rows and the targets.
+CHAOTIC = {"acrobot": "the energy-shaping swing-up: 29 % of outcomes flip when the start moves by 1e-3, a k-NN on "
+                      "the true start reaches F1 0.60-0.65; no learned acrobot policy with an attractor a frame can "
+                      "see was found (docs/environments.md)"}
 #: Systems that are worked examples (examples/<folder>/): their preset file, and the folder put on PYTHONPATH (their
 #: --init module). Their runs start in the repository root, where the preset's sb3: path points.
 EXAMPLES = {"idp": ROOT / "examples" / "inverted_double_pendulum" / "idp.toml"}
@@ -202,10 +212,13 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
         "| attractors | coverage | epochs |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
+    header_at = len(lines) - 2
     chosen_lines, target_rows = [], []
     timing_rows = []
     hosts = set()
+    chaotic_lines: list[str] = []
     for system in systems:
+        table = chaotic_lines if system in CHAOTIC else lines
         morals = [model_row(root / f"{system}-s{s}", "morals-d2") for s in seeds]
         morals = [r for r in morals if r]
         for d in dims:
@@ -213,12 +226,12 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
             done = [r for r in rows if r]
             paper = PAPER.get(system, ("–", "–", None))
             if not done:
-                lines.append(f"| {system} | {d} | 0 | – | – | – | not run | – | – | – | – | – | – | – | – | – | "
+                table.append(f"| {system} | {d} | 0 | – | – | – | not run | – | – | – | – | – | – | – | – | – | "
                              f"{paper[d - 2]} | {paper[2] or '–'} | – | – | – | – |")
                 continue
             hosts |= {r["host"] for r in done}
             g = lambda key, sub: [r[key][sub] for r in done]  # noqa: E731
-            lines.append(
+            table.append(
                 f"| {system} | {d} | {len(done)} | {_med([r['success_fraction'] for r in done])} "
                 f"| {_med(g('mg', 'precision'))} | {_med(g('mg', 'recall'))} | **{_med(g('mg', 'f1'))}** "
                 f"| {_med(g('mg', 'accuracy'))} | {_med(g('majority', 'accuracy'))} "
@@ -239,7 +252,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
                     f"| {r['rule'].get('terminals', 'attractors')} | {r['rule'].get('ambiguous', '–')} "
                     f"| {c['train_f1']:.3f} | {r['mg']['f1'] or 0:.3f} |" if c else
                     f"| {system} | {d} | {s_} | – | – | – | – | – | – | {r['mg']['f1'] or 0:.3f} |")
-            if system not in PAPER:  # a worked example: no issue-5 target (its own are in the closing notes)
+            if system not in PAPER or system in CHAOTIC:  # a worked example or the chaotic case: no target
                 continue
             med = statistics.median([r["mg"]["f1"] or 0.0 for r in done])
             goal = 0.95 if d == 3 else 0.90
@@ -251,6 +264,10 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
                      and (r["mg"]["f1"] or 0) >= (r["knn"]["f1"] or 0) - 0.02 for r in done)
             target_rows.append(f"| {system.capitalize()} d={d}: MG F1 ≥ logistic and within 0.02 of k-NN (per seed) "
                                f"| {'; '.join(per_seed)} | {'yes' if ok else '**no**'} |")
+    if chaotic_lines:
+        lines += ["", "## The chaotic case (not a headline row)", "",
+                  *[f"- {system}: {why}." for system, why in CHAOTIC.items() if system in systems], "",
+                  lines[header_at], lines[header_at + 1], *chaotic_lines]
     if chosen_lines:
         lines += [
             "",
@@ -266,25 +283,32 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
         ]
     lines += truth_section(root, systems, dims, seeds)
     noise_lines = []
-    for sigma in NOISE_LEVELS:
-        for denoise in (False, True):
-            proj = root / f"pendulum-noise{int(sigma)}{'-denoise' if denoise else ''}-s{seeds[0]}"
-            r = model_row(proj, "vmorals-d3")
-            if r:
-                if denoise:
-                    target_rows.append(f"| noise σ={sigma:g} + denoise ≥ 0.85 (Pendulum d=3) | {r['mg']['f1']:.3f} "
-                                       f"| {'yes' if (r['mg']['f1'] or 0) >= 0.85 else '**no**'} |")
-                noise_lines.append(
-                    f"| pendulum | 3 | σ = {sigma:g} | {'yes' if denoise else 'no'} | {r['mg']['f1']:.3f} "
-                    f"| {r['logistic']['f1']:.3f} | {r['knn']['f1']:.3f} | {r['morse_sets']} | {r['attractors']} |"
-                )
+    target_f1 = []
+    for sigma, denoise, seed in noise_runs(seeds):
+        r = model_row(noise_project(root, sigma, denoise, seed), "vmorals-d3")
+        if not r:
+            continue
+        if (sigma, denoise) == NOISE_TARGET[:2]:
+            target_f1.append(r["mg"]["f1"] or 0.0)
+        noise_lines.append(
+            f"| {NOISE_SYSTEM} | 3 | {seed} | σ = {sigma:g} | {'yes' if denoise else 'no'} | {r['mg']['f1'] or 0:.3f} "
+            f"| {(r['basin_only'].get('f1') or 0):.3f} | {r['coverage']:.3f} | {r['logistic']['f1'] or 0:.3f} "
+            f"| {r['knn']['f1'] or 0:.3f} | {r['morse_sets']} | {r['attractors']} |")
+    if target_f1:
+        sigma, denoise, goal = NOISE_TARGET
+        med = statistics.median(target_f1)
+        target_rows.append(f"| {NOISE_SYSTEM.capitalize()} noise σ={sigma:g}{' + denoise' if denoise else ''} ≥ "
+                           f"{goal:.2f} (d=3, median of {len(target_f1)} seeds) | {med:.4f} "
+                           f"| {'yes' if med >= goal else '**no**'} |")
     if noise_lines:
         lines += [
             "",
-            f"## Robustness: Gaussian image noise before masking (`mask --noise SIGMA`, 0–255 units), seed {seeds[0]}",
+            "## Robustness: Gaussian image noise before masking (`mask --noise SIGMA`, 0–255 units), on the "
+            "trajectories of the noise-free runs",
             "",
-            "| system | d | noise | denoise | MG F1 | logistic F1 | k-NN F1 | Morse sets | attractors |",
-            "|---|---|---|---|---|---|---|---|---|",
+            "| system | d | seed | noise | denoise | MG F1 | basin-only F1 | coverage | logistic F1 | k-NN F1 "
+            "| Morse sets | attractors |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|",
             *noise_lines,
             "",
             "The paper's F1 under noise fell to 0.26 (d=2) / 0.30 (d=3) on Humanoid.",
@@ -398,6 +422,33 @@ def truth_section(root: Path, systems: list[str], dims: list[int], seeds: list[i
     ]
 
 
+def noise_runs(seeds: list[int]) -> list[tuple[float, bool, int]]:
+    """(sigma, denoise, seed) of every noise run: NOISE_TARGET's on every seed, the others on the first."""
+    return [(sigma, denoise, seed) for sigma in NOISE_LEVELS for denoise in (False, True) for seed in seeds
+            if seed == seeds[0] or (sigma, denoise) == NOISE_TARGET[:2]]
+
+
+def noise_project(root: Path, sigma: float, denoise: bool, seed: int) -> Path:
+    return root / f"{NOISE_SYSTEM}-noise{int(sigma)}{'-denoise' if denoise else ''}-s{seed}"
+
+
+def seed_from(base: Path, proj: Path) -> None:
+    """A new noise project starts from ``base``'s collected trajectories (hard links), its data record and its stored
+    split: the same trajectories and validation starts, and `vmorals run` skips collect. Nothing when ``proj``
+    already exists or ``base`` has no data yet (the run then collects the same trajectories itself)."""
+    if proj.exists() or not (base / "data").is_dir() or not (base / "manifest.json").exists():
+        return
+    manifest = json.loads((base / "manifest.json").read_text())
+    if "data" not in manifest.get("stages", {}):
+        return
+    proj.mkdir(parents=True)
+    shutil.copytree(base / "data", proj / "data", copy_function=os.link)
+    if (base / "split.json").exists():
+        shutil.copy2(base / "split.json", proj / "split.json")
+    manifest["stages"] = {"data": manifest["stages"]["data"]}
+    (proj / "manifest.json").write_text(json.dumps(manifest, indent=2))
+
+
 def copy_figures(root: Path, systems: list[str], seed: int) -> None:
     figs = ROOT / "docs" / "figures"
     figs.mkdir(parents=True, exist_ok=True)
@@ -418,7 +469,8 @@ def main() -> None:
     ap.add_argument("--seeds", default="1,2", help="seed 0 is the development/tuning seed, not reported")
     ap.add_argument("--root", default=str(ROOT / "runs"))
     ap.add_argument("--no-morals", action="store_true", help="leave out the MORALS state reference")
-    ap.add_argument("--noise", action="store_true", help="also the Pendulum noise-robustness rows")
+    ap.add_argument("--noise", action="store_true", help="also the Humanoid noise-robustness rows (after the "
+                    "humanoid runs: they reuse its trajectories)")
     ap.add_argument("--report-only", action="store_true")
     ap.add_argument("--threads", type=int, default=0, help="torch threads per training (0 = auto)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results.md"))
@@ -443,12 +495,12 @@ def main() -> None:
                     run_one(proj, [*preset_args(system), "--observations", "state", "--latent-dim", "2",
                                    "--seed", str(seed), "--model", "morals-d2", *extra], root / "logs" / f"{proj.name}.log")
         if a.noise:
-            for sigma in NOISE_LEVELS:
-                for denoise in (False, True):
-                    proj = root / f"pendulum-noise{int(sigma)}{'-denoise' if denoise else ''}-s{seeds[0]}"
-                    sets = ["--set", f"mask.noise={sigma}", "--set", f"mask.denoise={'true' if denoise else 'false'}"]
-                    run_one(proj, ["--preset", "pendulum", "--latent-dim", "3", "--seed", str(seeds[0]), "--model",
-                                   "vmorals-d3", *sets, *extra], root / "logs" / f"{proj.name}.log")
+            for sigma, denoise, seed in noise_runs(seeds):
+                proj = noise_project(root, sigma, denoise, seed)
+                seed_from(root / f"{NOISE_SYSTEM}-s{seed}", proj)
+                sets = ["--set", f"mask.noise={sigma}", "--set", f"mask.denoise={'true' if denoise else 'false'}"]
+                run_one(proj, [*preset_args(NOISE_SYSTEM), "--latent-dim", "3", "--seed", str(seed), "--model",
+                               "vmorals-d3", *sets, *extra], root / "logs" / f"{proj.name}.log")
     if not a.report_only:
         copy_figures(root, systems, seeds[0])
     print(write_report(root, systems, dims, seeds, Path(a.out)))
