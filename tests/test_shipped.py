@@ -80,3 +80,17 @@ def test_an_unknown_shipped_name_stops_collect_in_one_line(tmp_path):
     assert res.exit_code != 0 and "no shipped policy 'no-such-policy'" in res.output
     assert "Traceback" not in res.output and not (tmp_path / "data").exists()
     assert sb3.policy_path("some/where.zip") == Path("some/where.zip")
+
+
+def test_the_shipped_acrobot_policy_succeeds_by_passes_not_by_balance(monkeypatch):
+    """policy train's evaluation (the rollout collect does) on the shipped acrobot SAC from its own starts: a third of
+    the starts end near upright, but the policy swings over the top again and again, so almost none of those
+    successes stays in the goal (docs/environments.md): success_held catches what the success rate and a k-NN
+    cannot."""
+    from vmorals_cli import policy_train
+
+    monkeypatch.syspath_prepend(str(EXAMPLE.parent / "acrobot_policy"))
+    cfg = policy_train.PolicyTrainConfig(env="acrobot", steps=100, init="acro_starts:rest03", seed=1).resolved()
+    rate, held = policy_train.evaluate(cfg, SHIPPED["acrobot_sac"].path, 40)
+    assert 0.15 <= rate <= 0.6
+    assert held is not None and held < 0.2

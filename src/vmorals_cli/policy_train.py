@@ -15,7 +15,9 @@ parameters and more ``--timesteps`` continues from the checkpoint: its weights a
 ``set_parameters`` (the .pth members, weights_only) and its torch variables (SAC's entropy coefficient) likewise;
 the replay buffer is not kept (SB3 saves it as a pickle), so an off-policy run refills it for ``learning_starts``
 steps first. The record ``policy:NAME`` holds the success rate of ``--eval-episodes`` episodes from the env's own
-initial distribution (the starts of ``collect --seed SEED``), run through the ``sb3:`` controller that collect uses.
+initial distribution (the starts of ``collect --seed SEED``), run through the ``sb3:`` controller that collect uses,
+and ``success_held``, the share of those successes that stay in the goal (success.py, "held successes"; a note when
+it is low).
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ from .config import check_range, option
 from .controllers import sb3
 from .errors import DataError, UsageError
 from .fileio import atomic_write_bytes, atomic_write_json, file_hash, read_json
+from .success import held_warning
 from .project import Project
 
 __all__ = ["PolicyTrainConfig", "run", "make_train_env", "build_model", "evaluate", "ARCH_FIELDS"]
@@ -290,20 +293,24 @@ def _progress_callback(task: Any, save: Any, checkpoint_every: int, every: int =
     return Progress()
 
 
-def evaluate(cfg: PolicyTrainConfig, policy_zip: Any, episodes: int) -> float:
+def evaluate(cfg: PolicyTrainConfig, policy_zip: Any, episodes: int) -> tuple[float, float | None]:
     """Success rate of the saved policy over ``episodes`` trajectories exactly as ``collect --seed SEED`` rolls
     them out (``collect.rollout``: trajectory i's seed ``trajectory_seed(cfg.seed, i)``, ``--init``, ``--success``,
-    the early-termination rule), through the ``sb3:`` controller collect builds."""
-    from .success import make_predicate
+    the early-termination rule), through the ``sb3:`` controller collect builds; and the share of those successes
+    that are held (success.held_fraction; None for a trajectory predicate or without a success)."""
+    from .success import held_fraction, make_predicate, state_predicate
 
     env = make_env(cfg.env, cfg.size)
     try:
         ctrl = sb3.SB3Controller(env, policy_zip)
         success = make_predicate(cfg.success, env)
         init = load_init(cfg.init) if cfg.init else None
-        wins = sum(rollout(env, ctrl, "sb3", int(cfg.steps), trajectory_seed(cfg.seed, i), i, success=success,
-                           init=init, init_spec=cfg.init or "").label for i in range(episodes))
-        return wins / episodes if episodes else float("nan")
+        runs = [rollout(env, ctrl, "sb3", int(cfg.steps), trajectory_seed(cfg.seed, i), i, success=success,
+                        init=init, init_spec=cfg.init or "") for i in range(episodes)]
+        held_of = state_predicate(success, env)
+        held = None if held_of is None else held_fraction([t.states for t in runs], [t.label for t in runs], held_of,
+                                                           int(cfg.steps))
+        return (sum(t.label for t in runs) / episodes if episodes else float("nan")), held
     finally:
         env.close()
 
@@ -348,13 +355,17 @@ def run(project: Project, cfg: PolicyTrainConfig, callbacks: Callbacks | None = 
     finally:
         venv.close()
     t1 = time.perf_counter()
-    rate = evaluate(cfg, out, cfg.eval_episodes) if cfg.eval_episodes else None
+    rate, held = evaluate(cfg, out, cfg.eval_episodes) if cfg.eval_episodes else (None, None)
     rec.timings["evaluate"] = time.perf_counter() - t1
+    warning = held_warning(held, cfg.steps)
+    if warning:
+        cb.note(f"evaluation: {warning}")
     figures = {  # the first ones are `vmorals status`'s headline
         "success_rate": round(rate, 4) if rate is not None else None,
         "timesteps": int(model.num_timesteps),
         "steps_per_s": round(trained / elapsed, 1) if trained and elapsed > 0 else None,
         "eval_episodes": cfg.eval_episodes,
+        "success_held": held,
         "trained_now": trained,
         "resumed_from": done,
         "policy_sha256": file_hash(out),
