@@ -35,7 +35,7 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_ddp.py
 
 results: $(STAMP)
-	$(PY) benchmarks/results_table.py --noise
+	$(PY) benchmarks/results_table.py --noise --jobs 2
 
 clean:
 	rm -rf $(VENV) $(DEMO_DIR) .pytest_cache

@@ -1,14 +1,16 @@
 """The results table: presets for Pendulum, CartPole (LQR, and the LQR on the state seen in the frames), Humanoid, the
-worked example (InvertedDoublePendulum) and Acrobot x latent dim {2, 3} x seeds, plus the MORALS state reference and
-the noise-robustness rows, each run in its own project directory; writes docs/results.md.
+worked example (InvertedDoublePendulum) and Acrobot (the chaotic case, in its own table) x latent dim {2, 3} x seeds,
+plus the MORALS state reference and the Humanoid noise rows (``--noise``: sigma 25 and 50, with and without the
+denoise, on the Humanoid runs' own trajectories), each run in its own project directory; writes docs/results.md.
 
 Resumable: every run is `vmorals run`, which skips the stages already done with the same settings, so re-running
 this script only does what is missing. One project per (system, seed) holds the models `vmorals-d2`,
-`vmorals-d3` and `morals-d2` on the very same trajectories and split.
+`vmorals-d3` and `morals-d2` on the very same trajectories and split. ``--jobs N`` runs N projects at a time (the
+models of one project always one after the other).
 
-    python benchmarks/results_table.py                      # everything (long: hours on 2 cores)
+    python benchmarks/results_table.py --noise --jobs 2         # everything (`make results`; hours on 2 cores)
     python benchmarks/results_table.py --systems pendulum --seeds 0 --dims 3
-    python benchmarks/results_table.py --report-only        # rebuild docs/results.md from finished runs
+    python benchmarks/results_table.py --report-only            # rebuild docs/results.md from finished runs
 """
 
 from __future__ import annotations
@@ -422,6 +424,18 @@ def truth_section(root: Path, systems: list[str], dims: list[int], seeds: list[i
     ]
 
 
+def run_projects(runs: dict[Path, list[list[str]]], root: Path, jobs: int) -> None:
+    """Every project's runs in order, ``jobs`` projects at a time (each run one `vmorals run` process)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(proj: Path) -> None:
+        for args in runs[proj]:
+            run_one(proj, args, root / "logs" / f"{proj.name}.log")
+
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        list(pool.map(one, runs))
+
+
 def noise_runs(seeds: list[int]) -> list[tuple[float, bool, int]]:
     """(sigma, denoise, seed) of every noise run: NOISE_TARGET's on every seed, the others on the first."""
     return [(sigma, denoise, seed) for sigma in NOISE_LEVELS for denoise in (False, True) for seed in seeds
@@ -472,6 +486,8 @@ def main() -> None:
     ap.add_argument("--noise", action="store_true", help="also the Humanoid noise-robustness rows (after the "
                     "humanoid runs: they reuse its trajectories)")
     ap.add_argument("--report-only", action="store_true")
+    ap.add_argument("--jobs", type=int, default=1, help="projects run at a time (each `vmorals run` one process; on 2 "
+                    "cores 2 jobs of one torch thread each)")
     ap.add_argument("--threads", type=int, default=0, help="torch threads per training (0 = auto)")
     ap.add_argument("--out", default=str(ROOT / "docs" / "results.md"))
     ap.add_argument("--set", action="append", default=[], metavar="STAGE.FIELD=VALUE",
@@ -485,22 +501,25 @@ def main() -> None:
     for assignment in a.set:
         extra += ["--set", assignment]
     if not a.report_only:
+        base = {}  # project -> its runs, in order (the models of one project share its trajectories: never two at once)
         for system in systems:
             for seed in seeds:
                 proj = root / f"{system}-s{seed}"
-                for d in dims:
-                    run_one(proj, [*preset_args(system), "--latent-dim", str(d), "--seed", str(seed),
-                                   "--model", f"vmorals-d{d}", *extra], root / "logs" / f"{proj.name}.log")
+                base[proj] = [[*preset_args(system), "--latent-dim", str(d), "--seed", str(seed), "--model",
+                               f"vmorals-d{d}", *extra] for d in dims]
                 if not a.no_morals:
-                    run_one(proj, [*preset_args(system), "--observations", "state", "--latent-dim", "2",
-                                   "--seed", str(seed), "--model", "morals-d2", *extra], root / "logs" / f"{proj.name}.log")
-        if a.noise:
+                    base[proj].append([*preset_args(system), "--observations", "state", "--latent-dim", "2",
+                                       "--seed", str(seed), "--model", "morals-d2", *extra])
+        run_projects(base, root, a.jobs)
+        if a.noise:  # after the runs whose trajectories they reuse
+            noise = {}
             for sigma, denoise, seed in noise_runs(seeds):
                 proj = noise_project(root, sigma, denoise, seed)
                 seed_from(root / f"{NOISE_SYSTEM}-s{seed}", proj)
                 sets = ["--set", f"mask.noise={sigma}", "--set", f"mask.denoise={'true' if denoise else 'false'}"]
-                run_one(proj, [*preset_args(NOISE_SYSTEM), "--latent-dim", "3", "--seed", str(seed), "--model",
-                               "vmorals-d3", *sets, *extra], root / "logs" / f"{proj.name}.log")
+                noise[proj] = [[*preset_args(NOISE_SYSTEM), "--latent-dim", "3", "--seed", str(seed), "--model",
+                                "vmorals-d3", *sets, *extra]]
+            run_projects(noise, root, a.jobs)
     if not a.report_only:
         copy_figures(root, systems, seeds[0])
     print(write_report(root, systems, dims, seeds, Path(a.out)))
