@@ -318,3 +318,10 @@ def test_held_fraction_counts_the_last_states_of_successes_only():
     assert held_fraction([held, passing, late, never], [1, 1, 1, 0], up, 10) == round(2 / 3, 4)
     assert held_fraction([never], [0], up, 10) is None
     assert held_warning(0.5, 10) is not None and held_warning(0.95, 10) is None and held_warning(None, 10) is None
+
+
+def test_phase_hint_only_when_the_successes_are_not_held():
+    from vmorals_cli.success import phase_hint
+
+    assert phase_hint({"success_held": 0.009}).startswith("; only 1% of the data's successes stay in the goal")
+    assert phase_hint({"success_held": 0.95}) == "" and phase_hint({"success_held": None}) == "" and phase_hint({}) == ""

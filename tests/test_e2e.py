@@ -28,6 +28,10 @@ def test_run_every_stage_then_resume_and_export(cli, tmp_path):
     assert set(manifest) >= {"data", "mask", "train:vmorals", "graph:vmorals", "roa:vmorals", "score:vmorals"}
     assert manifest["train:vmorals"]["params"]["latent_dim"] == 2
     assert manifest["data"]["params"]["n"] == 10
+    # the data's held successes reach the score (a low share explains a graph without both outcomes)
+    held = manifest["data"]["figures"].get("success_held")
+    score_json = json.loads((proj / "models/vmorals/score/score_val.json").read_text())
+    assert "success_held" in manifest["data"]["figures"] and score_json["graph"]["success_held"] == held
     assert "report: models/vmorals/report.html" in res.output
     for rel in ("masks/preview.png", "models/vmorals/roa/roa.png", "models/vmorals/roa/morse_graph.png",
                 "models/vmorals/report.html",

@@ -17,6 +17,7 @@ from typing import Any
 from .artifacts import load_score
 from .fileio import atomic_write_text
 from .project import DEFAULT_MODEL, Project
+from .success import phase_hint
 
 __all__ = ["write_report", "render_report"]
 
@@ -93,7 +94,8 @@ def _score_section(result: dict[str, Any] | None, split: str) -> list[str]:
                          + (", trivial index" if a.get("trivial") else "")
                          + (", paths leave the model" if a.get("closed") is False else "") for a in g["attractors"])
         verdict = ("Both outcomes are attractors of the Morse graph itself." if g["outcomes_as_attractors"] else
-                   "The Morse graph alone does not separate the outcomes: not both are (non-trivial) attractors.")
+                   "The Morse graph alone does not separate the outcomes: not both are (non-trivial) attractors"
+                   + phase_hint(g) + ".")
         out.append(f"<p><b>{_e(verdict)}</b> {g['morse_sets']} Morse sets, "
                    f"{_fmt(g['nontrivial_morse_sets'])} non-trivial. Attractors: {_e(atts) or 'none'}."
                    + (f" {g['data_terminal_sets']} data-held terminal set(s) used." if g["data_terminal_sets"] else "")

@@ -223,6 +223,8 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
                                  len(info.get("trivial_attractors", [])),
                                  {int(t): int(t) in success for t in info.get("labelled_by_passing", {})}),
     }
+    # the data's held successes (collect's figure, success.py): a low one explains a graph without both outcomes
+    result["graph"]["success_held"] = ((project.record("data") or {}).get("figures") or {}).get("success_held")
     out = save_score(project, cfg.model, cfg.split, result)
     mm = methods["morse_graph"]
     figures = {

@@ -38,7 +38,7 @@ import numpy as np
 from .errors import PluginError, UsageError
 
 __all__ = ["RULES", "UPRIGHT_TOL", "Predicate", "check_spec", "make_predicate", "trajectory_view", "rules_text",
-           "HELD_SHARE", "HELD_WARN", "held_steps", "state_predicate", "held_fraction", "held_warning"]
+           "HELD_SHARE", "HELD_WARN", "held_steps", "state_predicate", "held_fraction", "held_warning", "phase_hint"]
 
 #: The default tolerance of ``upright:<joint>`` (radians, about 11.5 degrees).
 UPRIGHT_TOL = 0.2
@@ -245,3 +245,13 @@ def held_warning(fraction: float | None, steps: int) -> str | None:
             f"again on fewer than their last {held_steps(steps)} states. The label may be the phase of a motion passing "
             "the goal, not a state the system stays in; the Morse graph then has no success attractor "
             "(docs/environments.md, held successes)")
+
+
+def phase_hint(graph: dict[str, Any]) -> str:
+    """The clause score and the report add to "the graph alone does not separate the outcomes" when the data's
+    successes are mostly not held (``graph["success_held"]``, collect's figure, under HELD_WARN); else ""."""
+    held = graph.get("success_held")
+    if held is None or held >= HELD_WARN:
+        return ""
+    return (f"; only {held:.0%} of the data's successes stay in the goal (success_held): the label may be the phase "
+            "of a motion passing it, which no attractor holds (docs/environments.md, held successes)")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import typer
 
 from ..score import ScoreConfig
+from ..success import phase_hint
 from .common import callbacks_of, console, err_console, project_of
 from .options import config_command
 
@@ -57,7 +58,7 @@ def report(project, rec: dict) -> None:
                          for a in g["attractors"]) or "none"
         nontrivial = g["nontrivial_morse_sets"] if g["nontrivial_morse_sets"] is not None else "?"
         verdict = ("both outcomes are attractors" if g["outcomes_as_attractors"] else
-                   "the graph alone does not separate the outcomes (not both are attractors)")
+                   "the graph alone does not separate the outcomes (not both are attractors)" + phase_hint(g))
         console.print(f"Morse graph: {g['morse_sets']} Morse sets ({nontrivial} non-trivial); attractors: {atts}; "
                       f"{verdict}" + (f"; {g['data_terminal_sets']} data-held terminal set(s) used"
                                       if g["data_terminal_sets"] else "")
