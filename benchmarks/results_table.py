@@ -44,8 +44,8 @@ NOISE_TARGET = (50.0, True, 0.85)
 #: Systems whose outcome is nearly chaotic in the start (docs/environments.md): reported in their own table, out of
 #: the headline rows and the targets.
 CHAOTIC = {"acrobot": "the energy-shaping swing-up: 29 % of outcomes flip when the start moves by 1e-3, a k-NN on "
-                      "the true start reaches F1 0.60-0.65; no learned acrobot policy with an attractor a frame can "
-                      "see was found (docs/environments.md)"}
+                      "the true start reaches F1 0.60-0.65; the learned policies tried either loop through the top "
+                      "(a success is a pass) or catch a strip of starts under a pixel wide (docs/environments.md)"}
 #: Systems that are worked examples (examples/<folder>/): their preset file, and the folder put on PYTHONPATH (their
 #: --init module). Their runs start in the repository root, where the preset's sb3: path points.
 EXAMPLES = {"idp": ROOT / "examples" / "inverted_double_pendulum" / "idp.toml"}
