@@ -6,7 +6,8 @@ denoise, on the Humanoid runs' own trajectories), each run in its own project di
 Resumable: every run is `vmorals run`, which skips the stages already done with the same settings, so re-running
 this script only does what is missing. One project per (system, seed) holds the models `vmorals-d2`,
 `vmorals-d3` and `morals-d2` on the very same trajectories and split. ``--jobs N`` runs N projects at a time (the
-models of one project always one after the other).
+models of one project always one after the other). The report keeps everything below KEEP_MARKER of the existing
+file (the sections written by hand) under the tables it generates.
 
     python benchmarks/results_table.py --noise --jobs 2         # everything (`make results`; hours on 2 cores)
     python benchmarks/results_table.py --systems pendulum --seeds 0 --dims 3
@@ -188,6 +189,11 @@ def _med(values: list[float | None]) -> str:
     return f"{med:.3f} [{min(vals):.2f}–{max(vals):.2f}]"
 
 
+#: Everything from this line on in the existing report (the sections written by hand, per session) is kept, under
+#: the newly generated tables.
+KEEP_MARKER = "<!-- written by hand below this line: benchmarks/results_table.py keeps it -->"
+
+
 def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[int], out: Path) -> str:
     lines = [
         "# Results: V-MORALS on our own data (" + ", ".join(TITLES.get(s, s) for s in systems) + ")",
@@ -339,6 +345,9 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
     extra = out.with_name("results_settings.md")
     if extra.exists():
         text += "\n" + extra.read_text()
+    kept = out.read_text().partition(KEEP_MARKER) if out.exists() else ("", "", "")
+    if kept[1]:  # the sections written by hand below the marker stay, under the new tables
+        text += "\n" + KEEP_MARKER + kept[2]
     out.write_text(text)
     return text
 
