@@ -621,12 +621,14 @@ def _run(project: Project, cfg: CollectConfig, cb: Callbacks, stack: contextlib.
 def _success_held(cfg: CollectConfig, paths: list[Path], labels: dict[int, int]) -> float | None:
     """The share of the successes that meet a final-state predicate on each of their last states too
     (success.held_fraction); None for a predicate of the whole trajectory or without a success."""
+    succ = [i for i in range(cfg.n) if labels[i]]
+    if not succ:
+        return None
     env = make_env(cfg.env, cfg.size, cfg.camera)
     try:
         held_of = state_predicate(make_predicate(cfg.success, env), env)
         if held_of is None:
             return None
-        succ = [i for i in range(cfg.n) if labels[i]]
         return held_fraction([load_states(paths[i]) for i in succ], [1] * len(succ), held_of, cfg.steps)
     finally:
         env.close()

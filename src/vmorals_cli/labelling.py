@@ -248,9 +248,9 @@ def orbit_points(g: Callable[[np.ndarray], np.ndarray], z0: np.ndarray, steps: i
     orbit_length(steps): the orbits the orbit rule follows (morse_predict)."""
     z = np.asarray(z0, dtype=np.float64)
     out = np.empty((orbit_length(steps) if k is None else int(k), *z.shape))
-    for k in range(out.shape[0]):
+    for i in range(out.shape[0]):
         z = np.asarray(g(z), dtype=np.float64)
-        out[k] = z
+        out[i] = z
     return out
 
 

@@ -135,7 +135,6 @@ def choose(table: list[dict[str, Any]], rank: str, near: float = NEAR) -> tuple[
     return max(same, key=lambda i: (table[i]["train_score"], -i)), note
 
 
-
 def _choose_graph(table: list[dict[str, Any]], rank: str, near: float) -> tuple[int | None, str]:
     if not table:
         return None, ""
