@@ -11,6 +11,7 @@ __all__ = [
     "PluginError",
     "ResourceError",
     "TrainingError",
+    "LockedError",
 ]
 
 
@@ -55,3 +56,7 @@ class ResourceError(VmoralsError):
 
 class TrainingError(VmoralsError):
     """Training cannot go on (NaN losses, a single class, an unreadable checkpoint)."""
+
+
+class LockedError(VmoralsError):
+    """Another vmorals process is writing the project (it holds the project lock, lock.py)."""

@@ -3,6 +3,8 @@
 Layout of a project folder::
 
     manifest.json                 written only by vmorals (atomically)
+    .vmorals.lock                 while a command writes the project: its lock, with the holder's pid, host, command
+                                  and start time (lock.py; removed when it ends, left by a killed one and then inert)
     data/traj_00000.npz ...       one file per trajectory: frames, states, actions, label, seed (collect/import)
     data/import.json              what `vmorals import` read per trajectory (source hashes, for resuming)
     masks/traj_00000.npz ...      one file per trajectory: binary masks (mask)
@@ -27,6 +29,7 @@ the stage graph it was made from (an ``sb3:`` controller's policy): when one cha
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import hashlib
 import json
@@ -37,9 +40,10 @@ import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 from . import __version__
+from . import lock as _lock
 from . import stages as _stages
 from .errors import DataError, ManifestError, MissingStageError, ResourceError, UsageError
 from .fileio import atomic_write_json, file_hash, hash_files, kill_point, read_json, remove_temp_files
@@ -56,6 +60,7 @@ TRAJ_RE = re.compile(r"^traj_(\d{5,})\.npz$")
 #: ``Project.path(name, model)`` is the only way to reach one; per-trajectory files have their own methods.
 FILES: dict[str, tuple[str, str]] = {
     "split": ("", "split.json"),
+    "lock": ("", ".vmorals.lock"),  # held by the process writing the project (Project.lock)
     "collect_params": ("data", ".collect.json"),
     "import_log": ("data", "import.json"),
     "mask_params": ("masks", ".mask.json"),
@@ -338,6 +343,22 @@ class Project:
                 raise DataError(f"{folder} is a file, not a folder: move it away (vmorals keeps its "
                                 f"{folder.name} there)")
         return self
+
+    @contextlib.contextmanager
+    def lock(self, command: str) -> Iterator["Project"]:
+        """Hold the project lock while ``command`` ("vmorals train") writes the project: another process that holds
+        it is a one-line LockedError naming it (pid, host, command, since when); re-entrant in one process. Every
+        command that writes the project takes it (cli.common.lock_project); reading needs none. The folders it had
+        to create are removed again if the command left them empty."""
+        created = [d for d in (self.root, *self.root.parents) if not d.exists()]  # the deepest first
+        self.ensure()
+        try:
+            with _lock.hold(self.path("lock"), command, f"project {self.root}"):
+                yield self
+        finally:
+            for folder in created:
+                with contextlib.suppress(OSError):
+                    folder.rmdir()
 
     # ------------------------------------------------------------- manifest
     def load_manifest(self) -> dict[str, Any]:

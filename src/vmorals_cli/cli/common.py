@@ -12,7 +12,8 @@ from rich.console import Console
 from ..errors import VmoralsError
 from ..project import Project
 
-__all__ = ["AppState", "console", "err_console", "command_errors", "project_of", "callbacks_of", "fail"]
+__all__ = ["AppState", "console", "err_console", "command_errors", "project_of", "lock_project", "callbacks_of",
+           "fail"]
 
 #: Tables and results go to stdout; progress, notes and errors to stderr (so `export-dot > mg.dot` stays clean).
 console = Console()
@@ -32,6 +33,22 @@ def project_of(ctx: typer.Context) -> Project:
     if isinstance(obj, AppState):
         return obj.project
     return Project(".")
+
+
+def lock_project(ctx: typer.Context) -> Project:
+    """The project of a command that writes it, locked until the command ends (``Project.lock``, released with the
+    click context): another vmorals process writing the project is one line. Under torchrun only rank 0 takes it
+    (the other ranks write nothing)."""
+    from ..distributed import env_rank
+
+    project = project_of(ctx)
+    if env_rank() == 0:
+        names, up = [], ctx
+        while up.parent is not None:  # "vmorals policy train": the command's path below the app
+            names.insert(0, up.info_name or "")
+            up = up.parent
+        ctx.with_resource(project.lock(" ".join(["vmorals", *names])))
+    return project
 
 
 def callbacks_of(ctx: typer.Context | None = None, progress: bool = True):

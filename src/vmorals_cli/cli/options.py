@@ -10,7 +10,7 @@ from typing import Any, Callable, Optional
 
 import typer
 
-from .common import command_errors
+from .common import command_errors, lock_project
 
 __all__ = ["config_command", "extra_option"]
 
@@ -38,7 +38,8 @@ def _parameter(f: dataclasses.Field, hint: Any) -> inspect.Parameter:
 
 def config_command(cls: type, *, extra: tuple[inspect.Parameter, ...] = ()) -> Callable[[Callable], Callable]:
     """Decorate ``body(ctx, cfg, **extra_values)``: the command takes one option per CLI field of ``cls`` (plus the
-    ``extra`` parameters), builds ``cfg = cls(...)`` and calls ``body``; errors are handled by ``command_errors``."""
+    ``extra`` parameters), builds ``cfg = cls(...)`` and calls ``body`` with the project locked (every such command
+    writes it: ``lock_project``); errors are handled by ``command_errors``."""
     hints = typing.get_type_hints(cls)
     fields = [f for f in dataclasses.fields(cls) if f.metadata.get("cli", True) and f.init]
     params = [inspect.Parameter("ctx", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=typer.Context)]
@@ -53,7 +54,9 @@ def config_command(cls: type, *, extra: tuple[inspect.Parameter, ...] = ()) -> C
                 parse = f.metadata.get("parse")
                 if parse is not None:
                     values[f.name] = _default(f) if values[f.name] is None else parse(values[f.name])
-            return body(ctx, cls(**values), **extras)
+            cfg = cls(**values)
+            lock_project(ctx)
+            return body(ctx, cfg, **extras)
 
         command.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
         command.__name__ = body.__name__

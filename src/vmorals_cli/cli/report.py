@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from .common import command_errors, console, project_of
+from .common import command_errors, console, lock_project
 
 
 @command_errors
@@ -15,5 +15,5 @@ def report(
     """Write models/<model>/report.html: score beside the baselines, Morse graph, ROA views, losses, previews."""
     from ..report import write_report
 
-    project = project_of(ctx)
+    project = lock_project(ctx)  # it writes report.html, from files a running stage may be replacing
     console.print(f"report: {project.relpath(write_report(project, model))}", highlight=False)

@@ -6,7 +6,7 @@ from typing import List, Optional
 
 import typer
 
-from .common import callbacks_of, command_errors, console, err_console, project_of
+from .common import callbacks_of, command_errors, console, err_console, lock_project, project_of
 
 
 @command_errors
@@ -34,11 +34,12 @@ def run(
     project = project_of(ctx)
     table, stages, model = pipeline.resolve_preset(preset, latent_dim=latent_dim, seed=seed,
                                                    observations=observations, model=model, overrides=overrides)
+    if not dry_run:
+        lock_project(ctx)  # before the plan, which reads the manifest; the stages run under the same lock
     steps = pipeline.plan(project, table, stages, model)
     if dry_run:
         _print_plan(preset, steps)
         return
-    project.ensure()
 
     reporters = {step.stage: _reporter(step.stage) for step in steps}
 
