@@ -1,5 +1,6 @@
-"""The results table: presets for Pendulum, CartPole (LQR, and the LQR on the state seen in the frames), Humanoid, the
-worked example (InvertedDoublePendulum) and Acrobot (the chaotic case, in its own table) x latent dim {2, 3} x seeds,
+"""The results table: presets for Pendulum, CartPole (LQR, and the LQR on the state seen in the frames), Humanoid,
+Acrobot (caught by a SAC policy), the worked example (InvertedDoublePendulum), and on request the acrobot swing-up
+(``--systems acrobot-swingup``: the chaotic case, in its own table) x latent dim {2, 3} x seeds,
 plus the MORALS state reference and the Humanoid noise rows (``--noise``: sigma 25 and 50, with and without the
 denoise, on the Humanoid runs' own trajectories), each run in its own project directory; writes docs/results.md.
 
@@ -44,13 +45,14 @@ NOISE_SYSTEM = "humanoid"
 NOISE_TARGET = (50.0, True, 0.85)
 #: Systems whose outcome is nearly chaotic in the start (docs/environments.md): reported in their own table, out of
 #: the headline rows and the targets.
-CHAOTIC = {"acrobot": "the energy-shaping swing-up: 29 % of outcomes flip when the start moves by 1e-3, a k-NN on "
-                      "the true start reaches F1 0.60-0.65; the learned policies tried either loop through the top "
-                      "(a success is a pass) or catch a strip of starts under a pixel wide (docs/environments.md)"}
+CHAOTIC = {"acrobot-swingup": "the energy-shaping swing-up (preset acrobot-swingup): 29 % of outcomes flip when the "
+                              "start moves by 1e-3, a k-NN on the true start reaches F1 0.60-0.65 (docs/environments.md)"}
 #: Systems that are worked examples (examples/<folder>/): their preset file, and the folder put on PYTHONPATH (their
 #: --init module). Their runs start in the repository root, where the preset's sb3: path points.
 EXAMPLES = {"idp": ROOT / "examples" / "inverted_double_pendulum" / "idp.toml"}
-TITLES = {"pendulum": "Pendulum", "cartpole": "CartPole", "acrobot": "Acrobot",
+TITLES = {"pendulum": "Pendulum", "cartpole": "CartPole",
+          "acrobot": "Acrobot caught near upright by a SAC policy (`acrobot-balance`)",
+          "acrobot-swingup": "Acrobot swing-up (the chaotic case)",
           "cartpole-vision": "CartPole under a controller acting on the frames (`vision-lqr`)",
           "humanoid": "dm_control's Humanoid under a balance controller (`humanoid`)",
           "idp": "gymnasium's InvertedDoublePendulum-v5 under a SAC policy, `idp`"}
@@ -487,7 +489,8 @@ def copy_figures(root: Path, systems: list[str], seed: int) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--systems", default="pendulum,cartpole,cartpole-vision,humanoid,idp,acrobot")
+    ap.add_argument("--systems", default="pendulum,cartpole,cartpole-vision,humanoid,acrobot,idp",
+                    help="comma-separated; acrobot-swingup (the chaotic case, its own table) is not in the default")
     ap.add_argument("--dims", default="2,3")
     ap.add_argument("--seeds", default="1,2", help="seed 0 is the development/tuning seed, not reported")
     ap.add_argument("--root", default=str(ROOT / "runs"))

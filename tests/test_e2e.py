@@ -116,7 +116,9 @@ def test_every_preset_builds_valid_configs(cli):
         table = pipeline.load_preset(name)
         steps = pipeline.plan(Project(cli.project), table, [st.name for st in stages.STAGES], "vmorals")
         assert [s.stage for s in steps] == ["collect", "mask", "train", "graph", "roa", "score"]
-        assert steps[0].config.env == name.partition("-")[0]  # cartpole-vision: cartpole, another controller
+        # cartpole-vision: cartpole, another controller; acrobot: the balance task, acrobot-swingup the swing-up
+        env = {"acrobot": "acrobot-balance"}.get(name, name.partition("-")[0])
+        assert steps[0].config.env == env
 
 
 def test_a_config_field_added_later_does_not_redo_a_finished_stage(cli):

@@ -64,7 +64,12 @@ def test_deterministic_per_seed(name):
 def test_state_contract_and_render(name):
     env = make(name, size=24)
     cls = type(env)
-    assert cls.default_controller in registry.controller_names(name)
+    if cls.default_controller.startswith("sb3:@"):  # a policy shipped with vmorals (tests/test_shipped.py)
+        from vmorals_cli import policies
+
+        assert cls.default_controller.removeprefix("sb3:@") in policies.shipped()
+    else:
+        assert cls.default_controller in registry.controller_names(name)
     assert cls.default_steps > 0 and cls.control_dt > 0
     n = len(cls.state_names)
     rng = np.random.default_rng(0)
@@ -108,7 +113,7 @@ def test_hinges_and_angle_mask(name):
     np.testing.assert_allclose(env.get_state(), np.full(len(env.state_names), 0.25), atol=1e-12)
     env.close()
     expected = {"pendulum": [True, False], "cartpole": [False, True, False, False],
-                "acrobot": [True, True, False, False]}
+                "acrobot": [True, True, False, False], "acrobot-balance": [True, True, False, False]}
     if name in expected:
         assert mask.tolist() == expected[name]
 
@@ -120,3 +125,24 @@ def test_env_angle_mask_of_an_env_that_does_not_say():
         state_names = ("a", "b", "c")
 
     assert env_angle_mask(Plain()).tolist() == [False, False, False]
+
+
+def test_acrobot_balance_starts_at_rest_and_ends_when_the_tip_falls():
+    from vmorals_cli.envs.acrobot import tip_height
+
+    env = make("acrobot-balance")
+    w = env.start_width
+    starts = np.array([env.sample_initial_state(np.random.default_rng(i)) for i in range(50)])
+    assert np.all(np.abs(starts[:, :2]) <= w) and np.all(starts[:, 2:] == 0) and starts[:, :2].std() > w / 4
+    env.reset(seed=0, options={"state": np.array([0.3, 0.0, 0.0, 0.0])})  # leaning, no torque: it falls
+    heights = []
+    for t in range(100):
+        s, _, terminated, truncated, info = env.step(np.zeros(1, dtype=np.float32))
+        heights.append(tip_height(s))
+        assert info["success"] == (heights[-1] >= env.fall_height) and not truncated
+        if terminated:
+            break
+    assert terminated and 0 < t < 60, "released 0.3 rad off upright, the acrobot falls within 3 s"
+    assert heights[-1] < env.fall_height <= min(heights[:-1])
+    assert env.is_success(np.zeros(4)) and not env.is_success(np.array([np.pi / 2, 0.0, 0.0, 0.0]))
+    env.close()

@@ -94,3 +94,16 @@ def test_the_shipped_acrobot_policy_succeeds_by_passes_not_by_balance(monkeypatc
     rate, held = policy_train.evaluate(cfg, SHIPPED["acrobot_sac"].path, 40)
     assert 0.15 <= rate <= 0.6
     assert held is not None and held < 0.2
+
+
+def test_the_shipped_acrobot_balance_policy_catches_part_of_its_starts_and_holds_them():
+    """The acrobot preset's policy on acrobot-balance's own starts: part of them are caught and every caught one is
+    still up over its last states (a balance, not a pass), the rest fall (docs/environments.md)."""
+    from vmorals_cli import policy_train
+
+    entry = SHIPPED["acrobot_balance_sac"]
+    assert entry.env == "acrobot-balance"
+    cfg = policy_train.PolicyTrainConfig(env="acrobot-balance", steps=100, seed=1).resolved()
+    rate, held = policy_train.evaluate(cfg, entry.path, 40)
+    assert 0.2 <= rate <= 0.8
+    assert held == 1.0

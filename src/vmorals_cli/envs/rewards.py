@@ -11,7 +11,9 @@ acrobot     ``success - ((1 - cos q1) + (1 - cos(q1 + q2)) + 0.01 (q1_dot^2 + q2
 ==========  ================================================================================================
 
 (the acrobot's term is the height the two links' tips lack from upright). An env derived from a built-in one gets
-its base's reward; any other env keeps its own (``shaped_reward_of(env)`` is None). :class:`FrameObservation` makes
+its base's reward, with its own ``is_success``: on ``acrobot-balance`` (success = the tip still above 1 m, and the
+episode ends when it is not) that term is a bonus for every step still up, so falling early never pays. Any other
+env keeps its own reward (``shaped_reward_of(env)`` is None). :class:`FrameObservation` makes
 the rendered frame the observation (``--observations frames``).
 """
 
