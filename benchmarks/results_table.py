@@ -12,7 +12,7 @@ file (the sections written by hand) under the tables it generates.
 
     python benchmarks/results_table.py --noise --jobs 2         # everything (`make results`; hours on 2 cores)
     python benchmarks/results_table.py --systems pendulum --seeds 0 --dims 3
-    python benchmarks/results_table.py --report-only            # rebuild docs/results.md from finished runs
+    python benchmarks/results_table.py --report-only            # rebuild docs/results.md and docs/figures from finished runs
 """
 
 from __future__ import annotations
@@ -343,15 +343,38 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
         lines += ["", "## Targets (issue 5) against what was measured", "",
                   "| target (median over seeds, validation) | measured Morse-graph F1 | met? |", "|---|---|---|",
                   *target_rows]
+    lines += figures_section(root, systems, seeds[0], out)
+    if out.with_name("results_settings.md").exists():  # history: linked, not copied (its figures are of 2026-12-14)
+        lines += ["", "The write-ups of the first rounds (2026-12-13/14: the settings chosen, the vision CartPole, "
+                  "the Humanoid and the worked example as first measured) are in "
+                  "[results_settings.md](results_settings.md)."]
     text = "\n".join(lines) + "\n"
-    extra = out.with_name("results_settings.md")
-    if extra.exists():
-        text += "\n" + extra.read_text()
     kept = out.read_text().partition(KEEP_MARKER) if out.exists() else ("", "", "")
     if kept[1]:  # the sections written by hand below the marker stay, under the new tables
         text += "\n" + KEEP_MARKER + kept[2]
     out.write_text(text)
     return text
+
+
+def figures_section(root: Path, systems: list[str], seed: int, out: Path) -> list[str]:
+    """A table of the roa.png / morse_graph.png copies in docs/figures of ``systems``' runs under ``root``
+    (copy_figures: seed ``seed``, d = 3 else d = 2), the links relative to ``out``; a system whose run is not under
+    ``root`` is left out (an older copy in docs/figures is not of these runs)."""
+    figs = ROOT / "docs" / "figures"
+    rows = []
+    for system in systems:
+        for d in (3, 2):
+            roa, mg = figs / f"{system}_roa_d{d}.png", figs / f"{system}_morse_graph_d{d}.png"
+            run = root / f"{system}-s{seed}" / "models" / f"vmorals-d{d}" / "roa" / "roa.png"
+            if roa.exists() and run.exists():
+                rel = os.path.relpath(figs, out.parent)
+                graph = f"![]({rel}/{mg.name})" if mg.exists() else "–"
+                rows.append(f"| {TITLES.get(system, system)} | {d} | ![]({rel}/{roa.name}) | {graph} |")
+                break
+    if not rows:
+        return []
+    return ["", "## Figures (the first seed; d = 3, or d = 2 where d = 3 has not run)", "",
+            "| system | d | regions of attraction | Morse graph |", "|---|---|---|---|", *rows]
 
 
 #: Issue 12's targets of a true Morse graph: cells per axis by d, non-trivial Morse sets, coverage, basin-only F1.
@@ -532,8 +555,7 @@ def main() -> None:
                 noise[proj] = [[*preset_args(NOISE_SYSTEM), "--latent-dim", "3", "--seed", str(seed), "--model",
                                 "vmorals-d3", *sets, *extra]]
             run_projects(noise, root, a.jobs)
-    if not a.report_only:
-        copy_figures(root, systems, seeds[0])
+    copy_figures(root, systems, seeds[0])  # the figures of the runs the tables are made from
     print(write_report(root, systems, dims, seeds, Path(a.out)))
 
 
