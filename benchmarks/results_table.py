@@ -358,19 +358,18 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
 
 def figures_section(root: Path, systems: list[str], seed: int, out: Path) -> list[str]:
     """A table of the roa.png / morse_graph.png copies in docs/figures of ``systems``' runs under ``root``
-    (copy_figures: seed ``seed``, d = 3 else d = 2), the links relative to ``out``; a system whose run is not under
-    ``root`` is left out (an older copy in docs/figures is not of these runs)."""
-    figs = ROOT / "docs" / "figures"
+    (figure_run), the links relative to ``out``; a system whose run is not under ``root`` is left out (an older copy
+    in docs/figures is not of these runs)."""
+    rel = os.path.relpath(FIGURES, out.parent)
     rows = []
     for system in systems:
-        for d in (3, 2):
-            roa, mg = figs / f"{system}_roa_d{d}.png", figs / f"{system}_morse_graph_d{d}.png"
-            run = root / f"{system}-s{seed}" / "models" / f"vmorals-d{d}" / "roa" / "roa.png"
-            if roa.exists() and run.exists():
-                rel = os.path.relpath(figs, out.parent)
-                graph = f"![]({rel}/{mg.name})" if mg.exists() else "–"
-                rows.append(f"| {TITLES.get(system, system)} | {d} | ![]({rel}/{roa.name}) | {graph} |")
-                break
+        if (found := figure_run(root, system, seed)) is None:
+            continue
+        d = found[0]
+        roa, mg = FIGURES / f"{system}_roa_d{d}.png", FIGURES / f"{system}_morse_graph_d{d}.png"
+        if roa.exists():
+            graph = f"![]({rel}/{mg.name})" if mg.exists() else "–"
+            rows.append(f"| {TITLES.get(system, system)} | {d} | ![]({rel}/{roa.name}) | {graph} |")
     if not rows:
         return []
     return ["", "## Figures (the first seed; d = 3, or d = 2 where d = 3 has not run)", "",
@@ -497,17 +496,28 @@ def seed_from(base: Path, proj: Path) -> None:
     (proj / "manifest.json").write_text(json.dumps(manifest, indent=2))
 
 
+FIGURES = ROOT / "docs" / "figures"
+
+
+def figure_run(root: Path, system: str, seed: int) -> tuple[int, Path] | None:
+    """(d, roa folder) of the run whose pictures docs/figures shows for ``system``: seed ``seed``, d = 3, else d = 2;
+    None when neither has a roa.png."""
+    for d in (3, 2):
+        roa_dir = root / f"{system}-s{seed}" / "models" / f"vmorals-d{d}" / "roa"
+        if (roa_dir / "roa.png").exists():
+            return d, roa_dir
+    return None
+
+
 def copy_figures(root: Path, systems: list[str], seed: int) -> None:
-    figs = ROOT / "docs" / "figures"
-    figs.mkdir(parents=True, exist_ok=True)
+    FIGURES.mkdir(parents=True, exist_ok=True)
     for system in systems:
-        for d in (3, 2):
-            roa_dir = root / f"{system}-s{seed}" / "models" / f"vmorals-d{d}" / "roa"
-            if (roa_dir / "roa.png").exists():
-                shutil.copy(roa_dir / "roa.png", figs / f"{system}_roa_d{d}.png")
-                if (roa_dir / "morse_graph.png").exists():
-                    shutil.copy(roa_dir / "morse_graph.png", figs / f"{system}_morse_graph_d{d}.png")
-                break
+        if (found := figure_run(root, system, seed)) is None:
+            continue
+        d, roa_dir = found
+        shutil.copy(roa_dir / "roa.png", FIGURES / f"{system}_roa_d{d}.png")
+        if (roa_dir / "morse_graph.png").exists():
+            shutil.copy(roa_dir / "morse_graph.png", FIGURES / f"{system}_morse_graph_d{d}.png")
 
 
 def main() -> None:

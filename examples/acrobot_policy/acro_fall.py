@@ -8,7 +8,7 @@ InvertedDoublePendulum example.
 """
 import numpy as np
 
-from vmorals_cli.envs.acrobot import AcrobotEnv
+from vmorals_cli.envs.acrobot import AcrobotEnv, tip_height
 
 #: The tip's height above the shoulder (m; upright 2) under which the acrobot has fallen.
 FALL_HEIGHT = 1.0
@@ -22,8 +22,7 @@ class AcrobotFall(AcrobotEnv):
 
     def step(self, action):
         s, r, _, truncated, info = super().step(action)
-        height = np.cos(s[0]) + np.cos(s[0] + s[1])
-        return s, r, bool(height < FALL_HEIGHT), truncated, info
+        return s, r, bool(tip_height(s) < FALL_HEIGHT), truncated, info
 
 
 def rest(rng, env, width):

@@ -39,7 +39,7 @@ class AcrobotBalanceEnv(AcrobotEnv):
     once the tip drops below :attr:`fall_height` above the shoulder, and a success is a tip still above it at the end
     (with the termination, the same as ``--success alive``). Starts: shoulder and elbow ~ U[-w, w] rad,
     w = :attr:`start_width`, no rates. A controller catches a thin strip of them, where the whole acrobot's centre of
-    mass is nearly over the shoulder (docs/environments.md, "the acrobot balance task")."""
+    mass is nearly over the shoulder (docs/environments.md, "Acrobot balance")."""
 
     default_controller = "sb3:@acrobot_balance_sac"
     default_steps = 100
