@@ -90,3 +90,28 @@ def test_acrobot_options_reach_the_swing_up():
     assert registry.option_names(AcrobotSwingUp) == (["kp", "kd", "ke", "catch", "q_diag", "r_diag", "cutoff"], False)
     with pytest.raises(TypeError):
         AcrobotSwingUp(env, nope=1)
+
+
+def test_acrobot_balance_lqr_catches_a_small_lean_and_not_a_large_one():
+    """The elbow-only LQR is offered on acrobot-balance (the swing-up's catch, alone): it holds a 0.02 rad lean all
+    the way and lets a 0.1 rad one fall, which the env then ends early (terminated)."""
+    from vmorals_cli.controllers.acrobot import AcrobotSwingUp
+    from vmorals_cli.controllers.lqr import AcrobotLQR
+
+    env = registry.load(registry.ENV_GROUP, "acrobot-balance")()
+    assert registry.load(registry.CONTROLLER_GROUP, "lqr", env="acrobot-balance") is AcrobotLQR
+    ctrl = AcrobotLQR(env)
+    assert np.allclose(ctrl.K, AcrobotSwingUp(env).K)  # the same gains as the swing-up's catch
+
+    def outcome(lean):
+        obs, _ = env.reset(options={"state": np.array([lean, 0.0, 0.0, 0.0])})
+        ctrl.reset(obs)
+        for t in range(env.default_steps):
+            obs, _, terminated, _, info = env.step(ctrl.act(obs, None))
+            if terminated:
+                return False, t
+        return info["success"], t
+
+    assert outcome(0.02) == (True, env.default_steps - 1)
+    held, t = outcome(0.1)
+    assert not held and t < env.default_steps - 1

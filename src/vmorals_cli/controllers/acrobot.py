@@ -15,14 +15,12 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from .lqr import LQRController
+from .lqr import AcrobotLQR
 
 __all__ = ["AcrobotSwingUp"]
 
 
-class AcrobotSwingUp(LQRController):
-    q_diag = (10.0, 10.0, 1.0, 1.0)
-    r_diag = (1.0,)
+class AcrobotSwingUp(AcrobotLQR):
     #: PD gains on the elbow and energy-pumping gain.
     kp: ClassVar[float] = 20.0
     kd: ClassVar[float] = 5.0
@@ -41,7 +39,7 @@ class AcrobotSwingUp(LQRController):
         **lqr_options: Any,
     ):
         """Options: the gains ``kp``, ``kd``, ``ke`` and ``catch`` (left out = the class's value) and those of
-        :class:`LQRController` (``q_diag``, ``r_diag``, ``cutoff``)."""
+        :class:`~.lqr.LQRController` (``q_diag``, ``r_diag``, ``cutoff``)."""
         import mujoco
 
         super().__init__(env, **lqr_options)

@@ -13,7 +13,7 @@ from typing import Any, ClassVar, Sequence
 import numpy as np
 import scipy.linalg
 
-__all__ = ["LQRController", "PendulumLQR", "CartPoleLQR", "linearise", "dlqr"]
+__all__ = ["LQRController", "PendulumLQR", "CartPoleLQR", "AcrobotLQR", "linearise", "dlqr"]
 
 
 def _step_map(env: Any, data: Any, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -157,3 +157,14 @@ class CartPoleLQR(LQRController):
     q_diag = (1.0, 10.0, 0.1, 0.5)
     r_diag = (1.0,)
     cutoff = (1, 0.8)
+
+
+class AcrobotLQR(LQRController):
+    """LQR balance of the acrobot at the top with the elbow motor alone (the shoulder is unactuated).
+
+    The torque limit makes the caught starts a thin strip of the (shoulder, elbow) plane, where the centre of mass
+    is nearly over the shoulder: on `acrobot-balance`'s starts (at rest, ±0.1 rad) it catches about a quarter
+    (docs/environments.md). The swing-up's catch (controllers.acrobot) is this LQR."""
+
+    q_diag = (10.0, 10.0, 1.0, 1.0)
+    r_diag = (1.0,)
