@@ -37,6 +37,9 @@ PAPER = {  # F1 on validation from the V-MORALS paper (V-MORALS d=2, d=3, MORALS
     "cartpole-vision": (0.24, 0.84, None),  # the paper's CartPole under DDPG from pixels
     "humanoid": (0.54, 0.84, 0.91),  # the paper's Humanoid under SAC (ours: the balance controller)
 }
+#: The rows issue 15 added: their targets also ask for the Morse graph within CEILING_GAP of the true-state k-NN.
+ISSUE15 = ("cartpole-vision", "humanoid", "acrobot")
+CEILING_GAP = 0.03
 NOISE_LEVELS = (25.0, 50.0)
 #: The noise-robustness rows are the paper's noise study: the Humanoid, d = 3. sigma = 50 + denoise on every seed (the
 #: issue-15 target is their median), the other three on the first seed. Each noise project starts from the base
@@ -274,6 +277,11 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
                      and (r["mg"]["f1"] or 0) >= (r["knn"]["f1"] or 0) - 0.02 for r in done)
             target_rows.append(f"| {system.capitalize()} d={d}: MG F1 ≥ logistic and within 0.02 of k-NN (per seed) "
                                f"| {'; '.join(per_seed)} | {'yes' if ok else '**no**'} |")
+            if system in ISSUE15:
+                ceiling = statistics.median([r["state_knn"] or 0.0 for r in done])
+                target_rows.append(f"| {system.capitalize()} d={d}: MG F1 within {CEILING_GAP:g} of the true-state "
+                                   f"k-NN (medians) | {med:.3f} vs {ceiling:.3f} "
+                                   f"| {'yes' if med >= ceiling - CEILING_GAP else '**no**'} |")
     if chaotic_lines:
         lines += ["", "## The chaotic case (not a headline row)", "",
                   *[f"- {system}: {why}." for system, why in CHAOTIC.items() if system in systems], "",
@@ -340,7 +348,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
     lines += ["", f"Machine: {', '.join(sorted(hosts)) or platform.node()} — {os.cpu_count()} CPU cores, no GPU "
               f"(Python {platform.python_version()})."]
     if target_rows:
-        lines += ["", "## Targets (issue 5) against what was measured", "",
+        lines += ["", "## Targets (issues 5 and 15) against what was measured", "",
                   "| target (median over seeds, validation) | measured Morse-graph F1 | met? |", "|---|---|---|",
                   *target_rows]
     lines += figures_section(root, systems, seeds[0], out)
