@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+FIGURES = ROOT / "docs" / "figures"  # where copy_figures puts the pictures the report shows
 PAPER = {  # F1 on validation from the V-MORALS paper (V-MORALS d=2, d=3, MORALS state d=2)
     "pendulum": (0.56, 0.64, 0.89),
     "cartpole": (0.29, 0.81, 0.81),
@@ -502,9 +503,6 @@ def seed_from(base: Path, proj: Path) -> None:
         shutil.copy2(base / "split.json", proj / "split.json")
     manifest["stages"] = {"data": manifest["stages"]["data"]}
     (proj / "manifest.json").write_text(json.dumps(manifest, indent=2))
-
-
-FIGURES = ROOT / "docs" / "figures"
 
 
 def figure_run(root: Path, system: str, seed: int) -> tuple[int, Path] | None:

@@ -8,10 +8,10 @@ InvertedDoublePendulum example.
 """
 import numpy as np
 
-from vmorals_cli.envs.acrobot import AcrobotEnv, tip_height
+from vmorals_cli.envs.acrobot import AcrobotBalanceEnv, AcrobotEnv, tip_height
 
-#: The tip's height above the shoulder (m; upright 2) under which the acrobot has fallen.
-FALL_HEIGHT = 1.0
+#: The tip's height above the shoulder (m; upright 2) under which the acrobot has fallen: the built-in balance task's.
+FALL_HEIGHT = AcrobotBalanceEnv.fall_height
 
 
 class AcrobotFall(AcrobotEnv):
