@@ -285,7 +285,7 @@ def test_a_preset_graph_table_per_latent_dimension():
 
 
 def test_the_roa_plot_draws_trivial_morse_sets_as_their_basin():
-    from vmorals_cli.roa import drawn_morse_sets
+    from vmorals_cli.labelling import drawn_morse_sets
 
     mg = {"morse_sets": [{"trivial": False}, {"trivial": True}, {"trivial": True}]}
     moc = np.array([0, 1, 1, -1, 2])

@@ -45,7 +45,7 @@ import numpy as np
 from .morse.grid import Grid, cell_positions
 
 __all__ = ["TERMINAL_RULES", "AMBIGUOUS_RULES", "map_attractors", "trivial_sets", "morse_sets_of", "terminal_sets", "label_terminals", "label_graph", "passing_counts", "passing_of",
-           "cell_success", "morse_predict", "chosen_rule", "orbit_points", "orbit_length", "ORBIT_STEPS"]
+           "cell_success", "morse_predict", "CellRule", "drawn_morse_sets", "chosen_rule", "orbit_points", "orbit_length", "ORBIT_STEPS"]
 
 TERMINAL_RULES = ("attractors", "data")
 #: label_terminals' ``passing``: (cell positions, trajectory ids, trajectory labels) of every latent, or a function
@@ -188,6 +188,66 @@ def cell_success(
     return r @ c[:, 0] > r @ c[:, 1]
 
 
+class CellRule:
+    """The decision rule of one labelled cell graph, with what every start needs precomputed (each cell's reach
+    count and prediction, the nearest-cell tree of ``outside="nearest"``): :meth:`predict` gives
+    :func:`morse_predict`'s answer for any number of starts, at the cost of a lookup per start."""
+
+    def __init__(self, grid: Grid, cells: np.ndarray, reach: np.ndarray, attractors: list[int], success: set[int],
+                 ambiguous: str = "strict", outside: str = "nearest", counts: dict[int, list[int]] | None = None):
+        self.grid, self.cells, self.ambiguous, self.outside = grid, cells, ambiguous, outside
+        self.attractors = [int(a) for a in attractors]
+        self.nreach = reach.sum(axis=1)
+        self.cell_pred = cell_success(reach, attractors, success, counts, ambiguous)
+        #: the terminal set of each cell with a unique basin, -1 elsewhere
+        self.cell_terminal = np.full(len(cells), -1, dtype=np.int64)
+        unique = self.nreach == 1
+        if unique.any():
+            self.cell_terminal[unique] = np.asarray(self.attractors)[np.argmax(reach[unique], axis=1)]
+        #: the valid cells reaching a terminal set: the candidates of ``outside="nearest"``
+        self.candidates = np.flatnonzero(self.nreach > 0)
+        self._tree = None
+
+    def nearest(self, z: np.ndarray) -> np.ndarray:
+        """Positions (among ``cells``) of the candidate cells whose centres are nearest to the points ``z``."""
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+
+            self._tree = cKDTree(self.grid.cell_centers(self.cells[self.candidates]))
+        return self.candidates[self._tree.query(np.asarray(z, dtype=np.float64))[1]]
+
+    def predict(self, z0: np.ndarray, orbit: np.ndarray | Callable[[], np.ndarray] | None = None
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(prediction (n,) bool, case (n,) str, the position of the cell that decided each start (-1: none))."""
+        if self.ambiguous == "orbit" and orbit is None:
+            raise ValueError("the orbit rule needs the starts' LD orbits (orbit_points)")
+        nreach, cell_pred = self.nreach, self.cell_pred
+        pos = cell_positions(self.grid, self.cells, z0)
+        has = np.zeros(len(z0), dtype=bool)
+        has[pos >= 0] = nreach[pos[pos >= 0]] > 0
+        case = np.where(has, np.where(nreach[np.maximum(pos, 0)] == 1, "basin", "ambiguous"), "outside")
+        pred = np.zeros(len(z0), dtype=bool)
+        pred[has] = cell_pred[pos[has]]
+        decided = np.where(has, pos, -1)
+        miss = ~has
+        if self.outside == "nearest" and np.any(miss) and self.candidates.size:
+            j = self.nearest(np.asarray(z0, dtype=np.float64)[miss])
+            pred[miss] = cell_pred[j]
+            decided[miss] = j
+        left = np.flatnonzero(case == "ambiguous") if self.ambiguous == "orbit" else np.zeros(0, dtype=np.int64)
+        if left.size:
+            for points in (orbit() if callable(orbit) else orbit):  # the first point of each orbit in a unique basin
+                at = cell_positions(self.grid, self.cells, np.asarray(points, dtype=np.float64)[left])
+                done = at >= 0
+                done[done] = nreach[at[done]] == 1
+                pred[left[done]] = cell_pred[at[done]]
+                decided[left[done]] = at[done]
+                left = left[~done]
+                if not left.size:
+                    break
+        return pred, case, decided
+
+
 def morse_predict(
     grid: Grid,
     cells: np.ndarray,
@@ -205,35 +265,11 @@ def morse_predict(
     ``attractors`` are the terminal sets (the columns of ``reach``); ``counts`` their [success, failure] final
     latents (the weighted rule needs them); ``orbit`` the starts' LD orbits (``orbit_points``, or a function
     returning them; the orbit rule needs them). The case is the start's own cell's: an ambiguous start that the
-    orbit rule resolves stays "ambiguous" (the basin-only count does not take it)."""
+    orbit rule resolves stays "ambiguous" (the basin-only count does not take it). Many calls on one graph:
+    :class:`CellRule`."""
     if ambiguous == "orbit" and orbit is None:
         raise ValueError("the orbit rule needs the starts' LD orbits (orbit_points)")
-    nreach = reach.sum(axis=1)
-    cell_pred = cell_success(reach, attractors, success, counts, ambiguous)
-    pos = cell_positions(grid, cells, z0)
-    has = np.zeros(len(z0), dtype=bool)
-    has[pos >= 0] = nreach[pos[pos >= 0]] > 0
-    case = np.where(has, np.where(nreach[np.maximum(pos, 0)] == 1, "basin", "ambiguous"), "outside")
-    pred = np.zeros(len(z0), dtype=bool)
-    pred[has] = cell_pred[pos[has]]
-    miss = ~has
-    if outside == "nearest" and np.any(miss) and np.any(nreach > 0):
-        from scipy.spatial import cKDTree
-
-        cand = np.flatnonzero(nreach > 0)
-        tree = cKDTree(grid.cell_centers(cells[cand]))
-        _, j = tree.query(np.asarray(z0, dtype=np.float64)[miss])
-        pred[miss] = cell_pred[cand[j]]
-    left = np.flatnonzero(case == "ambiguous") if ambiguous == "orbit" else np.zeros(0, dtype=np.int64)
-    if left.size:
-        for points in (orbit() if callable(orbit) else orbit):  # the first point of each orbit in a unique basin
-            at = cell_positions(grid, cells, np.asarray(points, dtype=np.float64)[left])
-            done = at >= 0
-            done[done] = nreach[at[done]] == 1
-            pred[left[done]] = cell_pred[at[done]]
-            left = left[~done]
-            if not left.size:
-                break
+    pred, case, _ = CellRule(grid, cells, reach, attractors, success, ambiguous, outside, counts).predict(z0, orbit)
     return pred, case
 
 
@@ -252,6 +288,13 @@ def orbit_points(g: Callable[[np.ndarray], np.ndarray], z0: np.ndarray, steps: i
         z = np.asarray(g(z), dtype=np.float64)
         out[i] = z
     return out
+
+
+def drawn_morse_sets(mg: dict[str, Any], morse_of_cell: np.ndarray, terminals: list[int]) -> np.ndarray:
+    """The per-cell Morse set ids the ROA plot draws dark: -1 for the cells of a trivial Morse set (Conley index
+    test) that is not a terminal set, which is drawn as the basin it lies in, as the drawn Morse graph hides it."""
+    trivial = [i for i, m in enumerate(mg["morse_sets"]) if m.get("trivial") and i not in set(terminals)]
+    return np.where(np.isin(morse_of_cell, trivial), -1, morse_of_cell)
 
 
 def chosen_rule(mg: dict[str, Any], name: str, value: str, default: str) -> str:

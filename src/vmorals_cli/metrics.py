@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 __all__ = ["SELECT_METRICS", "binary_metrics", "selection_metric", "majority_baseline", "logistic_baseline",
-           "knn_baseline"]
+           "logistic_fit", "logistic_logit", "logistic_proba", "knn_baseline", "baseline_predictions"]
 
 #: Metrics that can rank the `graph --select` candidates (``--select-metric``).
 SELECT_METRICS = ("f1", "mcc", "balanced")
@@ -43,14 +43,12 @@ def majority_baseline(y_train: np.ndarray, n: int) -> np.ndarray:
     return np.full(n, np.mean(np.asarray(y_train) == 1) >= 0.5, dtype=bool)
 
 
-def logistic_baseline(x_train: np.ndarray, y_train: np.ndarray, x: np.ndarray, l2: float = 1e-3) -> np.ndarray:
-    """Logistic regression fitted by Newton's method on standardised features; predicts p >= 0.5."""
+def logistic_fit(x_train: np.ndarray, y_train: np.ndarray, l2: float = 1e-3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(mean, std, weights) of a logistic regression fitted by Newton's method on standardised features (L2 ``l2``
+    on the weights, not the intercept)."""
+    x_train = np.asarray(x_train, dtype=np.float64).reshape(len(x_train), -1)
     mu, sd = x_train.mean(axis=0), x_train.std(axis=0) + 1e-12
-
-    def feats(a: np.ndarray) -> np.ndarray:
-        return np.hstack([np.ones((len(a), 1)), (a - mu) / sd])
-
-    X, y = feats(np.asarray(x_train, dtype=np.float64)), np.asarray(y_train, dtype=np.float64)
+    X, y = _logistic_features(x_train, mu, sd), np.asarray(y_train, dtype=np.float64)
     w = np.zeros(X.shape[1])
     reg = l2 * np.eye(X.shape[1])
     reg[0, 0] = 0.0
@@ -62,7 +60,28 @@ def logistic_baseline(x_train: np.ndarray, y_train: np.ndarray, x: np.ndarray, l
         w -= step
         if np.max(np.abs(step)) < 1e-8:
             break
-    return feats(np.asarray(x, dtype=np.float64)) @ w >= 0.0
+    return mu, sd, w
+
+
+def _logistic_features(a: np.ndarray, mu: np.ndarray, sd: np.ndarray) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64).reshape(len(a), -1)
+    return np.hstack([np.ones((len(a), 1)), (a - mu) / sd])
+
+
+def logistic_logit(fit: tuple[np.ndarray, np.ndarray, np.ndarray], x: np.ndarray) -> np.ndarray:
+    """The log-odds of success of a :func:`logistic_fit` at ``x``."""
+    mu, sd, w = fit
+    return _logistic_features(x, mu, sd) @ w
+
+
+def logistic_proba(fit: tuple[np.ndarray, np.ndarray, np.ndarray], x: np.ndarray) -> np.ndarray:
+    """P(success) of a :func:`logistic_fit` at ``x``."""
+    return 1.0 / (1.0 + np.exp(-np.clip(logistic_logit(fit, x), -30, 30)))
+
+
+def logistic_baseline(x_train: np.ndarray, y_train: np.ndarray, x: np.ndarray, l2: float = 1e-3) -> np.ndarray:
+    """Logistic regression fitted by Newton's method on standardised features; predicts p >= 0.5."""
+    return logistic_logit(logistic_fit(x_train, y_train, l2), x) >= 0.0
 
 
 def knn_baseline(x_train: np.ndarray, y_train: np.ndarray, x: np.ndarray, k: int = 5) -> np.ndarray:
@@ -73,6 +92,13 @@ def knn_baseline(x_train: np.ndarray, y_train: np.ndarray, x: np.ndarray, k: int
     _, j = cKDTree(np.asarray(x_train, dtype=np.float64)).query(np.asarray(x, dtype=np.float64), k=k)
     j = np.asarray(j).reshape(len(x), k)
     return np.asarray(y_train)[j].mean(axis=1) >= 0.5
+
+
+def baseline_predictions(x_train: np.ndarray, y_train: np.ndarray, x: np.ndarray, k: int = 5) -> dict[str, np.ndarray]:
+    """The trivial baselines' predictions at ``x``, fitted on (``x_train``, ``y_train``): ``majority``,
+    ``logistic``, ``knn_<k>`` (the methods `score` and `predict --labels` print beside the Morse graph)."""
+    return {"majority": majority_baseline(y_train, len(x)), "logistic": logistic_baseline(x_train, y_train, x),
+            f"knn_{k}": knn_baseline(x_train, y_train, x, k)}
 
 
 def selection_metric(m: dict[str, Any], metric: str) -> float:

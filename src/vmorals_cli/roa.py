@@ -31,14 +31,14 @@ from .callbacks import Callbacks, of
 from .config import option
 from .errors import DataError, UsageError
 from .fileio import atomic_write_bytes, atomic_write_text
-from .labelling import (TERMINAL_RULES, chosen_rule, label_graph, map_attractors, morse_sets_of, passing_of,
-                        trivial_sets)
+from .labelling import (TERMINAL_RULES, chosen_rule, drawn_morse_sets, label_graph, map_attractors, morse_sets_of,
+                        passing_of, trivial_sets)
 from .roa_plots import plot_roa
 from .morse.grid import cell_positions
 from .project import Project
 from .stages import upstream_keys
 
-__all__ = ["RoaConfig", "run", "render_dot", "drawn_morse_sets"]
+__all__ = ["RoaConfig", "run", "render_dot"]
 
 
 @dataclass
@@ -70,13 +70,6 @@ def render_dot(dot_text: str, path: Path) -> bool:
         raise DataError(f"graphviz `dot` failed: {err}") from exc
     atomic_write_bytes(path, png)
     return True
-
-
-def drawn_morse_sets(mg: dict[str, Any], morse_of_cell: np.ndarray, terminals: list[int]) -> np.ndarray:
-    """The per-cell Morse set ids the ROA plot draws dark: -1 for the cells of a trivial Morse set (Conley index
-    test) that is not a terminal set, which is drawn as the basin it lies in, as the drawn Morse graph hides it."""
-    trivial = [i for i, m in enumerate(mg["morse_sets"]) if m.get("trivial") and i not in set(terminals)]
-    return np.where(np.isin(morse_of_cell, trivial), -1, morse_of_cell)
 
 
 def _labelling_points(project: Project, cfg: RoaConfig, mg: dict[str, Any], dim: int) -> tuple[Any, ...]:

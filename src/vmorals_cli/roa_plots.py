@@ -71,19 +71,22 @@ def plot_roa(
     z0: np.ndarray,
     zT: np.ndarray,
     labels: np.ndarray,
+    starts: str = "training trajectories' initial latents",
+    title: str = "Regions of attraction",
 ) -> None:
     """The ROA picture (module doc) of one labelled cell graph; ``attractors`` are the terminal sets; ``success``
-    None: no outcomes (the graph of a user's map without labels), basins named by attractor only."""
+    None: no outcomes (the graph of a user's map without labels), basins named by attractor only. ``starts`` says
+    what the points ``z0`` are (coloured by ``labels``), ``title`` heads the figure."""
     import matplotlib
 
     matplotlib.use("Agg")
     if grid.dim <= 2:
-        _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0, zT, labels)
+        _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0, zT, labels, title)
     else:
-        _plot_3d(path, grid, cells, basin, morse_of_cell, attractors, success, z0, labels)
+        _plot_3d(path, grid, cells, basin, morse_of_cell, attractors, success, z0, labels, starts, title)
 
 
-def _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0, zT, labels) -> None:
+def _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0, zT, labels, title) -> None:
     import matplotlib.pyplot as plt
 
     d, n = grid.dim, grid.n
@@ -113,7 +116,7 @@ def _plot_plane(path, grid, cells, basin, morse_of_cell, attractors, success, z0
         zoom_axes(ax, lo, hi, (0, 1))
     h2, _ = ax.get_legend_handles_labels()
     _legend(fig, attractors, success, h2)
-    fig.suptitle("Regions of attraction (Morse sets darker)")
+    fig.suptitle(f"{title} (Morse sets darker)")
     fig.tight_layout(rect=(0, 0.12, 1, 0.95))
     _save(fig, path)
 
@@ -179,7 +182,7 @@ def _projection(grid: Grid, cells: np.ndarray, basin: np.ndarray, attractors: li
     return np.transpose(out.reshape(n, n, 4), (1, 0, 2))
 
 
-def _plot_3d(path, grid, cells, basin, morse_of_cell, attractors, success, z0, labels) -> None:
+def _plot_3d(path, grid, cells, basin, morse_of_cell, attractors, success, z0, labels, starts, title) -> None:
     import matplotlib.pyplot as plt
     from matplotlib.lines import Line2D
 
@@ -214,7 +217,7 @@ def _plot_3d(path, grid, cells, basin, morse_of_cell, attractors, success, z0, l
     ax.axis("off")
     ax.text(0, 0.5, f"{cells.size} valid cells of a {grid.n}^{d} grid\n"
                     f"{int(in_morse.sum())} cells in the Morse sets drawn (not the trivial ones)\n"
-                    f"{len(z0)} training trajectories' initial latents:\n"
+                    f"{len(z0)} {starts}:\n"
                     f"  green = success, red = failure (true outcome)", fontsize=10, va="center")
     for k, (a, b) in enumerate(((0, 1), (0, 2), (1, 2))):
         ax = fig.add_subplot(2, 3, 4 + k)
@@ -228,6 +231,6 @@ def _plot_3d(path, grid, cells, basin, morse_of_cell, attractors, success, z0, l
     extra = [Line2D([], [], marker="o", ls="", color=SUCCESS_COLOUR, label="initial latent (success)"),
              Line2D([], [], marker="o", ls="", color=FAILURE_COLOUR, label="initial latent (failure)")]
     _legend(fig, attractors, success, extra)
-    fig.suptitle("Regions of attraction" + (f" (axes z4..z{d} projected away)" if d > 3 else ""))
+    fig.suptitle(title + (f" (axes z4..z{d} projected away)" if d > 3 else ""))
     fig.tight_layout(rect=(0, 0.06, 1, 0.96))
     _save(fig, path)

@@ -33,12 +33,14 @@ import numpy as np
 
 from .artifacts import load_graph, load_latents, load_roa, save_score
 from .callbacks import Callbacks
-from .config import check_range, option
+from .config import check_finite, check_range, option
 from .errors import DataError, UsageError
-from .labelling import (AMBIGUOUS_RULES, cell_success, chosen_rule, label_graph, map_attractors, morse_predict,
-                        morse_sets_of, orbit_points, trivial_sets)
+from .calibration import Margin, bootstrap_f1, confidence_measures, cross_fitted
+from .data import load_terminated_at
+from .labelling import (AMBIGUOUS_RULES, CellRule, cell_success, chosen_rule, label_graph, map_attractors,
+                        morse_predict, morse_sets_of, orbit_points, trivial_sets)
 from .morse.grid import cell_positions
-from .metrics import binary_metrics, knn_baseline, logistic_baseline, majority_baseline
+from .metrics import baseline_predictions, binary_metrics, logistic_fit, logistic_proba
 from .project import Project, stage_key
 from .stages import upstream_keys
 
@@ -57,6 +59,11 @@ class ScoreConfig:
     outside: str = option("nearest", "z0 outside the valid cells / reaching no attractor: nearest (the nearest valid "
                           "cell's basin) or failure.")
     knn_k: int = option(5, "k of the k-NN baseline.")
+    alpha: float = option(0.1, "Miscoverage of the conformal prediction sets whose coverage is measured (0.1: 90 % "
+                          "sets).", "--alpha")
+    precision: float | None = option(None, "Also measure the precision mode at this precision P (decide only where "
+                                     "the calibrated confidence reaches P).", "--precision")
+    bootstrap: int = option(2000, "Bootstrap resamples of the 95 % F1 intervals.", "--bootstrap")
 
     def check(self) -> None:
         if self.split not in ("val", "train", "all"):
@@ -68,6 +75,12 @@ class ScoreConfig:
         if self.knn_k < 1:
             raise UsageError("--knn-k must be >= 1")
         check_range(self, "knn_k", 1, 10_000)
+        check_finite(self)
+        if not 0 < self.alpha < 1:
+            raise UsageError(f"--alpha must be in (0, 1), got {self.alpha}")
+        if self.precision is not None and not 0.5 <= self.precision < 1:
+            raise UsageError(f"--precision must be in [0.5, 1), got {self.precision}")
+        check_range(self, "bootstrap", 100, 100_000)
 
 
 def _split_ids(split: dict[str, Any], name: str) -> np.ndarray:
@@ -162,6 +175,22 @@ def _graph_measures(mg: dict[str, Any], terminals: list[int], attractor_success:
     }
 
 
+def _ended_in_first_stack(project: Project, model: str, y: np.ndarray, lat: dict[str, np.ndarray],
+                          sel: np.ndarray) -> float | None:
+    """The share of the split's failures that have terminated by the last frame the model's first stack reads
+    (frame (h − 1)·s): how much of the outcome the start already shows. None when the data record no terminations
+    (an env that cannot end early)."""
+    params = (project.record(stage_key("train", model)) or {}).get("params") or {}
+    lead = (int(params.get("history", 1)) - 1) * int(params.get("history_stride", 1) or 1)
+    fail_ids = lat["traj_index"][sel][y != 1]
+    paths = [project.traj_path(int(i)) for i in fail_ids]
+    ends = [load_terminated_at(p) for p in paths if p.exists()]
+    known = [e for e in ends if e is not None]
+    if not known:
+        return None
+    return sum(0 <= e <= lead for e in known) / len(known)
+
+
 def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
     cfg.check()
     roa, info = load_roa(project, cfg.model)
@@ -192,22 +221,33 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
         ld = graph_stage._load_dynamics(project, cfg.model, "cpu")  # the graph stage's loader: the LD it evaluated
         orbit = functools.partial(orbit_points, graph_stage.latent_map(ld, steps), z0, steps)
         inputs.append(project.path("checkpoint", cfg.model))
-    pred, case = morse_predict(grid, arrs["cells"], roa["reach"], terminals, success, z0, ambiguous, cfg.outside,
-                               counts, orbit)
+    rule = CellRule(grid, arrs["cells"], roa["reach"], terminals, success, ambiguous, cfg.outside, counts)
+    pred, case, _ = rule.predict(z0, orbit)
     paper_pred, paper_case, attractor_success, paper_reach = _paper_rules(grid, arrs, mg, lat, split, z0)
     lenient_pred, kept = authors_count(grid, arrs["cells"], *paper_reach, z0, y)
+    baselines = baseline_predictions(z_tr, y_tr, z0, cfg.knn_k)
+    # only starts whose cell lies in a unique basin count as predicted; ambiguous and outside ones count as wrong
+    basin_only = np.where(case == "basin", pred, y != 1)
     methods = {
         "morse_graph": binary_metrics(y, pred),
-        # only starts whose cell lies in a unique basin count as predicted; ambiguous and outside ones count as wrong
-        "morse_graph_basin_only": binary_metrics(y, np.where(case == "basin", pred, y != 1)),
+        "morse_graph_basin_only": binary_metrics(y, basin_only),
         # the paper's rules on this graph: paths end at the attractors, an ambiguous cell succeeds only if all do
         "morse_graph_paper_rules": binary_metrics(y, paper_pred),
         # the authors' own lenient count on the paper's rules (reads the true label; starts outside the grid dropped)
         "authors_lenient_count": {**binary_metrics(y[kept], lenient_pred[kept]), "dropped": int(np.sum(~kept))},
-        "majority": binary_metrics(y, majority_baseline(y_tr, len(y))),
-        "logistic": binary_metrics(y, logistic_baseline(z_tr, y_tr, z0)),
-        f"knn_{cfg.knn_k}": binary_metrics(y, knn_baseline(z_tr, y_tr, z0, cfg.knn_k)),
+        **{name: binary_metrics(y, p) for name, p in baselines.items()},
     }
+    # 95 % bootstrap intervals of each F1 and of the graph's F1 minus each other method's, on the same starts
+    intervals = bootstrap_f1(y, {"morse_graph": pred, "morse_graph_basin_only": basin_only, **baselines},
+                             "morse_graph", reps=cfg.bootstrap)
+    # the confidence (calibration.py), cross-fitted on this split: each start's probability, set and decision come
+    # from a calibration fitted on the split's other starts
+    cf = cross_fitted(Margin.of_rule(rule).signed(z0, pred), y, cfg.alpha, cfg.precision)
+    confidence = None if cf is None else {
+        **confidence_measures(y, cf["p"], cf["set_success"], cf["set_failure"],
+                              *((cf["decided_success"], cf["decided_failure"]) if cfg.precision else (None, None)),
+                              p_logistic=logistic_proba(logistic_fit(z_tr, y_tr), z0)),
+        "fitted": "cross-fitted on this split (5 folds)", "alpha": cfg.alpha, "precision_target": cfg.precision}
     cases = {c: int(np.sum(case == c)) for c in ("basin", "ambiguous", "outside")}
     result = {
         "split": cfg.split,
@@ -219,6 +259,9 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
                  "outside": cfg.outside, "text": RULE},
         "success_attractors": sorted(success),
         "methods": methods,
+        "intervals": intervals,
+        "confidence": confidence,
+        "failures_ended_in_first_stack": _ended_in_first_stack(project, cfg.model, y, lat, sel),
         "graph": _graph_measures(mg, terminals, attractor_success, paper_case,
                                  len(info.get("trivial_attractors", [])),
                                  {int(t): int(t) in success for t in info.get("labelled_by_passing", {})}),
@@ -237,6 +280,9 @@ def run(project: Project, cfg: ScoreConfig, callbacks: Callbacks | None = None) 
         "f1_logistic": methods["logistic"]["f1"],
         f"f1_knn_{cfg.knn_k}": methods[f"knn_{cfg.knn_k}"]["f1"],
         "f1_majority": methods["majority"]["f1"],
+        "f1_interval": intervals["f1"]["morse_graph"],
+        **({} if confidence is None else {"ece": confidence["ece"], "brier": confidence["brier"],
+                                          "conformal_coverage": confidence["coverage"]}),
         "f1_basin_only": methods["morse_graph_basin_only"]["f1"],
         "f1_paper_rules": methods["morse_graph_paper_rules"]["f1"],
         "f1_authors_lenient": methods["authors_lenient_count"]["f1"],

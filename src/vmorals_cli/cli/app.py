@@ -9,7 +9,7 @@ import typer
 
 from .. import __version__
 from ..project import Project
-from . import collect, export_dot, graph, importer, listing, mask, policy, report, roa, run, score, status, train
+from . import collect, export_dot, graph, importer, listing, mask, policy, predict, report, roa, run, score, status, train
 from ..distributed import launched
 from .common import AppState, fail
 
@@ -54,6 +54,7 @@ app.command("train")(train.train)
 app.command("graph")(graph.graph)
 app.command("roa")(roa.roa)
 app.command("score")(score.score)
+app.command("predict")(predict.predict)
 app.command("export-dot")(export_dot.export_dot)
 app.command("report")(report.report)
 app.command("run")(run.run)

@@ -36,10 +36,12 @@ def _parameter(f: dataclasses.Field, hint: Any) -> inspect.Parameter:
     return inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=opt, annotation=hint)
 
 
-def config_command(cls: type, *, extra: tuple[inspect.Parameter, ...] = ()) -> Callable[[Callable], Callable]:
+def config_command(cls: type, *, extra: tuple[inspect.Parameter, ...] = (), lock: bool = True
+                   ) -> Callable[[Callable], Callable]:
     """Decorate ``body(ctx, cfg, **extra_values)``: the command takes one option per CLI field of ``cls`` (plus the
-    ``extra`` parameters), builds ``cfg = cls(...)`` and calls ``body`` with the project locked (every such command
-    writes it: ``lock_project``); errors are handled by ``command_errors``."""
+    ``extra`` parameters), builds ``cfg = cls(...)`` and calls ``body`` with the project locked (a command that
+    writes it: ``lock_project``; ``lock=False`` for one that only reads it); errors are handled by
+    ``command_errors``."""
     hints = typing.get_type_hints(cls)
     fields = [f for f in dataclasses.fields(cls) if f.metadata.get("cli", True) and f.init]
     params = [inspect.Parameter("ctx", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=typer.Context)]
@@ -55,7 +57,8 @@ def config_command(cls: type, *, extra: tuple[inspect.Parameter, ...] = ()) -> C
                 if parse is not None:
                     values[f.name] = _default(f) if values[f.name] is None else parse(values[f.name])
             cfg = cls(**values)
-            lock_project(ctx)
+            if lock:
+                lock_project(ctx)
             return body(ctx, cfg, **extras)
 
         command.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]

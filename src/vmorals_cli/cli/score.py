@@ -22,6 +22,36 @@ def score(ctx: typer.Context, cfg: ScoreConfig) -> None:
     report(project_of(ctx), run(project_of(ctx), cfg, callbacks_of(ctx)))
 
 
+def interval_table(sc: dict, title: str):
+    """F1 with its 95 % bootstrap interval per method, and the graph's F1 minus the method's (paired): a table
+    that fits 80 columns."""
+    from rich import box
+    from rich.table import Table
+
+    iv = sc["intervals"]
+    table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
+    for col in ("method", "F1", "95 % int.", "graph − it", "", "acc."):
+        table.add_column(col, justify="left" if col in ("method", "") else "right", no_wrap=True)
+    for name, m in sc["methods"].items():
+        ci, diff = iv["f1"].get(name), iv["difference"].get(name)
+        d = "" if diff is None or diff["interval"] is None else f"{diff['interval'][0]:+.3f}..{diff['interval'][1]:+.3f}"
+        table.add_row(name, _f(m["f1"]), "-" if ci is None else f"{ci[0]:.3f}-{ci[1]:.3f}", d,
+                      "" if diff is None else (diff["verdict"] or ""), _f(m["accuracy"]))
+    return table
+
+
+def confidence_line(conf: dict) -> str:
+    """One line of the confidence measures (calibration.confidence_measures)."""
+    line = (f"confidence: ECE {conf['ece']:.3f}, Brier {conf['brier']:.3f} (logistic on z0: ECE "
+            f"{conf['logistic']['ece']:.3f}, Brier {conf['logistic']['brier']:.3f}); {1 - conf.get('alpha', 0.1):.0%} "
+            f"conformal sets cover {conf['coverage']:.3f} (success {_f(conf['coverage_success'])}, failure "
+            f"{_f(conf['coverage_failure'])}), one outcome in {conf['set_single']:.3f}")
+    pm = conf.get("precision_mode")
+    if pm:
+        line += f"; precision mode: {_f(pm['precision'])} on {pm['decided']:.3f} of the starts decided"
+    return line
+
+
 def report(project, rec: dict) -> None:
     """Print the score table (Morse graph beside the baselines) of a score record."""
     from rich.table import Table
@@ -64,5 +94,13 @@ def report(project, rec: dict) -> None:
                                       if g["data_terminal_sets"] else "")
                       + (f"; {g['trivial_attractors']} trivial leaf/leaves (paths leave the model) end no path"
                          if g.get("trivial_attractors") else ""))
+    if res.get("intervals"):
+        console.print(interval_table(res, "F1 with 95 % bootstrap intervals; graph − it: the paired difference "
+                                          "(at / over / under)"))
+    if res.get("confidence"):
+        console.print(confidence_line(res["confidence"]) + " (cross-fitted on this split)", highlight=False)
+    if res.get("failures_ended_in_first_stack") is not None:
+        console.print(f"failures ended by the first stack's last frame: {res['failures_ended_in_first_stack']:.3f}",
+                      highlight=False)
     if res["methods"]["morse_graph"]["precision"] is None:
         err_console.print("note: the Morse graph predicted no success, so its precision is undefined (-)")
