@@ -108,7 +108,9 @@ class Calibration:
         return {"method": "platt on the signed margin (cell widths)", "a": a, "b": float(w[0] - a * mu[0]),
                 "alpha": self.alpha, "q_success": self.q_success, "q_failure": self.q_failure,
                 "calibration_starts": self.n, "calibration_successes": self.successes,
-                "precision_thresholds": self.thresholds}
+                # a threshold above 1 (inf) decides nothing of that outcome: null
+                "precision_thresholds": None if self.thresholds is None else {
+                    k: (v if np.isfinite(v) else None) for k, v in self.thresholds.items()}}
 
 
 def fit_calibration(margin: np.ndarray, y: np.ndarray, alpha: float = 0.1, precision: float | None = None

@@ -402,17 +402,19 @@ def run(project: Project, cfg: PredictConfig, callbacks: Callbacks | None = None
                              "p_success": "" if np.isnan(p) else round(float(p), 6)})
         for r, s in zip(rows, osum["settled_frame"]):
             r["settled_frame"] = "" if s is None else s
-        written.append(atomic_write_text(_beside(out, "online"), _csv_text(orow)))
+        written.append(_beside(out, "online"))
         if "accuracy" in osum:
-            _plot_online(_beside(out, "online_plot"), osum, cfg.model)
             written.append(_beside(out, "online_plot"))
-    if out.suffix.lower() == OUT_SUFFIXES[1]:
-        atomic_write_json(out, {"predictions": rows, "summary": summary})
-    else:
-        atomic_write_bytes(out, _csv_text(rows).encode())
+    summary["files"] = [str(p) for p in (out, _beside(out, "roa"), *written, _beside(out, "summary"))]
+    main = (json.dumps({"predictions": rows, "summary": summary}, allow_nan=False)
+            if out.suffix.lower() == OUT_SUFFIXES[1] else _csv_text(rows))
+    json.dumps(summary, allow_nan=False)  # a figure that is not finite stops here, before the main files
+    atomic_write_bytes(out, main.encode())
     y_plot = np.asarray([-1 if v is None else v for v in labels]) if known and len(known) == len(ids) else None
     _plot_starts(_beside(out, "roa"), predictor, ans, y_plot)
-    written = [out, _beside(out, "roa"), *written, _beside(out, "summary")]
-    summary["files"] = [str(p) for p in written]
+    if cfg.online:
+        atomic_write_text(_beside(out, "online"), _csv_text(orow))
+        if "accuracy" in osum:
+            _plot_online(_beside(out, "online_plot"), osum, cfg.model)
     atomic_write_json(_beside(out, "summary"), summary)
     return summary
