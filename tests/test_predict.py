@@ -228,3 +228,14 @@ def test_precision_mode_and_measures():
     b = bootstrap_f1(y, {"a": p >= 0.5, "b": np.ones_like(y, bool)}, "a", reps=300)
     assert b["difference"]["b"]["verdict"] == "over"
     assert cross_fitted(m[:3], np.array([1, 0, 0]), 0.1, None) is None
+
+
+def test_example_monitor_runs_in_the_loop(built):
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    r = subprocess.run([sys.executable, str(root / "examples/predict_in_the_loop/monitor.py"), str(built), "--starts",
+                        "1"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "start 0 step" in r.stdout and "true outcome" in r.stdout

@@ -297,8 +297,18 @@ class Predictor:
         if segmentation is not None and np.asarray(segmentation).shape != frames.shape[:4]:
             raise UsageError(f"segmentation has shape {np.asarray(segmentation).shape}, the frames "
                              f"{frames.shape[:4]}: one bool mask (H, W) per frame")
-        stacks = np.stack([self.stack(self.masks_of(f, None if segmentation is None else segmentation[i],
-                                                    first=self.span)) for i, f in enumerate(frames)])
+        n, span = len(frames), self.span
+        if frames.ndim == 4 and frames.shape[2:] == (self.size, self.size) or (
+                segmentation is not None and self.mask_method == "segmentation"):
+            # frame by frame, the same masks as one sequence at a time: one call for the whole batch
+            flat = frames[:, :span].reshape(n * span, *frames.shape[2:])
+            seg = None if segmentation is None else np.asarray(segmentation)[:, :span].reshape(n * span,
+                                                                                             *frames.shape[2:4])
+            masks = self.masks_of(flat, seg).reshape(n, span, self.size, self.size)
+            stacks = masks[:, ::self.stride]
+        else:  # the colour rule's background is each sequence's own (its first frame's border)
+            stacks = np.stack([self.stack(self.masks_of(f, None if segmentation is None else segmentation[i],
+                                                        first=span)) for i, f in enumerate(frames)])
         return self.answer(self.encode(stacks))
 
     def predict_online(self, frames: Any, segmentation: np.ndarray | None = None,

@@ -6,17 +6,18 @@ import typer
 
 from ..predict import PredictConfig
 from .common import callbacks_of, console, err_console, project_of
+from .collect import PROGRESS
 from .options import config_command
 from .score import confidence_line, interval_table
 
 
-@config_command(PredictConfig, lock=False)
-def predict(ctx: typer.Context, cfg: PredictConfig) -> None:
+@config_command(PredictConfig, extra=(PROGRESS,), lock=False)
+def predict(ctx: typer.Context, cfg: PredictConfig, progress: bool) -> None:
     """Answer for new image sequences (another project's data, frame folders, videos) with a trained model: success,
     failure or undetermined, the basin, a calibrated probability and the conformal set; scored when labelled."""
     from ..predict import run
 
-    report(run(project_of(ctx), cfg, callbacks_of(ctx)))
+    report(run(project_of(ctx), cfg, callbacks_of(ctx, progress=progress)))
 
 
 def report(summary: dict) -> None:
