@@ -105,6 +105,51 @@ def _score_section(result: dict[str, Any] | None, split: str) -> list[str]:
     return out
 
 
+def _reliability_svg(rows: list[dict[str, Any]], size: int = 220) -> str:
+    """The reliability diagram as inline SVG: per bin of the probability, the observed frequency of success (dot
+    area ~ count) against the diagonal of perfect calibration."""
+    pad, w = 30, size - 40
+    xy = lambda p, f: (pad + p * w, 10 + (1 - f) * w)  # noqa: E731
+    n = max(1, sum(r["count"] for r in rows))
+    dots = "".join(f'<circle cx="{xy(r["mean_p"], r["frequency"])[0]:.1f}" cy="{xy(r["mean_p"], r["frequency"])[1]:.1f}" '
+                   f'r="{2 + 10 * (r["count"] / n) ** 0.5:.1f}" fill="#1f77b4" fill-opacity="0.7"/>' for r in rows)
+    x0, y0 = xy(0, 0)
+    x1, y1 = xy(1, 1)
+    return (f'<svg xmlns="http://www.w3.org/2000/svg" width="{size}" height="{size}" role="img" '
+            'aria-label="reliability diagram">'
+            f'<rect x="{x0}" y="{y1}" width="{w}" height="{w}" fill="none" stroke="#999"/>'
+            f'<line x1="{x0}" y1="{y0}" x2="{x1}" y2="{y1}" stroke="#999" stroke-dasharray="4 3"/>{dots}'
+            f'<text x="{pad + w / 2}" y="{size - 4}" font-size="10" text-anchor="middle">P(success)</text>'
+            f'<text x="10" y="{10 + w / 2}" font-size="10" text-anchor="middle" transform="rotate(-90 10 '
+            f'{10 + w / 2})">observed success</text></svg>')
+
+
+def _confidence_section(result: dict[str, Any] | None) -> list[str]:
+    """F1 intervals, paired differences and the confidence measures of a score (absent in older score files)."""
+    if not result or not result.get("intervals"):
+        return []
+    iv = result["intervals"]
+    out = ["<p><b>F1 with its 95 % bootstrap interval</b>, and the Morse graph's F1 minus each method's on the same "
+           "starts (paired): <i>at</i> when that interval holds 0.</p>",
+           "<table><tr><th>method</th><th>F1 interval</th><th>graph − method</th><th></th></tr>"]
+    for name, ci in iv["f1"].items():
+        d = iv["difference"].get(name)
+        dtxt = "" if d is None or d["interval"] is None else f"{d['interval'][0]:+.3f} .. {d['interval'][1]:+.3f}"
+        out.append(f"<tr><td>{_e(name)}</td><td>{'-' if ci is None else f'{ci[0]:.3f} - {ci[1]:.3f}'}</td>"
+                   f"<td>{dtxt}</td><td>{_e('' if d is None else d['verdict'] or '')}</td></tr>")
+    out.append("</table>")
+    c = result.get("confidence")
+    if c:
+        out.append(f"<p><b>Confidence</b> (cross-fitted on this split): ECE {c['ece']:.3f}, Brier {c['brier']:.3f} "
+                   f"(the logistic baseline's probability: ECE {c['logistic']['ece']:.3f}, Brier "
+                   f"{c['logistic']['brier']:.3f}); the {1 - c['alpha']:.0%} conformal sets cover {c['coverage']:.3f} "
+                   f"of the starts (success {_fmt(c['coverage_success'])}, failure {_fmt(c['coverage_failure'])}), "
+                   f"one outcome in {c['set_single']:.3f} (docs/predict.md).</p>")
+        out.append(f"<figure>{_reliability_svg(c['reliability'])}<figcaption>Reliability: observed frequency of "
+                   "success per bin of the calibrated probability (dot area: starts in the bin)</figcaption></figure>")
+    return out
+
+
 def _stages_section(project: Project, model: str) -> list[str]:
     from . import stages
 
@@ -133,6 +178,7 @@ def render_report(project: Project, model: str = DEFAULT_MODEL) -> str:
         if split == "val" or result is not None:
             parts.append(f"<h2>Score on the {_e(split)} split</h2>")
             parts += _score_section(result, split)
+            parts += _confidence_section(result)
     parts.append("<h2>Figures</h2>")
     for name, caption, command in IMAGES:
         path = project.path(name, model)
