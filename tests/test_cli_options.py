@@ -112,6 +112,28 @@ def test_check_changes_nothing(command, module, cls):
         assert dataclasses.asdict(cfg) == before
 
 
+#: The experimental train fields: measured, adopted by no preset (docs/training.md), so off `train --help`.
+SET_ONLY_TRAIN_FIELDS = ("contrast_intra", "intra_ramp", "recon_rollout", "refit_schedule")
+
+
+def test_the_experimental_train_fields_are_set_only():
+    """No `train` flag for them; the config keeps them (the record holds them, `vmorals run --set` sets them) and a
+    bad value is named by its field."""
+    from vmorals_cli.cli.app import app
+    from vmorals_cli.config import flag_of
+    from vmorals_cli.train import TrainConfig
+
+    help_text = CliRunner().invoke(app, ["train", "--help"], terminal_width=200).output
+    names = {f.name: f for f in dataclasses.fields(TrainConfig)}
+    for name in SET_ONLY_TRAIN_FIELDS:
+        assert "--" + name.replace("_", "-") not in help_text, name
+        assert names[name].metadata["cli"] is False and names[name].metadata["help"]
+        assert flag_of(TrainConfig(), name) == name
+    assert "--hold-steps" in help_text  # the adopted refit options stay
+    with pytest.raises(UsageError, match="^contrast_intra must be at least 0"):
+        TrainConfig(contrast_intra=-1.0).check()
+
+
 def test_check_is_one_line_usage_error():
     from vmorals_cli.collect import CollectConfig
     from vmorals_cli.importer import ImportConfig

@@ -390,7 +390,7 @@ def test_the_refit_clips_the_gradient_norm_and_records_it():
 
 
 def test_the_cosine_refit_schedule_takes_the_rate_from_lr_towards_zero():
-    """--refit-schedule cosine: the first step at the full rate, falling monotonically to nearly 0 at the last step
+    """refit_schedule = "cosine": the first step at the full rate, falling monotonically to nearly 0 at the last step
     (constant keeps it); a refit under it is not the constant one, and an unknown schedule is refused."""
     from vmorals_cli.dynamics_fit import RefitData, refit_dynamics, refit_rate
 
@@ -566,8 +566,8 @@ def test_a_checkpoint_from_before_history_stride_resumes_as_stride_1(tmp_path):
 
 
 def test_the_loss_options_reach_the_training_and_are_recorded(tmp_path):
-    """--contrast-intra 0 trains without the within-class pull (a lower contrastive term on the same first batches)
-    and --recon-rollout decodes the rollout (another recon_pred); both are in the record, so `vmorals run` retrains
+    """contrast_intra = 0 trains without the within-class pull (a lower contrastive term on the same first batches)
+    and recon_rollout decodes the rollout (another recon_pred); both are in the record, so `vmorals run` retrains
     when one changes."""
     import csv
 
@@ -660,7 +660,7 @@ def test_the_refit_keep_rule_is_in_the_refit_settings(tmp_path):
 
 
 def test_the_refit_schedule_is_in_the_refit_settings_only_when_not_constant(tmp_path):
-    """A constant-rate refit has the settings of the refits made before --refit-schedule (so those are reused);
+    """A constant-rate refit has the settings of the refits made before refit_schedule (so those are reused);
     cosine is in them, so the refit is redone (the joint networks kept); an unknown schedule is refused."""
     proj = make_project(tmp_path / "p")
     run(proj, _cfg(epochs=1, tau=2, dyn_refit=2))
@@ -672,7 +672,7 @@ def test_the_refit_schedule_is_in_the_refit_settings_only_when_not_constant(tmp_
     assert any(not torch.equal(ck2["refit"]["dynamics"][k], v) for k, v in ck["refit"]["dynamics"].items())
     for k, v in ck["state"]["model"].items():  # the joint networks are not retrained
         torch.testing.assert_close(ck2["state"]["model"][k], v)
-    with pytest.raises(UsageError, match="--refit-schedule must be constant or cosine, got 'step'"):
+    with pytest.raises(UsageError, match="refit_schedule must be constant or cosine, got 'step'"):
         _cfg(refit_schedule="step").check()
 
 
@@ -693,3 +693,26 @@ def test_the_refit_learning_rate_is_its_own_only_when_set(tmp_path):
     assert any(not torch.equal(ck2["refit"]["dynamics"][k], v) for k, v in ck["refit"]["dynamics"].items())
     for k, v in ck["state"]["model"].items():  # the joint networks are not retrained
         torch.testing.assert_close(ck2["state"]["model"][k], v)
+
+
+def test_the_progress_lines_fit_80_columns(tmp_path):
+    """The epoch and refit lines on an 80-column console: whole (the counts, the time and every loss term shown, no
+    ellipsis), also for a double-digit epoch of a few hundred batches."""
+    import io
+
+    from rich.console import Console
+
+    from vmorals_cli.callbacks import RichCallbacks
+
+    console = Console(width=80, file=io.StringIO(), force_terminal=False, color_system=None)
+    cb = RichCallbacks(console)
+    run(make_project(tmp_path / "p"), _cfg(epochs=1, tau=2, dyn_refit=1, w_hold=1.0), cb)
+    with cb.task("epoch 10/15", total=250, status="") as task:  # the widest usual line
+        task.advance(250, status="loss 1.2345 rec 0.6789 dyn 0.0123 con 1.0000")
+    lines = [ln for ln in console.file.getvalue().splitlines() if ln.startswith(("epoch", "LD refit"))]
+    assert [ln.split()[0] for ln in lines] == ["epoch", "LD", "epoch"]
+    for ln in lines:
+        assert len(ln) <= 80 and "…" not in ln, ln
+        assert ln.split()[-1][0].isdigit()  # the last loss value, whole
+    assert " 250/250 0:00:0" in lines[-1] and "con 1.0000" in lines[-1]
+    assert all(k in lines[0] for k in ("loss ", "rec ", "dyn ", "con ")) and "hold " in lines[1]

@@ -85,9 +85,14 @@ class RichCallbacks(Callbacks):
             yield Task()
             return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+        from rich.table import Column
 
-        columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
+        # the bar (40 wide at most) takes the width the text leaves, so a line with a short status (train's) stays
+        # whole in 80 columns; a status still too long is cut at its end
+        columns = [TextColumn("[bold]{task.description}"),
+                   BarColumn(bar_width=None, table_column=Column(max_width=40)), MofNCompleteColumn(),
+                   TimeElapsedColumn()]
         if "status" in fields:
-            columns.append(TextColumn("{task.fields[status]}"))
+            columns.append(TextColumn("{task.fields[status]}", table_column=Column(no_wrap=True, overflow="ellipsis")))
         with Progress(*columns, console=self.console, transient=False) as progress:
             yield _RichTask(progress, progress.add_task(description, total=total, **fields))

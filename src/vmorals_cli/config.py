@@ -10,8 +10,8 @@ builds a Typer command from these fields. ``parse`` turns the text typed on the 
 (for fields that are not a plain str/int/float/bool, e.g. "R,G,B" into a tuple) and ``typed`` what the command line
 reads before ``parse`` (``str`` unless given: ``Path``, or ``List[str]`` for a repeatable option, whose texts
 ``parse`` gets as one list); ``metavar`` names the value in the help; ``argument=True`` makes the field a required
-positional argument; ``cli=False`` keeps a field off the command line (preset-only). No Typer import here: the
-library stays light.
+positional argument; ``cli=False`` keeps a field off the command line (a preset or ``vmorals run --set`` sets
+it). No Typer import here: the library stays light.
 """
 
 from __future__ import annotations
@@ -61,11 +61,14 @@ def parse_value(text: str) -> Any:
 
 
 def flag_of(cfg: Any, name: str) -> str:
-    """The option name of a config field as the user types it (``--latent-dim``; ``-n`` for collect's n)."""
+    """The option name of a config field as the user types it (``--latent-dim``; ``-n`` for collect's n); the field
+    name itself for a field with no flag (``cli=False``: set in a preset or with ``vmorals run --set``)."""
     from dataclasses import fields
 
     for f in fields(cfg):
         if f.name == name:
+            if not f.metadata.get("cli", True):
+                return name
             flags = [fl.split("/")[0] for fl in f.metadata.get("flags", ()) if fl.startswith("-")]
             return (flags or ["--" + name.replace("_", "-")])[0]
     return "--" + name.replace("_", "-")

@@ -25,7 +25,7 @@ from .dataset import PairData
 __all__ = ["RefitData", "refit_data", "refit_dynamics", "refit_rate", "outcome_loss", "hold_loss", "REFIT_BATCH",
            "HOLD_BATCH", "REFIT_SCHEDULES", "REFIT_KEEPS", "starts_home"]
 
-#: The refit's learning-rate schedules (`train --refit-schedule`; :func:`refit_rate`).
+#: The refit's learning-rate schedules (the `train.refit_schedule` field; :func:`refit_rate`).
 REFIT_SCHEDULES = ("constant", "cosine")
 #: Which epoch's weights the refit keeps (`train --refit-keep`): the lowest mean total loss, or the most training
 #: starts that LD carries to their own outcome's last latents (:func:`starts_home`), ties to the lower loss; each

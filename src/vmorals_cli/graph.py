@@ -1,7 +1,7 @@
 """`vmorals graph`: the cell graph F of g = LD^R over the valid cells, its Morse sets and Morse graph.
 
 Reads ``models/<model>/latents.npz`` (the latents of the TRAINING trajectories only, chosen through split.json)
-and the latent dynamics (``vmorals_cli.train.load_latent_dynamics``); writes ``models/<model>/graph/graph.npz``
+and the latent dynamics (``vmorals_cli.artifacts.load_latent_dynamics``); writes ``models/<model>/graph/graph.npz``
 (grid, valid cells, F as CSR, Morse set of each cell, out-of-grid flags) and ``graph/morse_graph.json``.
 The construction is documented in :mod:`vmorals_cli.morse.cellgraph` and :mod:`vmorals_cli.morse.morse`.
 """

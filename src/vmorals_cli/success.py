@@ -57,10 +57,6 @@ def rules_text() -> str:
     return "alive, upright:<joint>[:<tol>], or package.module:fn"
 
 
-def _is_rule(spec: str) -> bool:
-    return spec == "alive" or spec.startswith("upright:")
-
-
 def check_spec(spec: str | None) -> None:
     """The spec's form (no import, no env): a one-line UsageError for a malformed one."""
     if spec is None:

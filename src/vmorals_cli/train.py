@@ -35,7 +35,7 @@ import numpy as np
 from . import callbacks as cbs
 from . import distributed
 from .artifacts import CHECKPOINT_FORMAT, load_checkpoint, save_checkpoint, save_latents
-from .config import check_finite, check_range, option
+from .config import check_finite, check_range, flag_of, option
 from .dataset import PairData, balanced_batches, load_pair_data, spaced
 from .dynamics_fit import HOLD_BATCH, REFIT_BATCH, REFIT_KEEPS, REFIT_SCHEDULES
 from .errors import TrainingError, UsageError
@@ -50,6 +50,9 @@ ARCH_FIELDS = ("observations", "latent_dim", "history", "history_stride", "tau",
                "encoder")
 OBSERVATIONS = ("image", "state")
 DEVICES = ("auto", "cpu", "cuda")
+#: The loss terms the progress line shows, by a short name (the line fits 80 columns; losses.csv has them all).
+STATUS_TERMS = (("loss", "total"), ("rec", "recon"), ("dyn", "dynamics"), ("con", "contrast"))
+REFIT_STATUS_TERMS = (("dyn", "dynamics"), ("noise", "denoise"), ("out", "outcome"), ("hold", "hold"))
 #: The largest latent dimension: the grid of `vmorals graph` has 2^(subdiv*d) cells (and 3^d neighbours per cell).
 MAX_LATENT_DIM = 16
 
@@ -78,14 +81,15 @@ class TrainConfig:
                               "so the data attract LD's neighbourhood (0 = off, the paper's objective; see "
                               "docs/training.md).", "--dyn-noise")
     w_contrast: float = option(0.1, "λ4: contrastive loss weight (means over pairs, paper eq. 4).", "--w-contrast")
+    # Experimental (measured, not adopted by any preset; docs/training.md): no `train` flag, set with
+    # `vmorals run --set train.FIELD=VALUE` or in a preset's [train] table; the record keeps them.
     contrast_intra: float = option(1.0, "The share of the contrastive term's within-class pull (1 = the paper's eq. "
-                                   "4; 0 = the inter-class margin alone, as in MORALS).", "--contrast-intra")
+                                   "4; 0 = the inter-class margin alone, as in MORALS).", cli=False)
     intra_ramp: bool = option(False, "Weigh the within-class pull of each latent by its progress along its "
-                              "trajectory (0 at the first stack, 1 at the last): the ends of each outcome are pulled "
-                              "together, the starts are left free (docs/training.md).", "--intra-ramp")
+                              "trajectory (0 at the first stack, 1 at the last).", cli=False)
     recon_rollout: bool = option(False, "The reconstruction-of-prediction term over the whole rollout: the decoded "
-                                 "LD^j(z_k) against the stack at k+jτ for j = 1..m (off = j = 1 only, the paper; "
-                                 "docs/training.md).", "--recon-rollout")
+                                 "LD^j(z_k) against the stack at k+jτ for j = 1..m (off = j = 1 only, the paper).",
+                                 cli=False)
     dyn_refit: int = option(0, "E: after the epochs, fit LD alone for E epochs on the trained encoder's fixed "
                             "latents (0 = off; see docs/training.md).", "--dyn-refit")
     w_outcome: float = option(1.0, "λ5: weight of the refit's outcome term: LD rolled from z_k to its trajectory's "
@@ -99,8 +103,8 @@ class TrainConfig:
     refit_lr: float = option(0.0, "The refit's Adam learning rate (0 = --lr).", "--refit-lr",
                              show_default="0: --lr")
     refit_schedule: str = option("constant", "The refit's learning rate over its epochs: constant, or cosine (from "
-                                 "the refit's rate down to 0 at its last step: the last epochs settle instead of "
-                                 "jumping by one full-rate step; docs/training.md).", "--refit-schedule")
+                                 "the refit's rate down to 0 at its last step). Experimental: no `train` flag, "
+                                 "docs/training.md.", cli=False)
     refit_keep: str = option("starts", "Which refit epoch's LD is kept: loss (the lowest mean total loss) or starts "
                              "(the most training starts LD carries to their own outcome's last latents, ties to the "
                              "lower loss; docs/training.md).", "--refit-keep")
@@ -172,7 +176,8 @@ class TrainConfig:
         if self.observations not in OBSERVATIONS:
             raise UsageError(f"--observations must be image or state, got {self.observations!r}")
         if self.refit_schedule not in REFIT_SCHEDULES:
-            raise UsageError(f"--refit-schedule must be {' or '.join(REFIT_SCHEDULES)}, got {self.refit_schedule!r}")
+            raise UsageError(f"{flag_of(self, 'refit_schedule')} must be {' or '.join(REFIT_SCHEDULES)}, "
+                             f"got {self.refit_schedule!r}")
         if self.refit_keep not in REFIT_KEEPS:
             raise UsageError(f"--refit-keep must be {' or '.join(REFIT_KEEPS)}, got {self.refit_keep!r}")
         c = self.resolved()
@@ -469,8 +474,7 @@ class Trainer:
                 for k, v in zip(LOSS_TERMS, batch_sums):
                     sums[k] += v
                 n_pairs += g_all.size
-                task.advance(status=" ".join(f"{k}={sums[k] / n_pairs:.4f}"
-                                             for k in ("total", "recon", "dynamics", "contrast")))
+                task.advance(status=" ".join(f"{short} {sums[k] / n_pairs:.4f}" for short, k in STATUS_TERMS))
                 kill_point("train.batch")
                 late = time.perf_counter() > self._deadline and n_pairs < len(batches) * cfg.batch_size
                 if timed and dist.agree(late):
@@ -517,7 +521,7 @@ class Trainer:
         return {k: v / n for k, v in sums.items()}
 
     def _pull(self, g: np.ndarray):
-        """`--intra-ramp`'s weights of a batch's latents (the stacks at g, then at g + τ), or None when off."""
+        """The `intra_ramp` field's weights of a batch's latents (the stacks at g, then at g + τ), or None when off."""
         if not self.cfg.intra_ramp:
             return None
         import torch
@@ -550,14 +554,13 @@ class Trainer:
             g_all = all_stacks(data)
             self._encoded = encode_all(self.model, data, self.device)
             rd = refit_data(data, self._encoded["z"], g_all, self.train_g, cfg.tau, cfg.rollout)
-            with self.callbacks.task(f"LD refit on the final latents ({cfg.dyn_refit} epochs)",
-                                     total=cfg.dyn_refit, status="") as task:
+            with self.callbacks.task("LD refit", total=cfg.dyn_refit, status="") as task:
                 ld, hist = refit_dynamics(
                     self.model.dynamics, rd, cfg.dyn_refit, cfg.seed, cfg.refit_lr or cfg.lr, cfg.w_dynamics,
                     cfg.dyn_noise, cfg.w_outcome, self.device, clip=cfg.refit_clip or None, w_hold=cfg.w_hold,
                     hold_steps=cfg.hold_steps, schedule=cfg.refit_schedule, keep=cfg.refit_keep,
                     on_epoch=lambda row: task.advance(status=" ".join(
-                        f"{k}={row[k]:.4f}" for k in ("dynamics", "denoise", "outcome", "hold"))))
+                        f"{short} {row[k]:.4f}" for short, k in REFIT_STATUS_TERMS)))
             self.refit = {"settings": settings, "dynamics": ld.state_dict(), "history": hist,
                           "seconds": round(time.perf_counter() - t0, 3)}
             self._save_checkpoint(self.epoch_done)  # the joint networks as they were, and the refit beside them
