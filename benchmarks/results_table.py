@@ -38,12 +38,13 @@ PAPER = {  # F1 on validation from the V-MORALS paper (V-MORALS d=2, d=3, MORALS
     "cartpole-vision": (0.24, 0.84, None),  # the paper's CartPole under DDPG from pixels
     "humanoid": (0.54, 0.84, 0.91),  # the paper's Humanoid under SAC (ours: the balance controller)
 }
-#: The rows issue 15 added: their targets also ask for the Morse graph within CEILING_GAP of the true-state k-NN.
-ISSUE15 = ("cartpole-vision", "humanoid", "acrobot")
+#: The rows whose targets also ask for the Morse graph within CEILING_GAP of the true-state k-NN (the systems where
+#: the image shows less of the state than the simulator holds).
+CEILING_ROWS = ("cartpole-vision", "humanoid", "acrobot")
 CEILING_GAP = 0.03
 NOISE_LEVELS = (25.0, 50.0)
 #: The noise-robustness rows are the paper's noise study: the Humanoid, d = 3. sigma = 50 + denoise on every seed (the
-#: issue-15 target is their median), the other three on the first seed. Each noise project starts from the base
+#: target is their median), the other three on the first seed. Each noise project starts from the base
 #: project's collected trajectories and stored split (``seed_from``): the same trajectories, collect not re-run.
 NOISE_SYSTEM = "humanoid"
 NOISE_TARGET = (50.0, True, 0.85)
@@ -195,8 +196,8 @@ def _med(values: list[float | None]) -> str:
     return f"{med:.3f} [{min(vals):.2f}–{max(vals):.2f}]"
 
 
-#: Everything from this line on in the existing report (the sections written by hand, per session) is kept, under
-#: the newly generated tables.
+#: Everything from this line on in the existing report (the section written by hand: what the tables mean) is kept,
+#: under the newly generated tables.
 KEEP_MARKER = "<!-- written by hand below this line: benchmarks/results_table.py keeps it -->"
 
 
@@ -278,7 +279,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
                      and (r["mg"]["f1"] or 0) >= (r["knn"]["f1"] or 0) - 0.02 for r in done)
             target_rows.append(f"| {system.capitalize()} d={d}: MG F1 ≥ logistic and within 0.02 of k-NN (per seed) "
                                f"| {'; '.join(per_seed)} | {'yes' if ok else '**no**'} |")
-            if system in ISSUE15:
+            if system in CEILING_ROWS:
                 ceiling = statistics.median([r["state_knn"] or 0.0 for r in done])
                 target_rows.append(f"| {system.capitalize()} d={d}: MG F1 within {CEILING_GAP:g} of the true-state "
                                    f"k-NN (medians) | {med:.3f} vs {ceiling:.3f} "
@@ -349,14 +350,10 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
     lines += ["", f"Machine: {', '.join(sorted(hosts)) or platform.node()} — {os.cpu_count()} CPU cores, no GPU "
               f"(Python {platform.python_version()})."]
     if target_rows:
-        lines += ["", "## Targets (issues 5 and 15) against what was measured", "",
+        lines += ["", "## Targets against what was measured", "",
                   "| target (median over seeds, validation) | measured Morse-graph F1 | met? |", "|---|---|---|",
                   *target_rows]
     lines += figures_section(root, systems, seeds[0], out)
-    if out.with_name("results_settings.md").exists():  # history: linked, not copied (its figures are of 2026-12-14)
-        lines += ["", "The write-ups of the first rounds (2026-12-13/14: the settings chosen, the vision CartPole, "
-                  "the Humanoid and the worked example as first measured) are in "
-                  "[results_settings.md](results_settings.md)."]
     text = "\n".join(lines) + "\n"
     kept = out.read_text().partition(KEEP_MARKER) if out.exists() else ("", "", "")
     if kept[1]:  # the sections written by hand below the marker stay, under the new tables
@@ -378,14 +375,18 @@ def figures_section(root: Path, systems: list[str], seed: int, out: Path) -> lis
         roa, mg = FIGURES / f"{system}_roa_d{d}.png", FIGURES / f"{system}_morse_graph_d{d}.png"
         if roa.exists():
             graph = f"![]({rel}/{mg.name})" if mg.exists() else "–"
-            rows.append(f"| {TITLES.get(system, system)} | {d} | ![]({rel}/{roa.name}) | {graph} |")
+            preset = os.path.relpath(EXAMPLES[system], ROOT) if system in EXAMPLES else system
+            command = f"`vmorals run --preset {preset} --latent-dim {d} --seed {seed} --model vmorals-d{d}`"
+            rows.append(f"| {TITLES.get(system, system)} | {d} | ![]({rel}/{roa.name}) | {graph} | {command} |")
     if not rows:
         return []
     return ["", "## Figures (the first seed; d = 3, or d = 2 where d = 3 has not run)", "",
-            "| system | d | regions of attraction | Morse graph |", "|---|---|---|---|", *rows]
+            "Each pair is the `roa` stage's `roa.png` and `morse_graph.png` (in `models/vmorals-dD/roa/`) of the run "
+            "whose command is in the last column, copied to docs/figures by this script.", "",
+            "| system | d | regions of attraction | Morse graph | made by |", "|---|---|---|---|---|", *rows]
 
 
-#: Issue 12's targets of a true Morse graph: cells per axis by d, non-trivial Morse sets, coverage, basin-only F1.
+#: The targets of a true Morse graph: cells per axis by d, non-trivial Morse sets, coverage, basin-only F1.
 TRUTH_TARGETS = {"cells": {2: 256, 3: 64}, "nontrivial": 6, "coverage": 0.9,
                  "basin_only": {"pendulum": 0.95, "cartpole": 0.88}}
 
@@ -461,7 +462,7 @@ def truth_section(root: Path, systems: list[str], dims: list[int], seeds: list[i
         "| coverage | basin-only F1 | paper-rules F1 | F1 | logistic F1 | k-NN F1 | authors' lenient count F1 (dropped) |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
-        "", "### Targets of a true Morse graph (issue 12)", "",
+        "", "### Targets of a true Morse graph", "",
         "| run | target | measured | met? |", "|---|---|---|---|", *targets,
     ]
 
