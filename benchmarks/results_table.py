@@ -375,8 +375,11 @@ def figures_section(root: Path, systems: list[str], seed: int, out: Path) -> lis
         roa, mg = FIGURES / f"{system}_roa_d{d}.png", FIGURES / f"{system}_morse_graph_d{d}.png"
         if roa.exists():
             graph = f"![]({rel}/{mg.name})" if mg.exists() else "–"
-            preset = os.path.relpath(EXAMPLES[system], ROOT) if system in EXAMPLES else system
-            command = f"`vmorals run --preset {preset} --latent-dim {d} --seed {seed} --model vmorals-d{d}`"
+            preset, env = system, ""
+            if system in EXAMPLES:  # a worked example: its preset file, its folder on PYTHONPATH (as run_one runs it)
+                preset = os.path.relpath(EXAMPLES[system], ROOT)
+                env = f"PYTHONPATH={os.path.relpath(EXAMPLES[system].parent, ROOT)} "
+            command = f"`{env}vmorals run --preset {preset} --latent-dim {d} --seed {seed} --model vmorals-d{d}`"
             rows.append(f"| {TITLES.get(system, system)} | {d} | ![]({rel}/{roa.name}) | {graph} | {command} |")
     if not rows:
         return []
