@@ -38,8 +38,7 @@ PAPER = {  # F1 on validation from the V-MORALS paper (V-MORALS d=2, d=3, MORALS
     "cartpole-vision": (0.24, 0.84, None),  # the paper's CartPole under DDPG from pixels
     "humanoid": (0.54, 0.84, 0.91),  # the paper's Humanoid under SAC (ours: the balance controller)
 }
-#: The rows whose targets also ask for the Morse graph within CEILING_GAP of the true-state k-NN (the systems where
-#: the image shows less of the state than the simulator holds).
+#: The systems whose targets also ask for the Morse graph within CEILING_GAP of the true-state k-NN.
 CEILING_ROWS = ("cartpole-vision", "humanoid", "acrobot")
 CEILING_GAP = 0.03
 NOISE_LEVELS = (25.0, 50.0)
