@@ -33,6 +33,8 @@ bench: $(STAMP)
 	$(PY) benchmarks/bench_graph.py
 	$(PY) benchmarks/bench_train.py
 	$(PY) benchmarks/bench_ddp.py
+	test -f $(DEMO_DIR)/models/vmorals/roa/roa.json || $(MAKE) demo
+	$(PY) benchmarks/bench_predict.py --project $(DEMO_DIR)
 
 results: $(STAMP)
 	$(PY) benchmarks/results_table.py --noise --jobs 2
