@@ -96,6 +96,9 @@ class ControlEnv(MujocoState, gym.Env):
     camera: ClassVar[str] = "side"
     #: Background colour of the frames (RGB 0-255): what the mask stage separates the system from.
     background_rgb: ClassVar[tuple[int, int, int]] = (0, 0, 0)
+    #: Add the hidden backdrop, distractors, light and textures of `collect --appearance` to the model
+    #: (envs/appearance.add_elements); the clean frames are the same with or without them.
+    appearance_elements: ClassVar[bool] = True
 
     def __init__(self, render_mode: str | None = None, size: int = 64, camera: str | int | None = None, **kwargs: Any):
         check_render_args(render_mode, size, self.metadata["render_modes"])
@@ -104,7 +107,12 @@ class ControlEnv(MujocoState, gym.Env):
         self.render_mode = render_mode
         self.size = int(size)
         xml = resources.files("vmorals_cli.envs").joinpath("assets", self.xml_file).read_text()
-        self.model = mujoco.MjModel.from_xml_string(xml)
+        if self.appearance_elements:  # hidden until `collect --appearance` shows them (envs/appearance.py)
+            from .appearance import build_model
+
+            self.model = build_model(xml)
+        else:
+            self.model = mujoco.MjModel.from_xml_string(xml)
         self.data = mujoco.MjData(self.model)
         self.n_substeps = max(1, int(round(self.control_dt / self.model.opt.timestep)))
         #: bool over qpos: True where the entry is a hinge angle (wrapped to [-pi, pi) by get_state)
