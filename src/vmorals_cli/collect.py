@@ -31,6 +31,11 @@ segmentation rendering of the same view) gives the exact mask of the system: the
 fixed in the worldbody are left out). It is stored as the ``segmentation`` array of the trajectory file (the frames
 are the same with or without it), and the data record's ``segmentation`` entry says it was recorded for every
 trajectory; ``mask --method auto`` then uses it. An env without ``render_segmentation`` records none.
+
+Shifted renders (``--appearance TABLE``, a test-time shift; ``--randomize TABLE``, randomised training data): each
+trajectory's camera, light, background, body colours and distractors are drawn from its own seed before its reset
+(envs/appearance.py); the states are those of the clean renders. The table is part of the identity and the data
+record's ``appearance`` entry.
 """
 
 from __future__ import annotations
@@ -49,10 +54,11 @@ import numpy as np
 from . import callbacks as _callbacks
 from . import registry
 from .callbacks import Callbacks
-from .data import (Trajectory, has_segmentation, load_label, load_states, load_terminated_at, load_trajectory,
+from .data import (Trajectory, has_plate, has_segmentation, load_label, load_states, load_terminated_at, load_trajectory,
                    save_trajectory, trajectory_bytes)
 from .config import check_range, option, parse_value
 from .controllers import sb3
+from .envs import appearance
 from .errors import DataError, PluginError, UsageError, VmoralsError
 from .executors import address_option, backend_option, check_backend, make_executor
 from .fileio import atomic_write_bytes, atomic_write_json, file_hash, kill_point, read_json
@@ -61,15 +67,15 @@ from .success import check_spec, held_fraction, held_warning, make_predicate, ru
 
 __all__ = [
     "CollectConfig", "run", "trajectory_seed", "rollout", "make_env", "make_controller", "env_scope",
-    "parse_controller_options", "segmentation_geoms", "check_env_size",
+    "parse_controller_options", "segmentation_geoms", "check_env_size", "shift_of",
 ]
 
 #: What makes a dataset: a collect that differs in one of these is another dataset (refused without --force).
 IDENTITY_KEYS = ("env", "controller", "controller_options", "controller_files", "steps", "size", "seed", "camera",
-                 "init", "success", "mask_bodies")
+                 "init", "success", "mask_bodies", "appearance", "randomize")
 #: Identity keys that are left out of a dataset's description when unset (None: the env's own default; a record made
 #: before the key existed reads None too).
-OPTIONAL_KEYS = ("camera", "init", "success", "mask_bodies")
+OPTIONAL_KEYS = ("camera", "init", "success", "mask_bodies", "appearance", "randomize")
 #: The smallest frame size: the built-in systems are 1-2 px wide below it and the masks come out empty.
 MIN_SIZE = 8
 
@@ -107,9 +113,20 @@ class CollectConfig:
                                  "(fn(final_state), or fn(trajectory) with a parameter named trajectory; returns a "
                                  "bool). Required for gym:/dmc: envs.", "--success",
                                  show_default="the env's own is_success")
+    appearance: str | None = option(None, "Shifted renders (a test-time shift): a TOML table of camera_jitter, "
+                                    "camera_rotate, light, background, body, distractors, each drawn per trajectory at "
+                                    "exactly its size (a number, or small / large), e.g. \"{camera_jitter = 0.05, light "
+                                    "= 0.5, background = 'texture'}\"; docs/environments.md. Part of the dataset's "
+                                    "identity.", "--appearance", metavar="TABLE", show_default="clean renders")
+    randomize: str | None = option(None, "Randomised renders for training data: the same table as --appearance, each "
+                                   "size drawn per trajectory from 0 up to the one given.", "--randomize",
+                                   metavar="TABLE", show_default="clean renders")
     segmentation: bool = option(True, "Record the exact mask of the system with every frame (MuJoCo segmentation "
                                 "rendering, a second render per frame); `mask` uses it by default.",
                                 "--segmentation/--no-segmentation")
+    plate: bool = option(True, "Record a background plate with every trajectory: its first view with the system "
+                         "hidden (the empty scene a fixed camera sees); `mask --method background` uses it.",
+                         "--plate/--no-plate")
     mask_bodies: str | None = option(None, "Bodies of the env's MuJoCo model whose geoms make the segmentation masks, "
                                      "comma-separated names (exactly these bodies, not their children).",
                                      "--mask-bodies", show_default="every body but the world body")
@@ -135,7 +152,7 @@ class CollectConfig:
         check_range(self, "seed", 0, None)
         if not isinstance(self.controller_options, dict) or not all(isinstance(k, str) for k in self.controller_options):
             raise UsageError(f"controller_options must be a table of named options, got {self.controller_options!r}")
-        for name in ("camera", "init", "success", "mask_bodies"):
+        for name in ("camera", "init", "success", "mask_bodies", "appearance", "randomize"):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, str) or not value.strip()):
                 raise UsageError(f"--{name} must be a non-empty string, got {value!r}")
@@ -146,6 +163,10 @@ class CollectConfig:
             if not all(b.strip() for b in self.mask_bodies.split(",")):
                 raise UsageError(f"--mask-bodies {self.mask_bodies!r} must be comma-separated body names, e.g. cart,pole")
         check_init_success(self.env, self.init, self.success)
+        if self.appearance is not None and self.randomize is not None:
+            raise UsageError("--appearance (one shift of the given sizes) and --randomize (sizes drawn up to them) are "
+                             "two uses of one table: give one of them")
+        shift_of(self)
         check_env_size(self.env, self.size)
         if self.resolved().controller is None:
             names = ", ".join(sorted(registry.controller_names(env_scope(self.env)))) or "none registered"
@@ -160,7 +181,20 @@ class CollectConfig:
         steps = self.steps if self.steps is not None else int(getattr(cls, "default_steps", 100))
         files = {str(p): file_hash(p) for p in controller_sources(controller, self.controller_options)}
         bodies = None if self.mask_bodies is None else ",".join(b.strip() for b in self.mask_bodies.split(","))
-        return dataclasses.replace(self, controller=controller, steps=steps, controller_files=files, mask_bodies=bodies)
+        shifts = {k: appearance.canonical(appearance.parse(getattr(self, k), "--" + k))
+                  for k in ("appearance", "randomize")}
+        return dataclasses.replace(self, controller=controller, steps=steps, controller_files=files, mask_bodies=bodies,
+                                   **shifts)
+
+
+def shift_of(cfg: CollectConfig) -> tuple[dict[str, Any], str] | None:
+    """(spec, mode) of ``--appearance`` (mode shift) or ``--randomize`` (mode randomize), None for clean renders; a
+    bad table is a one-line UsageError (envs/appearance.py)."""
+    for name, mode in (("appearance", "shift"), ("randomize", "randomize")):
+        spec = appearance.parse(getattr(cfg, name), "--" + name)
+        if spec:
+            return spec, mode
+    return None
 
 
 def check_init_success(env: str, init: str | None, success: str | None, need_success: bool = True) -> None:
@@ -303,13 +337,18 @@ def initial_state(env: Any, init: Any, spec: str, seed: int) -> np.ndarray:
 
 
 def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int, *, success: Any = None,
-            init: Any = None, init_spec: str = "", segment: np.ndarray | None = None) -> Trajectory:
+            init: Any = None, init_spec: str = "", segment: np.ndarray | None = None,
+            shift: tuple[dict[str, Any], str] | None = None, plate: bool = False) -> Trajectory:
     """One trajectory: frames/states at t = 0..steps, the action applied after each (the last row is zero).
 
     ``init`` (the --init function) draws the initial state; ``success`` (a success.Predicate) labels it, else the
     env's ``is_success(final state)``. After a step that says ``terminated`` the last frame and state repeat and no
     action is applied (module docstring). ``segment`` (bool over the model's geoms, ``segmentation_geoms``): record
-    each frame's segmentation mask of those geoms too."""
+    each frame's segmentation mask of those geoms too. ``shift`` ((spec, mode), ``shift_of``): this trajectory's
+    appearance draw, seeded by ``seed``, set before the reset (envs/appearance.py); ``plate``: record the first
+    view with the system hidden (``appearance.render_plate``)."""
+    if shift is not None:
+        appearance.apply(env, shift[0], shift[1], seed)
     obs, _ = env.reset(seed=seed)
     if init is not None:
         obs, _ = env.reset(seed=seed, options={"state": initial_state(env, init, init_spec or "init", seed)})
@@ -323,6 +362,7 @@ def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int, *
     states = np.empty((steps + 1, len(env.get_state())), dtype=np.float64)
     actions = np.zeros((steps + 1, m), dtype=np.float64)
     segs = None if segment is None else np.zeros((steps + 1, env.size, env.size), dtype=bool)
+    empty = appearance.render_plate(env) if plate else None
     terminated_at: int | None = None
     for t in range(steps + 1):
         if terminated_at is not None and t > terminated_at:  # after termination: the last frame and state again
@@ -365,7 +405,7 @@ def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int, *
     else:
         view = trajectory_view(states, actions, frames, terminated_at, tuple(getattr(env, "state_names", ())), seed)
         label = int(success(view))
-    return Trajectory(frames, states, actions, label, seed, f"traj_{index:05d}", terminated_at, segs)
+    return Trajectory(frames, states, actions, label, seed, f"traj_{index:05d}", terminated_at, segs, empty)
 
 
 def _segmentation(env: Any, geoms: np.ndarray) -> np.ndarray:
@@ -421,7 +461,7 @@ def _worker_init(cfg_dict: dict[str, Any], root: str, writes: bool = True) -> No
     ctrl = make_controller(cfg.controller, cfg.env, env, cfg.controller_options)
     _WORKER.update(cfg=cfg, env=env, ctrl=ctrl, project=Project(root) if writes else None,
                    success=make_predicate(cfg.success, env), init=load_init(cfg.init) if cfg.init else None,
-                   segment=segmentation_geoms(cfg, env))
+                   segment=segmentation_geoms(cfg, env), shift=shift_of(cfg))
 
 
 def _worker_close() -> None:
@@ -437,7 +477,8 @@ def _collect_one(index: int) -> tuple[int, int, int, int | None, bytes | None]:
     w = _WORKER
     cfg: CollectConfig = w["cfg"]
     traj = rollout(w["env"], w["ctrl"], cfg.controller, cfg.steps, trajectory_seed(cfg.seed, index), index,
-                   success=w["success"], init=w["init"], init_spec=cfg.init or "", segment=w["segment"])
+                   success=w["success"], init=w["init"], init_spec=cfg.init or "", segment=w["segment"],
+                   shift=w["shift"], plate=cfg.plate)
     data = None
     if w["project"] is None:
         data = trajectory_bytes(traj)
@@ -545,6 +586,9 @@ def _run(project: Project, cfg: CollectConfig, cb: Callbacks, stack: contextlib.
             cb.note(f"environment {cfg.env!r} has no segmentation rendering: no segmentation masks recorded (mask "
                     "uses the colour method)")
         seg_bodies = None if segment is None else _segmented_bodies(probe.model, segment)
+        shift = shift_of(cfg)
+        if shift is not None:  # a kind this env cannot show stops collect here, in one line
+            appearance.apply(probe, shift[0], shift[1], trajectory_seed(cfg.seed, 0))
         first = _probe_plugins(cfg, probe, ctrl, segment)
     finally:
         probe.close()
@@ -613,6 +657,10 @@ def _run(project: Project, cfg: CollectConfig, cb: Callbacks, stack: contextlib.
             cb.note(f"{len(lacking)} of {cfg.n} trajectories were collected without segmentation masks (e.g. "
                     f"{paths[lacking[0]].name}): none recorded for the dataset, mask uses the colour method; collect "
                     "into a new --project to record them")
+    if shift is not None:
+        extra["appearance"] = appearance.record(*shift)
+    if cfg.plate and all(has_plate(p) for p in paths):  # mask --method background uses them
+        extra["plates"] = True
     if cfg.controller_files:  # a changed policy file makes this dataset (and all after it) stale
         extra["sources"] = {project.relpath(p): h for p, h in cfg.controller_files.items()}
     return rec.finish(outputs=paths, figures=figures, command="collect", extra=extra)
@@ -651,4 +699,4 @@ def _probe_plugins(cfg: CollectConfig, env: Any, ctrl: Any, segment: np.ndarray 
     if not user_code:
         return None
     return rollout(env, ctrl, cfg.controller, cfg.steps, trajectory_seed(cfg.seed, 0), 0, success=predicate,
-                   init=init, init_spec=cfg.init or "", segment=segment)
+                   init=init, init_spec=cfg.init or "", segment=segment, shift=shift_of(cfg), plate=cfg.plate)

@@ -14,6 +14,9 @@ Trajectory file ``data/traj_NNNNN.npz`` (written by collect and import)::
     segmentation  bool (T, H, W)   only where collect recorded segmentation masks: True where the frame shows a geom
                                    of the system's bodies (MuJoCo segmentation rendering of the same view as the
                                    frame, collect --mask-bodies); the frames are the same with or without it
+    plate    uint8 (H, W, 3)       only where collect recorded a background plate: the first frame's view with the
+                                   system's geoms hidden (the empty scene a fixed camera sees; mask --method
+                                   background); the frames are the same with or without it
 
 Mask file ``masks/traj_NNNNN.npz`` (written by mask)::
 
@@ -33,7 +36,7 @@ from .errors import DataError
 from .fileio import atomic_save_npz, atomic_write_bytes, load_npz, npz_bytes
 
 __all__ = ["Trajectory", "save_trajectory", "trajectory_bytes", "load_trajectory", "save_masks", "load_masks", "load_label", "load_states",
-           "load_terminated_at", "has_segmentation"]
+           "load_terminated_at", "has_segmentation", "has_plate"]
 
 TRAJ_KEYS = ("frames", "states", "actions", "label", "seed", "name")
 MASK_KEYS = ("masks", "label")
@@ -51,6 +54,8 @@ class Trajectory:
     terminated_at: int | None = None
     #: None: not recorded; else bool (T, H, W), the exact mask of the system in each frame.
     segmentation: np.ndarray | None = None
+    #: None: not recorded; else uint8 (H, W, 3), the view of the first frame without the system.
+    plate: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.frames.shape[0])
@@ -78,6 +83,11 @@ def trajectory_bytes(traj: Trajectory) -> bytes:
         if seg.dtype != bool or seg.shape != traj.frames.shape[:3]:
             raise DataError(f"segmentation of {traj.name} must be bool {traj.frames.shape[:3]}, got {seg.dtype}{seg.shape}")
         extra["segmentation"] = seg
+    if traj.plate is not None:
+        plate = np.asarray(traj.plate)
+        if traj.frames.ndim != 4 or plate.dtype != np.uint8 or plate.shape != traj.frames.shape[1:]:
+            raise DataError(f"plate of {traj.name} must be uint8 {traj.frames.shape[1:]}, got {plate.dtype}{plate.shape}")
+        extra["plate"] = plate
     return npz_bytes(
         frames=traj.frames,
         states=np.asarray(traj.states, dtype=np.float64),
@@ -102,7 +112,11 @@ def load_trajectory(path: Path) -> Trajectory:
     if seg is not None and (seg.dtype != bool or seg.shape != frames.shape[:3]):
         raise DataError(f"trajectory file {path} has malformed segmentation masks {seg.dtype}{seg.shape} (frames "
                         f"{frames.shape}): delete it and re-run `vmorals collect`")
-    return Trajectory(frames, d["states"], d["actions"], label, int(d["seed"]), str(d["name"]), term, seg)
+    plate = d.get("plate")
+    if plate is not None and (plate.dtype != np.uint8 or plate.shape != frames.shape[1:]):
+        raise DataError(f"trajectory file {path} has a malformed background plate {plate.dtype}{plate.shape} (frames "
+                        f"{frames.shape}): delete it and re-run `vmorals collect`")
+    return Trajectory(frames, d["states"], d["actions"], label, int(d["seed"]), str(d["name"]), term, seg, plate)
 
 
 def save_masks(path: Path, masks: np.ndarray, label: int) -> Path:
@@ -144,12 +158,17 @@ def load_states(path: Path) -> np.ndarray:
     return _read(path, lambda npz: np.asarray(npz["states"], dtype=np.float64))
 
 
-def has_segmentation(path: Path) -> bool:
+def has_segmentation(path: Path, member: str = "segmentation") -> bool:
     """Whether a trajectory file holds segmentation masks (read from its member names, nothing decompressed)."""
     import zipfile
 
     try:
         with zipfile.ZipFile(path) as zf:
-            return "segmentation.npy" in zf.namelist()
+            return f"{member}.npy" in zf.namelist()
     except Exception as exc:
         raise DataError(f"file {path} is corrupt or truncated ({type(exc).__name__}): delete it and re-run") from exc
+
+
+def has_plate(path: Path) -> bool:
+    """Whether a trajectory file holds a background plate (read from its member names, nothing decompressed)."""
+    return has_segmentation(path, "plate")

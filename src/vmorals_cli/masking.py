@@ -39,13 +39,18 @@ from .errors import DataError, UsageError
 from .fileio import atomic_write_bytes, atomic_write_json, kill_point, read_json
 from .project import Project
 
-__all__ = ["MaskConfig", "run", "mask_frames", "mask_segmentation", "preview_image", "resolve_method", "METHODS",
+__all__ = ["MaskConfig", "run", "mask_frames", "mask_segmentation", "preview_image", "resolve_method", "METHODS", "BG_MODELS",
            "MAX_EMPTY_FRACTION"]
 
 #: A mask set with more empty masks than this (a share of all frames) is refused: nothing can be learnt from it.
 MAX_EMPTY_FRACTION = 0.5
 #: ``--method`` values.
-METHODS = ("auto", "colour", "segmentation")
+METHODS = ("auto", "colour", "segmentation", "background")
+#: ``--bg-model`` values: the static-background model of ``--method background``.
+BG_MODELS = ("auto", "plate", "median", "mog2", "knn")
+#: The lowest distance to the background (0-255) ``--method background`` counts as the system when Otsu's threshold
+#: is used (``--bg-threshold`` left out): a frame without the system, or with noise only, is not split at noise level.
+BG_FLOOR = 20.0
 
 
 def _ints(n: int, flag: str) -> Callable[[str], tuple[int, ...]]:
@@ -68,8 +73,20 @@ class MaskConfig:
     size: int = option(32, "Output mask size in pixels (square).", "--size")
     method: str = option("auto", "How the masks are made: segmentation (the exact masks collect recorded from "
                          "MuJoCo's segmentation rendering), colour (the colour threshold: --threshold, --otsu, "
-                         "--hsv-range, --background) or auto (segmentation where collect recorded it and no colour "
-                         "option is given, else colour).", "--method")
+                         "--hsv-range, --background), background (a static background per trajectory, for a fixed "
+                         "camera and any background: --bg-model, --threshold; what a real camera gives) or auto "
+                         "(segmentation where collect recorded it and no colour option is given, else colour).",
+                         "--method")
+    bg_model: str = option("auto", "The background model of --method background, per trajectory: plate (the "
+                           "background plate collect recorded: its view without the system), median (the per-pixel "
+                           "median over its frames), each then --threshold on the max channel distance to it; mog2 or "
+                           "knn (OpenCV's MOG2 / KNN subtractors learnt over its frames, then applied to each with "
+                           "their own default thresholds); auto: plate where the trajectory has one, else median.",
+                           "--bg-model")
+    bg_threshold: float | None = option(None, "Distance (max over channels, 0-255) to the background model above "
+                                        "which a pixel is the system, for --method background with --bg-model "
+                                        "plate or median.", "--bg-threshold",
+                                        show_default=f"Otsu's per frame, at least {BG_FLOOR:g}")
     noise: float = option(0.0, "Standard deviation of the Gaussian noise added to the RGB frames before masking, "
                           "in 0-255 units (0 = none).", "--noise")
     denoise: bool = option(False, "Median-filter before segmenting and keep only the large connected components "
@@ -99,6 +116,22 @@ class MaskConfig:
         check_range(self, "seed", 0, None)
         if self.method not in METHODS:
             raise UsageError(f"--method must be one of {', '.join(METHODS)}, got {self.method!r}")
+        if self.bg_model not in BG_MODELS:
+            raise UsageError(f"--bg-model must be one of {', '.join(BG_MODELS)}, got {self.bg_model!r}")
+        if self.method != "background" and self.bg_model != BG_MODELS[0]:
+            raise UsageError(f"--bg-model {self.bg_model} is the background model of --method background: add "
+                             "--method background, or leave it out")
+        if self.bg_threshold is not None and not 0 <= self.bg_threshold < 255:
+            raise UsageError(f"--bg-threshold must be in [0, 255), got {self.bg_threshold}")
+        if self.method != "background" and self.bg_threshold is not None:
+            raise UsageError("--bg-threshold is the threshold of --method background: add --method background, or "
+                             "use --threshold (the colour method's)")
+        if self.method == "background":
+            fixed = [f for f in colour_options(self) if f not in ("--noise", "--denoise")]
+            if fixed:
+                raise UsageError(f"--method background takes no {', '.join(fixed)}: options of the colour method (it "
+                                 "models each trajectory's background from its plate or frames; its threshold is "
+                                 "--bg-threshold)")
         if self.method == "segmentation" and colour_options(self):
             raise UsageError(f"--method segmentation takes no {', '.join(colour_options(self))}: options of the colour "
                              "method (the segmentation masks are exact); leave them out, or use --method colour")
@@ -132,6 +165,8 @@ def resolve_method(cfg: MaskConfig, data_rec: dict[str, Any]) -> str:
     recorded = isinstance(data_rec.get("segmentation"), dict)
     if cfg.method == "auto":
         return "segmentation" if recorded and not colour_options(cfg) else "colour"
+    if cfg.method == "background":
+        return cfg.method
     if cfg.method == "segmentation" and not recorded:
         why = ("this data came from `vmorals import`" if data_rec.get("command") == "import" else
                "this dataset was collected without them (before they were recorded, with --no-segmentation, or from "
@@ -173,14 +208,23 @@ def _background(frame: np.ndarray) -> np.ndarray:
     return np.median(border, axis=0)
 
 
-def mask_frames(frames: np.ndarray, cfg: MaskConfig, rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(masks uint8 (T, size, size) in {0,1}, the frames as segmented (after crop and noise), uint8)."""
+def mask_frames(frames: np.ndarray, cfg: MaskConfig, rng: np.random.Generator | None = None,
+                plate: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(masks uint8 (T, size, size) in {0,1}, the frames as segmented (after crop and noise), uint8). ``plate``: the
+    trajectory's background plate (uint8 (H, W, 3)), for ``--method background``."""
     import cv2
 
     frames = _crop(np.asarray(frames), cfg)
     binary_input = frames.ndim == 3
+    if plate is not None and cfg.method == "background" and not binary_input:
+        plate = _crop(np.asarray(plate)[None], cfg)[0]
+    else:
+        plate = None
     if cfg.noise > 0:
         rng = rng or np.random.default_rng(cfg.seed)
+        if plate is not None:  # a plate is shot by the same camera: as noisy as the frames
+            noise = rng.normal(0.0, cfg.noise, plate.shape).astype(np.float32)
+            plate = np.clip(plate.astype(np.float32) + noise, 0, 255).astype(np.uint8)
         noisy = frames.astype(np.float32) + rng.normal(0.0, cfg.noise, frames.shape).astype(np.float32)
         if binary_input:
             noisy = frames.astype(np.float32) * (255.0 if frames.max() <= 1 else 1.0) + (noisy - frames)
@@ -188,14 +232,15 @@ def mask_frames(frames: np.ndarray, cfg: MaskConfig, rng: np.random.Generator | 
     if binary_input and cfg.noise == 0:
         fg = (frames > 0).astype(np.uint8) * 255
         seen = fg
+    elif cfg.method == "background" and not binary_input:
+        seen = frames
+        fg = _background_subtract(frames, cfg, plate)
     else:
         seen = frames
         bg = None if binary_input or cfg.background is None else np.asarray(cfg.background, dtype=np.float32)
         if bg is None and not binary_input and cfg.hsv_range is None:
             bg = _background(frames[0]).astype(np.float32)
         fg = np.empty(frames.shape[:3], dtype=np.uint8)
-        # 2x2: a 3x3 opening would erase the 2-3 px wide links of 64 px frames
-        kernel = np.ones((2, 2), np.uint8)
         for t in range(frames.shape[0]):
             img = frames[t]
             if cfg.denoise:
@@ -213,14 +258,55 @@ def mask_frames(frames: np.ndarray, cfg: MaskConfig, rng: np.random.Generator | 
                     if cfg.denoise:  # noisy background: never below Otsu's split of this frame
                         th = max(th, cv2.threshold(d8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)[0])
                     m = (dist > th).astype(np.uint8) * 255
-            # open then close; the opposite anchors make the even kernel's erosion and dilation undo each
-            # other's half-pixel shift (cv2.morphologyEx with a 2x2 kernel moves shapes by one pixel)
-            m = cv2.dilate(cv2.erode(m, kernel, anchor=(0, 0)), kernel, anchor=(1, 1))
-            m = cv2.erode(cv2.dilate(m, kernel, anchor=(0, 0)), kernel, anchor=(1, 1))
-            if cfg.denoise:
-                m = _keep_large_components(m)
-            fg[t] = m
+            fg[t] = _clean(m, cfg.denoise)
     return _resize(fg, cfg.size), seen
+
+
+def _clean(m: np.ndarray, denoise: bool) -> np.ndarray:
+    """A foreground image (0/255) opened then closed with a 2x2 kernel (a 3x3 opening would erase the 2-3 px wide
+    links of 64 px frames); with denoise, only the large connected components kept."""
+    import cv2
+
+    kernel = np.ones((2, 2), np.uint8)
+    # the opposite anchors make the even kernel's erosion and dilation undo each other's half-pixel shift
+    # (cv2.morphologyEx with a 2x2 kernel moves shapes by one pixel)
+    m = cv2.dilate(cv2.erode(m, kernel, anchor=(0, 0)), kernel, anchor=(1, 1))
+    m = cv2.erode(cv2.dilate(m, kernel, anchor=(0, 0)), kernel, anchor=(1, 1))
+    return _keep_large_components(m) if denoise else m
+
+
+def _background_subtract(frames: np.ndarray, cfg: MaskConfig, plate: np.ndarray | None = None) -> np.ndarray:
+    """``--method background``: (T, H, W) foreground 0/255 of one trajectory's RGB frames (T, H, W, 3) against a
+    static background (``--bg-model``): the plate (``plate``, the view without the system) or the per-pixel median
+    over time, and the max channel distance to it over ``--threshold`` (Otsu's per frame with --otsu); or OpenCV's
+    MOG2 / KNN subtractor learnt over all the frames and then applied to each with learning off; then the colour
+    method's clean-up. ``auto`` is the plate when there is one, else the median."""
+    import cv2
+
+    model = cfg.bg_model if cfg.bg_model != "auto" else "plate" if plate is not None else "median"
+    if model == "plate" and plate is None:
+        raise DataError("--bg-model plate needs the background plates `vmorals collect` records (--plate, on by "
+                        "default) and this trajectory has none: use --bg-model median, mog2 or knn, or auto")
+    if cfg.denoise:
+        frames = np.stack([cv2.medianBlur(f, 5) for f in frames])
+        plate = None if plate is None else cv2.medianBlur(plate, 5)
+    if model in ("plate", "median"):
+        bg = (plate if model == "plate" else np.median(frames, axis=0)).astype(np.int16)
+        dist = np.abs(frames.astype(np.int16) - bg).max(axis=3).astype(np.uint8)
+        if cfg.bg_threshold is None:  # Otsu's split of each frame's distances: it halves the antialiased rim
+            th = np.array([max(BG_FLOOR, cv2.threshold(d, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)[0])
+                           for d in dist])
+            raw = (dist > th[:, None, None]).astype(np.uint8) * 255
+        else:
+            raw = (dist > cfg.bg_threshold).astype(np.uint8) * 255
+    else:
+        make = (cv2.createBackgroundSubtractorMOG2 if cfg.bg_model == "mog2" else cv2.createBackgroundSubtractorKNN)
+        sub = make(history=len(frames), detectShadows=False)
+        for f in frames:
+            sub.apply(f, learningRate=-1)
+        raw = np.stack([sub.apply(f, learningRate=0) for f in frames])
+        raw = np.where(raw > 127, 255, 0).astype(np.uint8)
+    return np.stack([_clean(m, cfg.denoise) for m in raw])
 
 
 def _keep_large_components(m: np.ndarray, fraction: float = 0.1) -> np.ndarray:
@@ -357,7 +443,7 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
                                         "`vmorals collect`, or use --method colour")
                     fresh, seen = mask_segmentation(traj.segmentation, traj.frames, cfg)
                 else:
-                    fresh, seen = mask_frames(traj.frames, cfg, rng)
+                    fresh, seen = mask_frames(traj.frames, cfg, rng, traj.plate)
                 if masks is None:
                     masks = fresh
                     save_masks(mpath, masks, traj.label)

@@ -43,7 +43,7 @@ import mujoco
 import numpy as np
 
 __all__ = ["KINDS", "SIZES", "BACKGROUNDS", "MODES", "parse", "canonical", "apply", "add_elements",
-           "prepare_model", "build_model", "photo_texture", "appearance_rng", "STREAM"]
+           "prepare_model", "build_model", "photo_texture", "appearance_rng", "record", "render_plate", "STREAM"]
 
 #: The generator stream of the appearance draws (apart from the initial state's, which uses the seed itself).
 STREAM = 0xA99EA2
@@ -147,6 +147,12 @@ def canonical(spec: dict[str, Any] | None) -> str | None:
             v = spec[key]
             parts.append(f'{key} = "{v}"' if isinstance(v, str) else f"{key} = {v!r}")
     return "{" + ", ".join(parts) + "}"
+
+
+def record(spec: dict[str, Any], mode: str) -> dict[str, Any]:
+    """What the data record keeps of a shift: its mode, its table, the sizes and how each trajectory is seeded."""
+    return {"mode": mode, "table": canonical(spec), "sizes": dict(spec),
+            "seeding": f"numpy SeedSequence([trajectory_seed(seed, i), {STREAM:#x}]) per trajectory i"}
 
 
 def appearance_rng(seed: int) -> np.random.Generator:
@@ -507,6 +513,22 @@ def _frame_quat(x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
     q = np.zeros(4)
     mujoco.mju_mat2Quat(q, np.column_stack([x, y, z]).reshape(-1))
     return q
+
+
+def render_plate(env: Any) -> np.ndarray | None:
+    """The env's current view with the system hidden (every geom of a body but the world body moved to the hidden
+    group for one render): the background plate of ``mask --method background``; None for an env without a MuJoCo
+    ``model`` or RGB frames of its own."""
+    model = getattr(env, "model", None)
+    if not hasattr(model, "geom_group") or not callable(getattr(env, "render", None)):
+        return None
+    groups = np.array(model.geom_group)
+    try:
+        model.geom_group[np.asarray(model.geom_bodyid) != 0] = HIDDEN_GROUP
+        plate = np.asarray(env.render(), dtype=np.uint8).copy()
+    finally:
+        model.geom_group[:] = groups
+    return plate if plate.ndim == 3 and plate.shape[2] == 3 else None
 
 
 def apply(env: Any, spec: dict[str, Any] | None, mode: str, seed: int) -> dict[str, Any]:
