@@ -365,8 +365,9 @@ def test_init_draws_the_initial_state_and_bad_init_is_one_line(tmp_path, rules):
 def test_builtin_trajectory_files_keep_their_format(tmp_path):
     assert cli("-p", tmp_path, *small("pendulum")).exit_code == 0
     with np.load(Project(tmp_path).traj_path(0)) as npz:
-        # no terminated_at: the built-ins never end early; segmentation: the masks collect records (mask --method)
-        assert sorted(npz.files) == sorted(TRAJ_KEYS + ("segmentation",))
+        # no terminated_at: the built-ins never end early; segmentation: the masks collect records (mask --method);
+        # plate: the background plate (mask --method background)
+        assert sorted(npz.files) == sorted(TRAJ_KEYS + ("segmentation", "plate"))
     rec = Project(tmp_path).record("data")
     assert "terminated_early" not in rec["figures"]
     assert {rec["params"][k] for k in ("camera", "init", "success")} == {None}

@@ -313,13 +313,16 @@ def system_geoms(model: Any, bodies: Sequence[str] | None = None) -> np.ndarray:
     children), by default of every body but the world body (the moving system: the floor, walls and anything else
     fixed in the worldbody are left out). An unknown name raises a one-line ValueError naming the bodies."""
     body_of = np.asarray(model.geom_bodyid, dtype=np.int64)
+    # the backdrop and distractors of `collect --appearance` (world geoms named appearance_*) are never the system
+    shown = np.array([not (mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or "").startswith("appearance_")
+                      for g in range(model.ngeom)], dtype=bool)
     if bodies is None:
-        return body_of != 0
+        return (body_of != 0) & shown
     names = body_names(model)
     unknown = [b for b in bodies if b not in names]
     if unknown:
         raise ValueError(f"no body named {', '.join(map(repr, unknown))} (bodies: {', '.join(names)})")
-    return np.isin(body_of, [names.index(b) for b in bodies])
+    return np.isin(body_of, [names.index(b) for b in bodies]) & shown
 
 
 def segmentation_mask(seg: np.ndarray, geoms: np.ndarray) -> np.ndarray:
