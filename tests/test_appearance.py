@@ -215,3 +215,24 @@ def test_plates_leave_the_frames_alone_and_bad_mask_options_are_one_line(cli, tm
                          (["--method", "background", "--bg-threshold", "300"], "--bg-threshold must be in [0, 255)"),
                          (["--method", "background", "--hsv-range", "0,0,0,10,10,10"], "takes no --hsv-range")):
         one_line_error(cli("mask", *args, "--no-progress", project_dir=p), 2, needle)
+
+
+def test_one_plate_image_for_every_trajectory(cli, tmp_path):
+    """`mask --method background --plate FILE`: an image of the empty scene (imported footage of a fixed camera)
+    serves every trajectory; the same plate as collect recorded gives the same masks; a wrong size is one line."""
+    proj, _, trajs = _collect(tmp_path, env="cartpole", n=2, steps=4, size=32)
+    png = tmp_path / "empty.png"
+    cv2.imwrite(str(png), cv2.cvtColor(trajs[0].plate, cv2.COLOR_RGB2BGR))
+    res = cli("mask", "--method", "background", "--plate", str(png), "--size", "16", "--no-progress",
+              project_dir=tmp_path)
+    assert res.exit_code == 0, res.output
+    for i, t in enumerate(trajs):
+        want = mask_frames(t.frames, MaskConfig(size=16, method="background"), plate=t.plate)[0]
+        assert np.array_equal(load_masks(proj.mask_path(i))[0], want)
+    assert any(k.endswith("empty.png") for k in proj.record("mask")["inputs"])
+    cv2.imwrite(str(png), np.zeros((8, 8, 3), np.uint8))
+    one_line_error(cli("mask", "--method", "background", "--plate", str(png), "--no-progress", project_dir=tmp_path),
+                   1, "is 8x8 px", "are 32x32")
+    one_line_error(cli("mask", "--plate", str(png), "--no-progress", project_dir=tmp_path), 2, "add --method background")
+    one_line_error(cli("mask", "--method", "background", "--plate", str(tmp_path / "none.png"), "--no-progress",
+                       project_dir=tmp_path), 1, "not a readable image file")

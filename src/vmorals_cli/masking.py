@@ -5,7 +5,11 @@ files' ``segmentation`` arrays, MuJoCo segmentation rendering: collect.py), crop
 as below; ``colour`` segments the frames by colour (below); ``auto`` (the default) is ``segmentation`` when the data
 record says collect recorded them (its ``segmentation`` entry) and no colour option is given (``--noise``,
 ``--denoise``, ``--background``, ``--hsv-range``, ``--threshold`` other than the default, ``--otsu``), else ``colour``:
-data collected before the masks were recorded and imported videos mask by colour as before.
+data collected before the masks were recorded and imported videos mask by colour as before. ``background`` (never
+picked by auto) subtracts a static background per trajectory: the background plate collect recorded with it (or
+``--plate FILE``, one image of the empty scene for every trajectory: imported footage of a fixed camera), or a model
+learnt from the trajectory's frames (the per-pixel median, OpenCV's MOG2 / KNN); the distance to it over Otsu's
+threshold (at least ``BG_FLOOR``) or ``--bg-threshold``; then the colour method's clean-up below.
 
 Colour, per frame: crop (optional) -> Gaussian noise (optional, sigma in 0-255 intensity units, seeded per trajectory) ->
 denoise (optional: median blur, and the threshold raised to at least Otsu's) -> foreground = pixels whose colour is farther than ``threshold`` (max channel
@@ -27,6 +31,7 @@ import dataclasses
 import json
 import shutil
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -74,7 +79,7 @@ class MaskConfig:
     method: str = option("auto", "How the masks are made: segmentation (the exact masks collect recorded from "
                          "MuJoCo's segmentation rendering), colour (the colour threshold: --threshold, --otsu, "
                          "--hsv-range, --background), background (a static background per trajectory, for a fixed "
-                         "camera and any background: --bg-model, --threshold; what a real camera gives) or auto "
+                         "camera and any background: --bg-model, --bg-threshold, --plate; what a real camera gives) or auto "
                          "(segmentation where collect recorded it and no colour option is given, else colour).",
                          "--method")
     bg_model: str = option("auto", "The background model of --method background, per trajectory: plate (the "
@@ -99,6 +104,9 @@ class MaskConfig:
     hsv_range: tuple[int, int, int, int, int, int] | None = option(
         None, "Foreground HSV range h0,s0,v0,h1,s1,v1 (OpenCV units, H 0-179); overrides the threshold.",
         "--hsv-range", parse=_ints(6, "--hsv-range"))
+    plate: str | None = option(None, "An image file (PNG, JPEG) of the empty scene, the frames' size: the background "
+                               "plate of every trajectory for --method background (imported footage of a fixed "
+                               "camera); it replaces the plates collect recorded.", "--plate", metavar="FILE")
     crop: tuple[int, int, int, int] | None = option(
         None, "Crop box x0,y0,x1,y1 in frame pixels, applied first (default: the whole frame).", "--crop",
         parse=_ints(4, "--crop"))
@@ -123,6 +131,11 @@ class MaskConfig:
                              "--method background, or leave it out")
         if self.bg_threshold is not None and not 0 <= self.bg_threshold < 255:
             raise UsageError(f"--bg-threshold must be in [0, 255), got {self.bg_threshold}")
+        if self.method != "background" and self.plate is not None:
+            raise UsageError("--plate is the background plate of --method background: add --method background, or "
+                             "leave it out")
+        if self.plate is not None and self.bg_model in ("median", "mog2", "knn"):
+            raise UsageError(f"--plate is not used by --bg-model {self.bg_model}: use --bg-model plate or auto")
         if self.method != "background" and self.bg_threshold is not None:
             raise UsageError("--bg-threshold is the threshold of --method background: add --method background, or "
                              "use --threshold (the colour method's)")
@@ -369,6 +382,23 @@ def _check_frames(project: Project, indices: list[int], cfg: MaskConfig) -> None
             raise UsageError(f"--crop {cfg.crop} lies outside the {shape[2]}x{shape[1]} frames of {path.name}")
 
 
+def _read_plate(project: Project, indices: list[int], path: str) -> np.ndarray:
+    """``--plate FILE`` as RGB uint8 (H, W, 3), checked against every trajectory's frame size (one-line DataErrors)."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise DataError(f"--plate {path}: not a readable image file (PNG, JPEG, ...)")
+    img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    for i in indices:
+        shape = _frames_shape(project.traj_path(i))
+        if len(shape) != 4 or tuple(shape[1:3]) != img.shape[:2]:
+            raise DataError(f"--plate {path} is {img.shape[1]}x{img.shape[0]} px, the frames of "
+                            f"{project.traj_path(i).name} are {'x'.join(map(str, shape[1:3][::-1]))}"
+                            f"{'' if len(shape) == 4 else ' and binary'}: shoot the plate with the same camera setting")
+    return img
+
+
 def _read_ident(path) -> Any:
     if not path.exists():
         return None
@@ -404,9 +434,14 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
             raise DataError(f"{len(lacking)} trajectory files (e.g. {project.traj_path(lacking[0]).name}) hold no "
                             "segmentation masks though the data record says they were recorded: re-run `vmorals "
                             "collect`, or use --method colour")
+    plate = _read_plate(project, indices, cfg.plate) if cfg.plate is not None else None
     project.recover_swap("masks")
     rec = project.start("mask", params=dataclasses.asdict(cfg))
     ident = {"params": dataclasses.asdict(cfg), "data_run_id": data_rec.get("run_id")}
+    if cfg.plate is not None:  # the same path with another image makes other masks
+        from .fileio import file_hash
+
+        ident["plate_sha256"] = file_hash(cfg.plate)
     ident = json.loads(json.dumps(ident))  # as read back (tuples are lists)
     marker = project.path("mask_params")
     in_place = _read_ident(marker) == ident
@@ -443,7 +478,7 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
                                         "`vmorals collect`, or use --method colour")
                     fresh, seen = mask_segmentation(traj.segmentation, traj.frames, cfg)
                 else:
-                    fresh, seen = mask_frames(traj.frames, cfg, rng, traj.plate)
+                    fresh, seen = mask_frames(traj.frames, cfg, rng, traj.plate if plate is None else plate)
                 if masks is None:
                     masks = fresh
                     save_masks(mpath, masks, traj.label)
@@ -485,5 +520,5 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
     }
     outputs = [project.mask_path(i) for i in indices] + [preview]
     return rec.finish(
-        inputs=[project.traj_path(i) for i in indices], outputs=outputs, figures=figures, upstream=["data"], command="mask"
+        inputs=[project.traj_path(i) for i in indices] + ([Path(cfg.plate)] if cfg.plate else []), outputs=outputs, figures=figures, upstream=["data"], command="mask"
     )
