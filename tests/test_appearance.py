@@ -236,3 +236,16 @@ def test_one_plate_image_for_every_trajectory(cli, tmp_path):
     one_line_error(cli("mask", "--plate", str(png), "--no-progress", project_dir=tmp_path), 2, "add --method background")
     one_line_error(cli("mask", "--method", "background", "--plate", str(tmp_path / "none.png"), "--no-progress",
                        project_dir=tmp_path), 1, "not a readable image file")
+
+
+def test_auto_masks_a_shifted_test_set_with_the_plate_and_randomized_data_with_the_segmentation(cli, tmp_path):
+    shift, rand = tmp_path / "shift", tmp_path / "rand"
+    assert cli(*small("pendulum", "--appearance", '{background = "texture"}', size=32), project_dir=shift).exit_code == 0
+    assert cli(*small("pendulum", "--randomize", '{background = "texture"}', size=32), project_dir=rand).exit_code == 0
+    for root, method in ((shift, "background"), (rand, "segmentation")):
+        res = cli("mask", "--size", "16", "--no-progress", project_dir=root)
+        assert res.exit_code == 0, res.output
+        assert Project(root).record("mask")["figures"]["method"] == method
+    masks, _ = load_masks(Project(shift).mask_path(1))
+    t = load_trajectory(Project(shift).traj_path(1))
+    assert np.array_equal(masks, mask_frames(t.frames, MaskConfig(size=16, method="background"), plate=t.plate)[0])

@@ -5,8 +5,8 @@ files' ``segmentation`` arrays, MuJoCo segmentation rendering: collect.py), crop
 as below; ``colour`` segments the frames by colour (below); ``auto`` (the default) is ``segmentation`` when the data
 record says collect recorded them (its ``segmentation`` entry) and no colour option is given (``--noise``,
 ``--denoise``, ``--background``, ``--hsv-range``, ``--threshold`` other than the default, ``--otsu``), else ``colour``:
-data collected before the masks were recorded and imported videos mask by colour as before. ``background`` (never
-picked by auto) subtracts a static background per trajectory: the background plate collect recorded with it (or
+data collected before the masks were recorded and imported videos mask by colour as before; a test-time shift
+(``collect --appearance``, with plates) is ``background``, never the exact masks. ``background`` subtracts a static background per trajectory: the background plate collect recorded with it (or
 ``--plate FILE``, one image of the empty scene for every trajectory: imported footage of a fixed camera), or a model
 learnt from the trajectory's frames (the per-pixel median, OpenCV's MOG2 / KNN); the distance to it over Otsu's
 threshold (at least ``BG_FLOOR``) or ``--bg-threshold``; then the colour method's clean-up below.
@@ -79,8 +79,9 @@ class MaskConfig:
     method: str = option("auto", "How the masks are made: segmentation (the exact masks collect recorded from "
                          "MuJoCo's segmentation rendering), colour (the colour threshold: --threshold, --otsu, "
                          "--hsv-range, --background), background (a static background per trajectory, for a fixed "
-                         "camera and any background: --bg-model, --bg-threshold, --plate; what a real camera gives) or auto "
-                         "(segmentation where collect recorded it and no colour option is given, else colour).",
+                         "camera and any background: --bg-model, --bg-threshold, --plate; what a real camera gives) or "
+                         "auto (colour when a colour option is given; else background for a `collect --appearance` "
+                         "test set, segmentation where collect recorded it, else colour).",
                          "--method")
     bg_model: str = option("auto", "The background model of --method background, per trajectory: plate (the "
                            "background plate collect recorded: its view without the system), median (the per-pixel "
@@ -172,12 +173,24 @@ def colour_options(cfg: MaskConfig) -> list[str]:
     return out
 
 
+def shifted_test_set(data_rec: dict[str, Any]) -> bool:
+    """Whether the data are a test-time shift (``collect --appearance``) with background plates: ``auto`` masks them
+    with ``background`` (the plate), as a real camera could, not with the exact segmentation."""
+    shift = data_rec.get("appearance")
+    return isinstance(shift, dict) and shift.get("mode") == "shift" and data_rec.get("plates") is True
+
+
 def resolve_method(cfg: MaskConfig, data_rec: dict[str, Any]) -> str:
-    """``colour`` or ``segmentation``: ``cfg.method``, with ``auto`` resolved against the data record; a
+    """``colour``, ``segmentation`` or ``background``: ``cfg.method``, with ``auto`` resolved against the data record
+    (background for a shifted test set, ``shifted_test_set``); a
     segmentation request on data without recorded masks is a one-line UsageError saying why and what works."""
     recorded = isinstance(data_rec.get("segmentation"), dict)
     if cfg.method == "auto":
-        return "segmentation" if recorded and not colour_options(cfg) else "colour"
+        if colour_options(cfg):
+            return "colour"
+        if shifted_test_set(data_rec):  # scored with the masks a real camera gives, never the exact ones
+            return "background"
+        return "segmentation" if recorded else "colour"
     if cfg.method == "background":
         return cfg.method
     if cfg.method == "segmentation" and not recorded:
@@ -435,6 +448,7 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
                             "segmentation masks though the data record says they were recorded: re-run `vmorals "
                             "collect`, or use --method colour")
     plate = _read_plate(project, indices, cfg.plate) if cfg.plate is not None else None
+    resolved = dataclasses.replace(cfg, method=method)  # what mask_frames runs
     project.recover_swap("masks")
     rec = project.start("mask", params=dataclasses.asdict(cfg))
     ident = {"params": dataclasses.asdict(cfg), "data_run_id": data_rec.get("run_id")}
@@ -478,7 +492,7 @@ def run(project: Project, cfg: MaskConfig, callbacks: Callbacks | None = None) -
                                         "`vmorals collect`, or use --method colour")
                     fresh, seen = mask_segmentation(traj.segmentation, traj.frames, cfg)
                 else:
-                    fresh, seen = mask_frames(traj.frames, cfg, rng, traj.plate if plate is None else plate)
+                    fresh, seen = mask_frames(traj.frames, resolved, rng, traj.plate if plate is None else plate)
                 if masks is None:
                     masks = fresh
                     save_masks(mpath, masks, traj.label)
