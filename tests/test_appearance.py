@@ -249,3 +249,26 @@ def test_auto_masks_a_shifted_test_set_with_the_plate_and_randomized_data_with_t
     masks, _ = load_masks(Project(shift).mask_path(1))
     t = load_trajectory(Project(shift).traj_path(1))
     assert np.array_equal(masks, mask_frames(t.frames, MaskConfig(size=16, method="background"), plate=t.plate)[0])
+
+
+def test_the_humanoid_and_an_env_by_id_take_the_kinds_they_can_show():
+    """The Humanoid: camera (its tracking view), light, body and background (its floor); dmc:cartpole-balance: a
+    model camera, light, body, background (its floor). Each changes the frame; the state is the env's own."""
+    from vmorals_cli.envs.humanoid import HumanoidEnv
+    from vmorals_cli.envs.ids import env_class
+
+    for env in (HumanoidEnv(render_mode="rgb_array", size=32), env_class("dmc:cartpole-balance")(render_mode="rgb_array", size=32)):
+        try:
+            env.reset(seed=2)
+            clean, state = env.render(), env.get_state()
+            for spec in ('{camera_jitter = 0.2}', '{camera_rotate = "large"}', '{light = "large"}', '{body = "large"}',
+                         '{background = "colour"}', '{background = "checker"}'):
+                appearance.apply(env, appearance.parse(spec), "shift", 5)
+                env.reset(seed=2)
+                assert not np.array_equal(env.render(), clean), spec
+                assert np.array_equal(env.get_state(), state)
+            appearance.apply(env, None, "shift", 5)
+            env.reset(seed=2)
+            assert np.array_equal(env.render(), clean)
+        finally:
+            env.close()
