@@ -35,6 +35,8 @@ from vmorals_cli.envs.appearance import KINDS
 from vmorals_cli.masking import MaskConfig, mask_frames, mask_segmentation
 from vmorals_cli.project import Project
 
+from mask_iou import iou  # benchmarks/ is on the path when this script runs
+
 SHIFTS = {"clean": None, "large": '{background = "texture"}',
           "all": "{" + ", ".join(f'{k} = "large"' for k in KINDS) + "}"}
 PRESET_OF = {"acrobot-balance": "acrobot"}
@@ -43,13 +45,6 @@ PRESET_OF = {"acrobot-balance": "acrobot"}
 def preset(env: str) -> dict:
     name = PRESET_OF.get(env, env)
     return tomllib.loads(resources.files("vmorals_cli.presets").joinpath(f"{name}.toml").read_text())
-
-
-def iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Per-frame IoU of (T, S, S) bool masks (1 where both are empty)."""
-    inter = (a & b).reshape(len(a), -1).sum(axis=1)
-    union = (a | b).reshape(len(a), -1).sum(axis=1)
-    return np.where(union > 0, inter / np.maximum(union, 1), 1.0)
 
 
 def main() -> None:

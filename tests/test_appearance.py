@@ -20,18 +20,11 @@ from vmorals_cli.envs.pendulum import PendulumEnv
 from vmorals_cli.masking import MaskConfig, mask_frames, mask_segmentation
 from vmorals_cli.project import Project
 
+from test_segmentation import one_line_error
+
 
 def small(env="pendulum", *more, n=2, steps=3, size=16):
     return ["collect", "--env", env, "-n", str(n), "--steps", str(steps), "--size", str(size), "--no-progress", *more]
-
-
-def one_line_error(res, code, *needles):
-    lines = [ln for ln in res.output.strip().splitlines() if ln.strip()]
-    assert res.exit_code == code, res.output
-    assert len(lines) == 1 and "Traceback" not in res.output, res.output
-    for n in needles:
-        assert n in lines[0], lines[0]
-    return lines[0]
 
 
 def iou(a, b):
