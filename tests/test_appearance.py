@@ -72,6 +72,9 @@ def test_specs_resolve_sizes_and_keep_one_canonical_text():
     assert appearance.parse(text) == spec and appearance.canonical(appearance.parse("{}")) is None
     cfg = collect.CollectConfig(appearance='{distractors = "large", light = 0.5}').resolved()
     assert cfg.appearance == "{light = 0.5, distractors = 3}"
+    table = collect.CollectConfig(appearance={"distractors": "large", "light": 0.5})  # a preset's table
+    table.check()
+    assert table.resolved().appearance == cfg.appearance
 
 
 #: Per kind: whether the system's pixels move (the segmentation changes) and where the frames change.

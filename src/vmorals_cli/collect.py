@@ -113,14 +113,15 @@ class CollectConfig:
                                  "(fn(final_state), or fn(trajectory) with a parameter named trajectory; returns a "
                                  "bool). Required for gym:/dmc: envs.", "--success",
                                  show_default="the env's own is_success")
-    appearance: str | None = option(None, "Shifted renders (a test-time shift): a TOML table of camera_jitter, "
+    appearance: str | dict[str, Any] | None = option(None, "Shifted renders (a test-time shift): a TOML table of camera_jitter, "
                                     "camera_rotate, light, background, body, distractors, each drawn per trajectory at "
                                     "exactly its size (a number, or small / large), e.g. \"{camera_jitter = 0.05, light "
                                     "= 0.5, background = 'texture'}\"; docs/environments.md. Part of the dataset's "
-                                    "identity.", "--appearance", metavar="TABLE", show_default="clean renders")
-    randomize: str | None = option(None, "Randomised renders for training data: the same table as --appearance, each "
+                                    "identity.", "--appearance", metavar="TABLE", show_default="clean renders",
+                                    parse=str)
+    randomize: str | dict[str, Any] | None = option(None, "Randomised renders for training data: the same table as --appearance, each "
                                    "size drawn per trajectory from 0 up to the one given.", "--randomize",
-                                   metavar="TABLE", show_default="clean renders")
+                                   metavar="TABLE", show_default="clean renders", parse=str)
     segmentation: bool = option(True, "Record the exact mask of the system with every frame (MuJoCo segmentation "
                                 "rendering, a second render per frame); `mask` uses it by default.",
                                 "--segmentation/--no-segmentation")
@@ -152,7 +153,7 @@ class CollectConfig:
         check_range(self, "seed", 0, None)
         if not isinstance(self.controller_options, dict) or not all(isinstance(k, str) for k in self.controller_options):
             raise UsageError(f"controller_options must be a table of named options, got {self.controller_options!r}")
-        for name in ("camera", "init", "success", "mask_bodies", "appearance", "randomize"):
+        for name in ("camera", "init", "success", "mask_bodies"):
             value = getattr(self, name)
             if value is not None and (not isinstance(value, str) or not value.strip()):
                 raise UsageError(f"--{name} must be a non-empty string, got {value!r}")

@@ -92,18 +92,21 @@ def _usage(msg: str) -> Exception:
     return UsageError(msg)
 
 
-def parse(text: str | None, flag: str = "--appearance") -> dict[str, Any] | None:
-    """The resolved spec of a TOML table (None for None): {kind: number, or a BACKGROUNDS name}, kinds at 0 / none
+def parse(text: str | dict[str, Any] | None, flag: str = "--appearance") -> dict[str, Any] | None:
+    """The resolved spec of a TOML table, as text or as a table (None for None): {kind: number, or a BACKGROUNDS name}, kinds at 0 / none
     left out. A bad table raises a one-line UsageError naming the key and what it takes."""
     if text is None:
         return None
-    raw = str(text).strip()
-    if not raw.startswith("{"):
-        raise _usage(f"{flag} {raw!r} must be {_FORM}")
-    try:
-        table = tomllib.loads(f"t = {raw}")["t"]
-    except tomllib.TOMLDecodeError as exc:
-        raise _usage(f"{flag} {raw!r} is not a TOML table ({exc}): {_FORM}".splitlines()[0]) from exc
+    if isinstance(text, dict):  # a preset's table (`--set collect.appearance={light = 0.5}`)
+        table = text
+    else:
+        raw = str(text).strip()
+        if not raw.startswith("{"):
+            raise _usage(f"{flag} {raw!r} must be {_FORM}")
+        try:
+            table = tomllib.loads(f"t = {raw}")["t"]
+        except tomllib.TOMLDecodeError as exc:
+            raise _usage(f"{flag} {raw!r} is not a TOML table ({exc}): {_FORM}".splitlines()[0]) from exc
     spec: dict[str, Any] = {}
     for key, value in table.items():
         kind = KINDS.get(key)
