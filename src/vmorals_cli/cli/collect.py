@@ -39,6 +39,9 @@ def report(project, rec: dict) -> None:
     if p.get("segmentation") is not None:  # a collect (an import has no such option)
         seg = rec.get("segmentation")
         rows.append(("segmentation masks", f"recorded ({', '.join(seg['bodies'])})" if isinstance(seg, dict) else "not recorded"))
+    shift = rec.get("appearance")
+    if isinstance(shift, dict):  # collect --appearance / --randomize
+        rows.append(("appearance", f"{shift.get('mode')} {shift.get('table')}"))
     rows += [
         ("collected now / resumed", f"{f['collected']} / {f['resumed']}"),
         ("frames/s", f["frames_per_s"] if f["frames_per_s"] is not None else "-"),
