@@ -20,13 +20,15 @@ touches the physics (distractors and the backdrop collide with nothing, ``contyp
 drawn. The generator is ``numpy.random.default_rng(SeedSequence([seed, STREAM]))`` of the trajectory's seed
 (``collect.trajectory_seed(seed, i)``), so the data do not depend on the worker count.
 
-The backdrop and the distractors are geoms of the world body, never in the segmentation masks of the system. The
-built-in MJCF envs (pendulum, cartpole, acrobot, acrobot-balance and a ControlEnv plugin) get them from
-``add_elements`` when their model is built: a backdrop plane, three distractor geoms, a directional light and the
-textures, all hidden (geom group 4, zero light) until a spec shows them, so the clean frames are the same bytes as
-without them. The Humanoid's background is its floor (shown, coloured or with its own grid texture, or the photo-like
-texture for ``texture``... see ``_floor_background``); it has no distractors. An env without those elements (gym:,
-dmc: ids) takes the camera, light and body kinds; background and distractors there are a one-line error.
+The backdrop and the distractors are geoms of the world body, never in the segmentation masks of the system
+(``base.system_geoms`` leaves out the ``appearance_*`` geoms). The built-in MJCF envs (pendulum, cartpole, acrobot,
+acrobot-balance and a ControlEnv plugin) get them from ``build_model`` / ``add_elements`` when their model is built: a
+backdrop (a thin box: a renderer bakes a plane's size when it is made), three distractor geoms, a directional light
+and the textures, all hidden (geom group 4, zero light) until a spec shows them, so the clean frames are the same
+bytes as without them. An env without a backdrop shows its ``floor`` geom as the background (the Humanoid, most
+dm_control tasks: a flat colour, or its own texture tinted for checker, gradient and texture); distractors there are
+a one-line error, as the camera kinds are for a gym env's own free view. ``render_plate`` renders the view with the
+system hidden (collect's background plates).
 """
 
 from __future__ import annotations
