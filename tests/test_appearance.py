@@ -268,3 +268,29 @@ def test_the_humanoid_and_an_env_by_id_take_the_kinds_they_can_show():
             assert np.array_equal(env.render(), clean)
         finally:
             env.close()
+
+
+def test_masks_made_before_the_background_options_are_kept_and_not_stale(tmp_path):
+    """A mask record and .mask.json without bg_model, bg_threshold, plate (made before them): the same mask command
+    keeps the masks in place, and `vmorals run` plans neither collect nor mask again."""
+    from vmorals_cli import pipeline
+
+    from tiny_project import rehash
+
+    proj, _, _ = _collect(tmp_path, n=2, steps=4, size=32)
+    masking.run(proj, MaskConfig(size=16))
+    marker = proj.path("mask_params")
+    ident = json.loads(marker.read_text())
+    manifest = json.loads(proj.manifest_path.read_text())
+    for params in (ident["params"], manifest["stages"]["mask"]["params"]):
+        for key in ("bg_model", "bg_threshold", "plate"):
+            params.pop(key)
+    for key in ("appearance", "randomize", "plate"):
+        manifest["stages"]["data"]["params"].pop(key)
+    marker.write_text(json.dumps(ident))
+    proj.manifest_path.write_text(json.dumps(manifest, indent=2))
+    rehash(tmp_path)
+    preset = {"collect": {"env": "pendulum", "n": 2, "steps": 4, "size": 32}, "mask": {"size": 16}}
+    steps = pipeline.plan(proj, preset, ["collect", "mask"], None)
+    assert [s.skip_reason for s in steps] == ["done with these parameters"] * 2
+    assert masking.run(proj, MaskConfig(size=16))["figures"]["kept"] == 2

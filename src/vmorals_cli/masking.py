@@ -421,6 +421,8 @@ def _read_ident(path) -> Any:
         return None
     if isinstance(ident, dict) and isinstance(ident.get("params"), dict):
         ident["params"].setdefault("method", "auto")  # masks made before --method: auto (colour) is what they were
+        for key in ("bg_model", "bg_threshold", "plate"):  # made before --method background: its defaults
+            ident["params"].setdefault(key, getattr(MaskConfig(), key))
     return ident
 
 
