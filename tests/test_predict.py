@@ -239,3 +239,28 @@ def test_example_monitor_runs_in_the_loop(built):
                         "1"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "start 0 step" in r.stdout and "true outcome" in r.stdout
+
+
+def test_background_masked_model_answers_from_frames_and_plates(tmp_path):
+    """A model masked by `mask --method background` (the plates collect records): the API with each trajectory's
+    plate gives the latents train wrote."""
+    from vmorals_cli import Predictor, collect, graph, masking, roa, score, train
+    from vmorals_cli.data import load_trajectory
+    from vmorals_cli.project import Project
+
+    root = tmp_path / "bg"
+    proj = Project(root)
+    collect.run(proj, collect.CollectConfig(**{**tp.COLLECT, "n": 10}))
+    masking.run(proj, masking.MaskConfig(**tp.MASK, method="background"))
+    train.run(proj, train.TrainConfig(**tp.TRAIN, val_fraction=0.5))
+    graph.run(proj, graph.GraphConfig(**tp.GRAPH))
+    roa.run(proj, roa.RoaConfig(plot=False))
+    score.run(proj, score.ScoreConfig())
+    p = Predictor.load(root)
+    assert p.mask_method == "background"
+    lat = np.load(root / "models/vmorals/latents.npz")
+    for i in (0, 3):
+        tr = load_trajectory(root / f"data/traj_{i:05d}.npz")
+        assert tr.plate is not None
+        ans = p.predict(tr.frames, plate=tr.plate)
+        assert np.allclose(ans.z0, lat["z0"][list(lat["traj_index"]).index(i)], atol=1e-5)

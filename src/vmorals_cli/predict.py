@@ -91,6 +91,7 @@ class Sequence:
     label: int | None = None
     terminated_at: int | None = None
     rng: np.random.Generator | None = None  # the mask stage's noise generator of a project's trajectory
+    plate: np.ndarray | None = None  # the background plate collect recorded with it
 
 
 # ---------------------------------------------------------------------------------------------------- sources
@@ -198,7 +199,7 @@ def _project_source(root: Path, labels_path: Path | None, predictor: Predictor
                 _check_frames(tr.frames, predictor, f"trajectory {i} of {root}")
             label = labels.get(str(i), labels.get(tr.name, tr.label if not labels else None))
             yield Sequence(str(i), tr.frames, tr.segmentation, label, tr.terminated_at,
-                           np.random.default_rng(np.random.SeedSequence([mask_seed, i])))
+                           np.random.default_rng(np.random.SeedSequence([mask_seed, i])), tr.plate)
 
     return "project", [str(i) for i in indices], it()
 
@@ -356,11 +357,12 @@ def run(project: Project, cfg: PredictConfig, callbacks: Callbacks | None = None
     with cb.task("predict", len(ids)) as task:
         for seq in seqs:
             if cfg.online:
-                masks = predictor.masks_of(seq.frames, seq.segmentation, seq.rng)
+                masks = predictor.masks_of(seq.frames, seq.segmentation, seq.rng, plate=seq.plate)
                 online.append(predictor.answer(predictor.encode(
                     np.stack([predictor.stack(masks, k) for k in range(lead, len(masks))]))))
             else:
-                masks = predictor.masks_of(seq.frames, seq.segmentation, seq.rng, first=predictor.span)
+                masks = predictor.masks_of(seq.frames, seq.segmentation, seq.rng, first=predictor.span,
+                                           plate=seq.plate)
             stacks.append(predictor.stack(masks))
             labels.append(seq.label)
             end = len(seq.frames) - 1

@@ -11,8 +11,9 @@ state, so one Predictor can serve several threads.
 Input frames: uint8 RGB frames (T, H, W, 3) of the model project's frame size, or binary masks (T, S, S) at its mask
 size (bool, or uint8 0/1 or 0/255); a batch adds a leading axis. The start's stack is the first (h − 1)·s + 1
 frames (h the model's history, s its stride), as `score` reads it; more frames are allowed, fewer are an error.
-RGB frames are masked by the recorded colour rule, or with ``segmentation`` (bool (T, H, W) masks of the system,
-e.g. MuJoCo's segmentation rendering) as `mask --method segmentation` does when the model was trained on those.
+RGB frames are masked by the recorded colour or background rule (``plate``: the scene without the system, for
+`mask --method background`), or with ``segmentation`` (bool (T, H, W) masks of the system, e.g. MuJoCo's
+segmentation rendering) as `mask --method segmentation` does when the model was trained on those.
 """
 
 from __future__ import annotations
@@ -131,6 +132,7 @@ class Predictor:
         mask_rec = project.require("mask")
         self.mask_cfg = _mask_config(mask_rec.get("params") or {})
         self.mask_method = (mask_rec.get("figures") or {}).get("method", "colour")
+        self.plate = self._plate_file(self.mask_cfg.plate) if self.mask_method == "background" else None
         data_rec = project.record("data") or {}
         self.env = (data_rec.get("params") or {}).get("env") if data_rec.get("command") != "import" else None
         self.frame_shape = self._frame_shape(data_rec)
@@ -158,6 +160,19 @@ class Predictor:
         self.latents, self.split = lat, split
         self.calibration = self._calibrate(lat, split)
         return self
+
+    @staticmethod
+    def _plate_file(path: str | None) -> np.ndarray | None:
+        """The model project's ``mask --plate FILE`` (its one image of the empty scene), RGB uint8."""
+        if path is None:
+            return None
+        import cv2
+
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise DataError(f"the model's masks subtract the background plate {path} (mask --plate), which is not "
+                            "a readable image here: put it back, or pass plate= to predict")
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
     def _frame_shape(self, data_rec: dict[str, Any]) -> tuple[int, int]:
         from .data import load_trajectory
@@ -199,25 +214,34 @@ class Predictor:
 
     # ------------------------------------------------------------------------------------------------- input
     def masks_of(self, frames: np.ndarray, segmentation: np.ndarray | None = None,
-                 rng: np.random.Generator | None = None, first: int | None = None) -> np.ndarray:
+                 rng: np.random.Generator | None = None, first: int | None = None,
+                 plate: np.ndarray | None = None) -> np.ndarray:
         """uint8 {0, 1} masks (T', S, S) of one sequence, as the model project's mask stage makes them (module
         doc): of its first ``first`` frames (default: all). ``rng``: the mask stage's per-trajectory generator of
-        the image noise (`mask --noise`; only to reproduce a project's own masks exactly)."""
+        the image noise (`mask --noise`; only to reproduce a project's own masks exactly). ``plate``: the
+        sequence's background plate (its view without the system) for a model masked by `--method background`
+        (default: the model's `mask --plate` image; without either, the background is modelled from the whole
+        sequence, so all its frames are masked)."""
         from .masking import mask_frames, mask_segmentation
 
         frames = np.asarray(frames)
         if segmentation is not None and np.asarray(segmentation).shape != frames.shape[:3]:
             raise UsageError(f"segmentation has shape {np.asarray(segmentation).shape}, the frames "
                              f"{frames.shape[:3]}: one bool mask (H, W) per frame")
+        plate = self.plate if plate is None else np.asarray(plate)
+        if plate is not None and plate.shape != frames.shape[1:]:
+            raise UsageError(f"plate has shape {plate.shape}, the frames {frames.shape[1:]}: one RGB image of the "
+                             "empty scene")
         noisy = self.mask_cfg.noise > 0 and rng is not None
-        keep = slice(None) if first is None or noisy else slice(0, first)
+        whole = noisy or (self.mask_method == "background" and plate is None)
+        keep = slice(None) if first is None or whole else slice(0, first)
         if frames.ndim == 3 and frames.shape[1:] == (self.size, self.size):  # masks already
             return (frames[keep] > 0).astype(np.uint8)
         if segmentation is not None and self.mask_method == "segmentation":
             masks, _ = mask_segmentation(np.asarray(segmentation)[keep], frames[keep], self.mask_cfg)
-        else:  # the recorded colour rule; the image noise of `mask --noise` only to reproduce the project's masks
+        else:  # the recorded colour or background rule; `mask --noise` only to reproduce the project's masks
             cfg = self.mask_cfg if noisy else dataclasses.replace(self.mask_cfg, noise=0.0)
-            masks, _ = mask_frames(frames[keep], cfg, rng if noisy else None)
+            masks, _ = mask_frames(frames[keep], cfg, rng if noisy else None, plate=plate)
         return masks if first is None else masks[:first]
 
     def _check(self, frames: Any, batch: bool) -> np.ndarray:
@@ -285,21 +309,23 @@ class Predictor:
         return Predictions(outcome.astype(object), pred, np.array([BASINS[c] for c in case], dtype=object),
                            attractor.astype(np.int64), p, s_set, f_set, margin, z0)
 
-    def predict(self, frames: Any, segmentation: np.ndarray | None = None) -> Prediction:
+    def predict(self, frames: Any, segmentation: np.ndarray | None = None,
+                plate: np.ndarray | None = None) -> Prediction:
         """The answer for one sequence (T, H, W, 3) RGB or (T, S, S) masks, read from its first frames."""
         frames = self._check(frames, batch=False)
-        masks = self.masks_of(frames, segmentation, first=self.span)
+        masks = self.masks_of(frames, segmentation, first=self.span, plate=plate)
         return self.answer(self.encode(self.stack(masks)[None])).item(0)
 
-    def predict_batch(self, frames: Any, segmentation: np.ndarray | None = None) -> Predictions:
-        """The answers for a batch (n, T, ...) of sequences."""
+    def predict_batch(self, frames: Any, segmentation: np.ndarray | None = None,
+                      plate: np.ndarray | None = None) -> Predictions:
+        """The answers for a batch (n, T, ...) of sequences (``plate``: one for all, or one per sequence)."""
         frames = self._check(frames, batch=True)
         if segmentation is not None and np.asarray(segmentation).shape != frames.shape[:4]:
             raise UsageError(f"segmentation has shape {np.asarray(segmentation).shape}, the frames "
                              f"{frames.shape[:4]}: one bool mask (H, W) per frame")
         n, span = len(frames), self.span
         if frames.ndim == 4 and frames.shape[2:] == (self.size, self.size) or (
-                segmentation is not None and self.mask_method == "segmentation"):
+                segmentation is not None and self.mask_method == "segmentation" and plate is None):
             # frame by frame, the same masks as one sequence at a time: one call for the whole batch
             flat = frames[:, :span].reshape(n * span, *frames.shape[2:])
             seg = None if segmentation is None else np.asarray(segmentation)[:, :span].reshape(n * span,
@@ -307,15 +333,16 @@ class Predictor:
             masks = self.masks_of(flat, seg).reshape(n, span, self.size, self.size)
             stacks = masks[:, ::self.stride]
         else:  # the colour rule's background is each sequence's own (its first frame's border)
+            plates = [plate] * n if plate is None or np.asarray(plate).ndim == 3 else list(plate)
             stacks = np.stack([self.stack(self.masks_of(f, None if segmentation is None else segmentation[i],
-                                                        first=span)) for i, f in enumerate(frames)])
+                                                        first=span, plate=plates[i])) for i, f in enumerate(frames)])
         return self.answer(self.encode(stacks))
 
     def predict_online(self, frames: Any, segmentation: np.ndarray | None = None,
-                       rng: np.random.Generator | None = None) -> Predictions:
+                       rng: np.random.Generator | None = None, plate: np.ndarray | None = None) -> Predictions:
         """The answer at every step of one sequence: from the stack of the latest h frames ending at frame k, for
         k = (h − 1)·s .. T − 1 (row j answers at frame (h − 1)·s + j)."""
         frames = self._check(frames, batch=False)
-        masks = self.masks_of(frames, segmentation, rng)
+        masks = self.masks_of(frames, segmentation, rng, plate=plate)
         ks = range(self.span - 1, len(masks))
         return self.answer(self.encode(np.stack([self.stack(masks, k) for k in ks])))
