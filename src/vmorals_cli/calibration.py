@@ -5,7 +5,7 @@ mode and bootstrap intervals (pure functions over arrays; no project I/O).
   z0 to the centre of the nearest valid cell (one reaching a terminal set) whose own prediction is the other
   outcome, positive where the graph predicts success, negative where it predicts failure (:class:`Margin`). A start
   deep in a unique basin has a large margin, one on the edge of an ambiguous band a small one.
-- **Probability.** Platt scaling of the margin, p = σ(a·m + b) (Platt's smoothed targets), fitted on calibration
+- **Probability.** Platt scaling of the margin, p = σ(a·tanh(m / 1 cell) + b) (Platt's smoothed targets), fitted on calibration
   starts that fitted nothing else (the validation split: the encoder, the dynamics and `graph --select` use the training split only).
 - **Conformal sets** (split conformal, per class / Mondrian): for each outcome c, the non-conformity of a
   calibration start of class c is 1 − p̂(c | x); q̂_c is its ⌈(n_c + 1)(1 − α)⌉-th smallest value (1 when that
@@ -31,12 +31,23 @@ from .metrics import logistic_fit, logistic_proba
 
 __all__ = ["Margin", "Calibration", "fit_calibration", "expected_calibration_error", "brier", "reliability",
            "conformal_quantiles", "prediction_sets", "precision_thresholds", "bootstrap_f1", "f1_of_counts",
-           "cross_fitted", "confidence_measures", "BINS", "MARGIN_CAP"]
+           "cross_fitted", "confidence_measures", "margin_feature", "BINS", "MARGIN_CAP", "MARGIN_SCALE"]
 
 #: Bins of the reliability table and of the expected calibration error.
 BINS = 10
 #: Margins are clipped to this many cell widths before scaling (far inside a basin, more distance says no more).
 MARGIN_CAP = 16.0
+#: Platt scaling reads tanh(margin / MARGIN_SCALE): the margin matters within a few cells of the boundary, and deep
+#: inside a basin the probability levels off at that basin's own error rate (a logistic in the raw margin cannot do
+#: both; docs/predict.md has the cross-fitted ECE of each)
+MARGIN_SCALE = 1.0
+
+
+def margin_feature(margin: np.ndarray, scale: float | None = None) -> np.ndarray:
+    """(n, 1): the feature Platt scaling reads, tanh(margin / scale) (scale 0: the raw margin)."""
+    scale = MARGIN_SCALE if scale is None else scale
+    m = np.asarray(margin, dtype=np.float64).reshape(-1, 1)
+    return m if scale == 0 else np.tanh(m / scale)
 
 
 class Margin:
@@ -85,10 +96,11 @@ class Calibration:
     n: int
     successes: int
     thresholds: dict[str, float] | None = None  # precision mode: {"success": t_s, "failure": t_f, "precision": P}
+    scale: float = MARGIN_SCALE  # the feature's scale (margin_feature)
 
     def proba(self, margin: np.ndarray) -> np.ndarray:
         """P(success) at these margins."""
-        return logistic_proba(self.fit, np.asarray(margin, dtype=np.float64).reshape(-1, 1))
+        return logistic_proba(self.fit, margin_feature(margin, self.scale))
 
     def sets(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(success in the set, failure in the set) for probabilities ``p``."""
@@ -103,9 +115,10 @@ class Calibration:
 
     def describe(self) -> dict[str, Any]:
         mu, sd, w = self.fit
-        # p = σ(w0 + w1 (m − mu) / sd) = σ(a m + b)
+        # p = σ(w0 + w1 (x − mu) / sd) = σ(a x + b), x = tanh(margin / scale)
         a = float(w[1] / sd[0])
-        return {"method": "platt on the signed margin (cell widths)", "a": a, "b": float(w[0] - a * mu[0]),
+        return {"method": f"platt on tanh(margin / {self.scale:g}), the signed margin in cell widths", "a": a,
+                "b": float(w[0] - a * mu[0]), "scale": self.scale,
                 "alpha": self.alpha, "q_success": self.q_success, "q_failure": self.q_failure,
                 "calibration_starts": self.n, "calibration_successes": self.successes,
                 # a threshold above 1 (inf) decides nothing of that outcome: null
@@ -113,11 +126,12 @@ class Calibration:
                     k: (v if np.isfinite(v) else None) for k, v in self.thresholds.items()}}
 
 
-def fit_calibration(margin: np.ndarray, y: np.ndarray, alpha: float = 0.1, precision: float | None = None
-                    ) -> Calibration:
+def fit_calibration(margin: np.ndarray, y: np.ndarray, alpha: float = 0.1, precision: float | None = None,
+                    scale: float | None = None) -> Calibration:
     """Platt scaling, conformal quantiles (and with ``precision`` the precision-mode thresholds) fitted on
     calibration starts of both outcomes: margins ``margin``, true outcomes ``y`` (1 = success)."""
-    m = np.asarray(margin, dtype=np.float64).reshape(-1, 1)
+    scale = MARGIN_SCALE if scale is None else float(scale)
+    m = margin_feature(margin, scale)
     y = np.asarray(y).astype(np.int64)
     if len(y) == 0 or y.min() == y.max():
         raise ValueError("calibration needs starts of both outcomes")
@@ -131,7 +145,7 @@ def fit_calibration(margin: np.ndarray, y: np.ndarray, alpha: float = 0.1, preci
     if precision is not None:
         ts, tf = precision_thresholds(p, y, precision)
         thresholds = {"success": ts, "failure": tf, "precision": float(precision)}
-    return Calibration(fit, float(alpha), qs, qf, int(len(y)), int(y.sum()), thresholds)
+    return Calibration(fit, float(alpha), qs, qf, int(len(y)), int(y.sum()), thresholds, scale)
 
 
 def conformal_quantiles(p: np.ndarray, y: np.ndarray, alpha: float) -> tuple[float, float]:
@@ -262,7 +276,7 @@ def confidence_measures(y: np.ndarray, p: np.ndarray, set_success: np.ndarray, s
 
 
 def cross_fitted(margin: np.ndarray, y: np.ndarray, alpha: float, precision: float | None, folds: int = 5,
-                 seed: int = 0) -> dict[str, np.ndarray] | None:
+                 seed: int = 0, scale: float | None = None) -> dict[str, np.ndarray] | None:
     """Calibration measured on the starts that fit it, honestly: each fold's probabilities, sets and decisions
     come from a calibration fitted on the other folds (stratified; fewer folds when an outcome has fewer starts).
     Returns p, set_success, set_failure, decided_success, decided_failure (n,); None when an outcome has fewer
@@ -282,7 +296,7 @@ def cross_fitted(margin: np.ndarray, y: np.ndarray, alpha: float, precision: flo
         test, fit_on = fold == f, fold != f
         if not test.any():
             continue
-        cal = fit_calibration(m[fit_on], y[fit_on], alpha, precision)
+        cal = fit_calibration(m[fit_on], y[fit_on], alpha, precision, scale)
         p = cal.proba(m[test])
         out["p"][test] = p
         out["set_success"][test], out["set_failure"][test] = cal.sets(p)
