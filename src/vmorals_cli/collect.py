@@ -39,6 +39,7 @@ import contextlib
 import dataclasses
 import json
 import platform
+import shutil
 import time
 from dataclasses import MISSING, dataclass
 from pathlib import Path
@@ -51,7 +52,7 @@ from . import registry
 from .callbacks import Callbacks
 from .data import (Trajectory, has_segmentation, load_label, load_states, load_terminated_at, load_trajectory,
                    save_trajectory, trajectory_bytes)
-from .config import check_range, option, parse_value
+from .config import check_finite, check_range, option, parse_value
 from .controllers import sb3
 from .errors import DataError, PluginError, UsageError, VmoralsError
 from .executors import address_option, backend_option, check_backend, make_executor
@@ -66,10 +67,12 @@ __all__ = [
 
 #: What makes a dataset: a collect that differs in one of these is another dataset (refused without --force).
 IDENTITY_KEYS = ("env", "controller", "controller_options", "controller_files", "steps", "size", "seed", "camera",
-                 "init", "success", "mask_bodies")
+                 "init", "success", "mask_bodies", "code_files")
 #: Identity keys that are left out of a dataset's description when unset (None: the env's own default; a record made
 #: before the key existed reads None too).
 OPTIONAL_KEYS = ("camera", "init", "success", "mask_bodies")
+#: The largest |value| an --init state may hold (MuJoCo treats 1e10 as "huge" and resets the simulation).
+MAX_STATE = 1e6
 #: The smallest frame size: the built-in systems are 1-2 px wide below it and the masks come out empty.
 MIN_SIZE = 8
 
@@ -118,10 +121,15 @@ class CollectConfig:
     controller_files: dict[str, str] = option(
         MISSING, "The files the controller reads (an sb3: policy, its sidecar, an obs_norm file) -> sha256, filled in "
         "by resolved(): part of the dataset's identity.", default_factory=dict, cli=False)
+    code_files: dict[str, str] = option(
+        MISSING, "The source files of the user's --init, --success and module:attr controller -> sha256, filled in "
+        "by resolved(): part of the dataset's identity (an edited function makes another dataset).",
+        default_factory=dict, cli=False)
 
     def check(self) -> None:
         """Raise a one-line UsageError (PluginError for an env that does not load) for a bad value; changes
         nothing."""
+        check_finite(self)
         if self.n <= 0:
             raise UsageError(f"-n must be positive, got {self.n}")
         if self.steps is not None and self.steps <= 0:
@@ -160,7 +168,10 @@ class CollectConfig:
         steps = self.steps if self.steps is not None else int(getattr(cls, "default_steps", 100))
         files = {str(p): file_hash(p) for p in controller_sources(controller, self.controller_options)}
         bodies = None if self.mask_bodies is None else ",".join(b.strip() for b in self.mask_bodies.split(","))
-        return dataclasses.replace(self, controller=controller, steps=steps, controller_files=files, mask_bodies=bodies)
+        code = {str(p): file_hash(p) for p in
+                dict.fromkeys(filter(None, map(registry.spec_source, (self.init, self.success, controller))))}
+        return dataclasses.replace(self, controller=controller, steps=steps, controller_files=files, mask_bodies=bodies,
+                                   code_files=code)
 
 
 def check_init_success(env: str, init: str | None, success: str | None, need_success: bool = True) -> None:
@@ -270,7 +281,7 @@ def make_controller(name: str, env_name: str, env: Any, options: dict[str, Any] 
         ctrl = factory(env, **options) if options else factory(env)
     except VmoralsError:
         raise
-    except Exception as exc:
+    except (Exception, SystemExit) as exc:
         raise PluginError(f"controller {name!r} failed to build: {type(exc).__name__}: {exc}".splitlines()[0]) from exc
     if not callable(getattr(ctrl, "act", None)):
         raise PluginError(f"controller {name!r} has no act(obs, frame) method")
@@ -288,17 +299,23 @@ def load_init(spec: str) -> Any:
 def initial_state(env: Any, init: Any, spec: str, seed: int) -> np.ndarray:
     """``init(numpy.random.default_rng(seed), env)`` as a state of ``env`` (one-line PluginError otherwise)."""
     n = len(env.get_state())
+    names = ", ".join(getattr(env, "state_names", ()))
     try:
-        state = init(np.random.default_rng(seed), env)
-        state = np.asarray(state, dtype=np.float64).reshape(-1)
+        raw = np.asarray(init(np.random.default_rng(seed), env))
+        if raw.dtype.kind not in "biuf":  # complex, strings, objects: never cast (a complex part would be dropped)
+            raise PluginError(f"init {spec!r} returned {raw.dtype} values, expected {n} real numbers ({names})")
+        state = raw.astype(np.float64).reshape(-1)
     except VmoralsError:
         raise
-    except Exception as exc:
+    except (Exception, SystemExit) as exc:  # sys.exit() in the user's code is its failure too
         raise PluginError(f"init {spec!r} failed: {type(exc).__name__}: {exc}".splitlines()[0]) from exc
-    if state.shape != (n,) or not np.all(np.isfinite(state)):
-        names = ", ".join(getattr(env, "state_names", ()))
-        raise PluginError(f"init {spec!r} returned {state.size} values{'' if np.all(np.isfinite(state)) else ' (not all finite)'}"
+    finite = bool(np.all(np.isfinite(state)))
+    if state.shape != (n,) or not finite:
+        raise PluginError(f"init {spec!r} returned {state.size} values{'' if finite else ' (not all finite)'}"
                           f", expected {n} finite numbers ({names})")
+    if np.any(np.abs(state) > MAX_STATE):
+        raise PluginError(f"init {spec!r} returned a state with |value| up to {np.abs(state).max():.3g}, beyond "
+                          f"{MAX_STATE:g} (MuJoCo resets such a state): return the state in the env's units ({names})")
     return state
 
 
@@ -310,6 +327,24 @@ def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int, *
     env's ``is_success(final state)``. After a step that says ``terminated`` the last frame and state repeat and no
     action is applied (module docstring). ``segment`` (bool over the model's geoms, ``segmentation_geoms``): record
     each frame's segmentation mask of those geoms too."""
+    with _on_trajectory(index):
+        return _rollout(env, ctrl, name, steps, seed, index, success=success, init=init, init_spec=init_spec,
+                        segment=segment)
+
+
+@contextlib.contextmanager
+def _on_trajectory(index: int):
+    """A user function's one-line PluginError names the trajectory it failed on."""
+    try:
+        yield
+    except PluginError as exc:
+        if f"trajectory {index}" in str(exc):
+            raise
+        raise PluginError(f"trajectory {index}: {exc}") from (exc.__cause__ or exc)
+
+
+def _rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int, *, success: Any = None,
+             init: Any = None, init_spec: str = "", segment: np.ndarray | None = None) -> Trajectory:
     obs, _ = env.reset(seed=seed)
     if init is not None:
         obs, _ = env.reset(seed=seed, options={"state": initial_state(env, init, init_spec or "init", seed)})
@@ -343,7 +378,7 @@ def rollout(env: Any, ctrl: Any, name: str, steps: int, seed: int, index: int, *
             a = ctrl.act(np.array(obs), frame if uses_frames else None)
         except VmoralsError:
             raise
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:
             raise PluginError(f"controller {name!r} failed: {type(exc).__name__}: {exc}".splitlines()[0]) from exc
         a = np.asarray(a, dtype=np.float64).reshape(-1)
         tol = 1e-6 * np.maximum(1.0, np.abs(hi - lo))
@@ -409,9 +444,10 @@ def segmentation_geoms(cfg: CollectConfig, env: Any) -> np.ndarray | None:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(cfg_dict: dict[str, Any], root: str, writes: bool = True) -> None:
+def _worker_init(cfg_dict: dict[str, Any], root: str, writes: bool = True, staged: bool = False) -> None:
     """Build a worker's env and controller. ``writes``: it writes its trajectory files into the project at
-    ``root`` (a local worker); else it returns their bytes and the driver writes them (a Ray actor)."""
+    ``root`` (a local worker; into data.new/ when ``staged``); else it returns their bytes and the driver writes
+    them (a Ray actor)."""
     cfg = CollectConfig(**cfg_dict)
     for path, digest in cfg.controller_files.items():  # a Ray node reads its own copy: it must be the same file
         if not Path(path).is_file() or file_hash(path) != digest:
@@ -419,7 +455,7 @@ def _worker_init(cfg_dict: dict[str, Any], root: str, writes: bool = True) -> No
                               f"{platform.node()}: every node needs the same file at the same path")
     env = make_env(cfg.env, cfg.size, cfg.camera)
     ctrl = make_controller(cfg.controller, cfg.env, env, cfg.controller_options)
-    _WORKER.update(cfg=cfg, env=env, ctrl=ctrl, project=Project(root) if writes else None,
+    _WORKER.update(cfg=cfg, env=env, ctrl=ctrl, project=Project(root) if writes else None, staged=staged,
                    success=make_predicate(cfg.success, env), init=load_init(cfg.init) if cfg.init else None,
                    segment=segmentation_geoms(cfg, env))
 
@@ -442,7 +478,8 @@ def _collect_one(index: int) -> tuple[int, int, int, int | None, bytes | None]:
     if w["project"] is None:
         data = trajectory_bytes(traj)
     else:
-        save_trajectory(w["project"].traj_path(index), traj)
+        path = w["project"].traj_path(index)
+        save_trajectory(w["project"].staged(path, "data") if w["staged"] else path, traj)
     return index, traj.label, len(traj), traj.terminated_at, data
 
 
@@ -452,11 +489,14 @@ def _identity(params: dict[str, Any]) -> dict[str, Any]:
     ident = {k: params.get(k) for k in IDENTITY_KEYS}
     ident["controller_options"] = ident["controller_options"] or {}
     ident["controller_files"] = ident["controller_files"] or {}
+    ident["code_files"] = ident["code_files"] or {}
     return json.loads(json.dumps(ident))
 
 
-def _check_dataset(project: Project, cfg: CollectConfig, cb: Callbacks) -> None:
-    """Refuse to mix datasets; with --force, remove the other dataset first."""
+def _check_dataset(project: Project, cfg: CollectConfig, cb: Callbacks) -> tuple[bool, list[int]]:
+    """Refuse to mix datasets. -> (whether the new dataset is built in data.new/ to replace another one there with
+    --force, the indices beyond -n to remove once the collect is whole). Nothing is removed here: the previous
+    dataset stays whole until the new one is (Project.swap_in), whatever fails or kills the collect before."""
     existing = project.trajectory_indices()
     mine = _identity(dataclasses.asdict(cfg))
     theirs: dict[str, Any] | None = None
@@ -482,13 +522,20 @@ def _check_dataset(project: Project, cfg: CollectConfig, cb: Callbacks) -> None:
             else f"holds trajectories up to index {extra[-1]}, more than -n {cfg.n}"
         )
         raise UsageError(f"{project.data_dir} {why}: use a new --project, or --force to replace them")
-    if (differs or extra) and cfg.force:
-        for i in existing if differs else extra:
-            project.traj_path(i).unlink(missing_ok=True)
-        if differs:  # an imported dataset's log goes with it (it would let a later import "resume" into this one)
-            project.import_log_path.unlink(missing_ok=True)
-        cb.note(f"--force: removed {len(existing) if differs else len(extra)} trajectories of the previous dataset")
+    if differs:  # --force: a new dataset beside the old one (resumed there when it is this one)
+        staged_marker = project.staged(marker, "data")
+        kept = None
+        with contextlib.suppress(DataError):
+            kept = read_json(staged_marker, "collect parameters") if staged_marker.is_file() else None
+        if not (isinstance(kept, dict) and _identity(kept) == mine):
+            shutil.rmtree(project.staging_dir("data"), ignore_errors=True)
+        project.staging_dir("data").mkdir(parents=True, exist_ok=True)
+        atomic_write_json(staged_marker, mine)
+        cb.note(f"--force: the new dataset is built in {project.staging_dir('data').name}/; the {len(existing)} "
+                "trajectories of the previous one are replaced only when it is whole")
+        return True, []
     atomic_write_json(marker, mine)
+    return False, extra
 
 
 def _describe(d: dict[str, Any] | None) -> str:
@@ -498,18 +545,24 @@ def _describe(d: dict[str, Any] | None) -> str:
         return "vmorals import"
     if d.get("unknown"):
         return "no record"
-    return ", ".join(f"{k}={v}" for k, v in d.items()
-                     if not (k in ("controller_options", "controller_files") and not v)
+    def shown(k: str, v: Any) -> str:  # a file's name and the start of its hash, not the whole table
+        if k in ("controller_files", "code_files") and isinstance(v, dict):
+            return "{" + ", ".join(f"{Path(p).name}: {str(h)[7:15]}" for p, h in v.items()) + "}"
+        return str(v)
+
+    return ", ".join(f"{k}={shown(k, v)}" for k, v in d.items()
+                     if not (k in ("controller_options", "controller_files", "code_files") and not v)
                      and not (k in OPTIONAL_KEYS and v is None))
 
 
-def _valid_existing(project: Project, cfg: CollectConfig, cb: Callbacks) -> set[int]:
-    """Indices already collected whole; corrupt or mismatched ones are reported (and collected again)."""
+def _valid_existing(project: Project, cfg: CollectConfig, cb: Callbacks, staged: bool = False) -> set[int]:
+    """Indices already collected whole (in data.new/ when ``staged``); corrupt or mismatched ones are reported (and
+    collected again)."""
     done = set()
-    for i in project.trajectory_indices():
+    for i in project.trajectory_indices(staged=staged):
         if i >= cfg.n:
             continue
-        path = project.traj_path(i)
+        path = project.staged(project.traj_path(i), "data") if staged else project.traj_path(i)
         try:
             traj = load_trajectory(path)
         except DataError as exc:
@@ -553,8 +606,10 @@ def _run(project: Project, cfg: CollectConfig, cb: Callbacks, stack: contextlib.
     remote = stack.enter_context(make_executor(cfg.workers, cfg.backend, cfg.address)) if cfg.backend != "local" else None
     rec = project.start("data", params=dataclasses.asdict(cfg) | {"force": False})
     project.data_dir.mkdir(parents=True, exist_ok=True)
-    _check_dataset(project, cfg, cb)
-    done = _valid_existing(project, cfg, cb)
+    project.recover_swap("data")
+    staged, extra_files = _check_dataset(project, cfg, cb)
+    where = (lambda p: project.staged(p, "data")) if staged else (lambda p: p)  # noqa: E731
+    done = _valid_existing(project, cfg, cb, staged)
     todo = [i for i in range(cfg.n) if i not in done]
     if done:
         cb.note(f"resuming: {len(done)} of {cfg.n} trajectories already collected")
@@ -565,23 +620,27 @@ def _run(project: Project, cfg: CollectConfig, cb: Callbacks, stack: contextlib.
     t0 = time.perf_counter() - t_probe
     rest = list(todo)
     if first is not None and 0 in todo:  # the probe's trajectory 0 is trajectory 0
-        save_trajectory(project.traj_path(0), first)
+        save_trajectory(where(project.traj_path(0)), first)
         rest.remove(0)
         labels[0], terminated[0], frames_new = first.label, first.terminated_at, len(first)
         kill_point("collect")
     if rest:
         with remote or make_executor(min(cfg.workers, len(rest))) as executor, \
                 cb.task(f"collect {cfg.env}/{cfg.controller}", len(rest)) as task:
-            init_args = (dataclasses.asdict(cfg), str(project.root), executor.shared_files)
+            init_args = (dataclasses.asdict(cfg), str(project.root), executor.shared_files, staged)
             for i, label, t, term, data in executor.map_unordered(_worker_init, init_args, _collect_one, rest,
                                                                   _worker_close):
                 if data is not None:  # a worker without this file system: the driver writes its file
-                    atomic_write_bytes(project.traj_path(i), data)
+                    atomic_write_bytes(where(project.traj_path(i)), data)
                 labels[i], terminated[i], frames_new = label, term, frames_new + t
                 task.advance()
                 kill_point("collect")
     elapsed = time.perf_counter() - t0
     rec.timings["rollout"] = elapsed
+    if staged:
+        project.swap_in("data")  # the whole new dataset replaces the previous one; the record follows
+    for i in extra_files:  # trajectories beyond -n of this same dataset go once the rest is whole
+        project.traj_path(i).unlink(missing_ok=True)
 
     paths = [project.traj_path(i) for i in range(cfg.n)]
     for i in done:
@@ -613,8 +672,9 @@ def _run(project: Project, cfg: CollectConfig, cb: Callbacks, stack: contextlib.
             cb.note(f"{len(lacking)} of {cfg.n} trajectories were collected without segmentation masks (e.g. "
                     f"{paths[lacking[0]].name}): none recorded for the dataset, mask uses the colour method; collect "
                     "into a new --project to record them")
-    if cfg.controller_files:  # a changed policy file makes this dataset (and all after it) stale
-        extra["sources"] = {project.relpath(p): h for p, h in cfg.controller_files.items()}
+    if cfg.controller_files or cfg.code_files:  # a changed policy file or function makes this dataset (and all
+        # after it) stale
+        extra["sources"] = {project.relpath(p): h for p, h in {**cfg.controller_files, **cfg.code_files}.items()}
     return rec.finish(outputs=paths, figures=figures, command="collect", extra=extra)
 
 

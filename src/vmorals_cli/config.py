@@ -72,17 +72,29 @@ def flag_of(cfg: Any, name: str) -> str:
 
 
 def check_finite(cfg: Any) -> None:
-    """A one-line UsageError for a float field of ``cfg`` that is NaN or infinite (each config's ``check()`` calls
-    it first: ``--delta nan`` is refused, never stored)."""
+    """A one-line UsageError for a float field of ``cfg`` that is NaN or infinite, or holds one in a table or list
+    (``--controller-option cutoff=nan``; each config's ``check()`` calls it first: ``--delta nan`` is refused, never
+    stored, and no record can end up holding one)."""
     import math
     from dataclasses import fields
 
     from .errors import UsageError
 
-    for f in fields(cfg):
-        value = getattr(cfg, f.name)
+    def bad(value: Any, where: str = "") -> tuple[str, float] | None:  # (where inside, the number) of a bad one
         if isinstance(value, float) and not math.isfinite(value):
-            raise UsageError(f"{flag_of(cfg, f.name)} must be a finite number, got {value}")
+            return where, value
+        items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, (list, tuple)) else ()
+        for key, item in items:
+            found = bad(item, f"{where}.{key}" if isinstance(value, dict) else f"{where}[{key}]")
+            if found is not None:
+                return found
+        return None
+
+    for f in fields(cfg):
+        found = bad(getattr(cfg, f.name))
+        if found is not None:
+            where = f" {found[0].lstrip('.')}" if found[0] else ""
+            raise UsageError(f"{flag_of(cfg, f.name)}{where} must be a finite number, got {found[1]}")
 
 
 def check_range(cfg: Any, name: str, low: float | None = None, high: float | None = None, why: str = "") -> None:

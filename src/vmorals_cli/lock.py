@@ -25,6 +25,7 @@ import errno
 import json
 import os
 import platform
+import stat
 import threading
 from pathlib import Path
 from typing import Any, Iterator
@@ -68,9 +69,15 @@ def holder(path: str | os.PathLike) -> dict[str, Any] | None:
     """The details the holder wrote into the lock file ``path`` (pid, host, command, started), or None when there
     are none to read (no file, empty, or not ours). Reading says nothing about whether the lock is held."""
     try:
-        info = json.loads(Path(path).read_bytes()[:4096])
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+    except OSError:
+        return None
+    try:
+        info = json.loads(os.read(fd, 4096)) if stat.S_ISREG(os.fstat(fd).st_mode) else None
     except (OSError, ValueError):
         return None
+    finally:
+        os.close(fd)
     return info if isinstance(info, dict) else None
 
 
@@ -98,12 +105,23 @@ def _acquire(path: Path, command: str, what: str) -> int | None:
 
 
 def _open(path: Path) -> int:
+    """Open the lock file without following a link (a link's target, inside the project or not, is never written)
+    and without waiting on a FIFO; anything but a regular file is refused in one line."""
+    flags = os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
     try:
-        return os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        fd = os.open(path, flags, 0o666)
     except IsADirectoryError as exc:
         raise DataError(f"{path} is a directory, not a lock file: move it away (vmorals keeps its lock there)") from exc
     except OSError as exc:  # the folder is writable (Project.ensure): another user's lock file, say
+        if exc.errno == errno.ELOOP or path.is_symlink():
+            raise DataError(f"{path} is a symbolic link, not a lock file: remove the link (vmorals keeps its lock "
+                            "there and never writes through a link)") from exc
         raise ResourceError(f"cannot open the lock file {path}: {exc.strerror}") from exc
+    if not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        raise DataError(f"{path} is not a regular file (a FIFO, socket or device): move it away (vmorals keeps its lock "
+                        "file there)")
+    return fd
 
 
 def _same_file(fd: int, path: Path) -> bool:

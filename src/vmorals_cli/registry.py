@@ -20,6 +20,7 @@ from __future__ import annotations
 import difflib
 import importlib
 import inspect
+from pathlib import Path
 from dataclasses import dataclass
 from importlib import metadata
 from typing import Any
@@ -75,6 +76,20 @@ def load_spec(spec: str, what: str) -> Any:
         except AttributeError as exc:
             raise PluginError(f"{what} {spec!r}: module {module_name!r} has no attribute {attr!r}") from exc
     return obj
+
+
+def spec_source(spec: str | None) -> Path | None:
+    """The source file of the module a user's ``package.module:attr`` spec names (imported: the user named it), or
+    None (not such a spec, a built-in rule or name, a module without a file, or one that does not import: loading
+    it says why)."""
+    if not spec or ":" not in spec or spec.startswith(("sb3:", "gym:", "dmc:", "upright:")):
+        return None
+    module_name = spec.partition(":")[0]
+    try:
+        origin = getattr(importlib.import_module(module_name), "__file__", None)
+    except Exception:
+        return None
+    return Path(origin) if origin and Path(origin).is_file() else None
 
 
 def controller_names(env: str | None = None) -> dict[str, Entry]:

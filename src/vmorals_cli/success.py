@@ -111,7 +111,7 @@ class Predicate:
         arg = trajectory if self.wants_trajectory else trajectory["final_state"]
         try:
             return self.fn(arg)
-        except Exception as exc:
+        except (Exception, SystemExit) as exc:  # sys.exit() in the user's code is its failure too
             raise PluginError(f"success predicate {self.spec!r} failed: {type(exc).__name__}: {exc}".splitlines()[0]) from exc
 
     def check(self, result: Any) -> bool:
