@@ -18,6 +18,7 @@ A stage that runs through an executor (collect, ``import --format states``) has 
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import os
 import signal
@@ -26,7 +27,7 @@ import threading
 from typing import Any, Callable, Iterable, Iterator
 
 from .config import check_range, option
-from .errors import UsageError
+from .errors import ResourceError, UsageError
 
 __all__ = ["Executor", "SerialExecutor", "ProcessPoolExecutor", "make_executor", "die_with", "alive", "BACKENDS",
            "backend_option", "address_option", "check_backend", "MAX_LOCAL_WORKERS", "MAX_RAY_WORKERS"]
@@ -132,8 +133,10 @@ class SerialExecutor(Executor):
 
 
 class ProcessPoolExecutor(Executor):
-    """A ``multiprocessing`` pool of ``workers`` processes (forkserver where the platform has it, else spawn; not
-    fork), each initialised once; one item per task."""
+    """A pool of ``workers`` processes (``concurrent.futures``; forkserver where the platform has it, else spawn;
+    not fork), each initialised once; one item per task. A worker that dies (killed, out of memory) stops the map
+    at once with a one-line ResourceError: the pool notices the lost process, where ``multiprocessing.Pool`` would
+    wait for its task forever."""
 
     def __init__(self, workers: int):
         if workers < 1:
@@ -141,19 +144,60 @@ class ProcessPoolExecutor(Executor):
         self.workers = int(workers)
 
     def _map(self, fn_init, init_args, fn, items, fn_close):
+        from concurrent.futures import FIRST_COMPLETED, wait
+        from concurrent.futures import ProcessPoolExecutor as Pool
+        from concurrent.futures.process import BrokenProcessPool
+
         ctx = mp.get_context("forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn")
-        # the pool's exit terminates the workers (on an error or Ctrl-C too); they end without fn_close. A parent
-        # killed outright (kill -9) cannot do that: each worker then dies with its parent (_worker_start).
+        # closing the map (an error, Ctrl-C) terminates the workers; they end without fn_close. A parent killed
+        # outright (kill -9) cannot do that: each worker then dies with its parent (_worker_start).
         main = _process_id(os.getpid())
-        with ctx.Pool(self.workers, initializer=_worker_start, initargs=(main, fn_init, init_args)) as pool:
-            yield from pool.imap_unordered(fn, items, chunksize=1)
+        pool = Pool(self.workers, mp_context=ctx, initializer=_worker_start, initargs=(main, fn_init, init_args))
+        try:
+            pending = {pool.submit(_worker_call, fn, item) for item in items}
+            while pending:
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in finished:
+                    try:
+                        result = future.result()
+                    except BrokenProcessPool:
+                        raise ResourceError("a worker process died (killed, or out of memory): what was finished "
+                                            "is kept; run the same command again to resume (with fewer --workers "
+                                            "if memory is short)") from None
+                    yield result
+        finally:
+            processes = list((getattr(pool, "_processes", None) or {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for proc in processes:  # a worker still rolling out stops now, as the Pool's terminate() did
+                with contextlib.suppress(Exception):
+                    proc.terminate()
+            for proc in processes:
+                with contextlib.suppress(Exception):
+                    proc.join(5)
+
+
+#: A pool worker's fn_init failure, raised by its first item (not logged with a traceback by the pool)
+_INIT_ERROR: list[BaseException] = []
 
 
 def _worker_start(main: tuple[int, str | None], fn_init: Callable[..., None] | None, init_args: tuple[Any, ...]) -> None:
-    """A pool worker's first step: make it die with the process that made the pool, then ``fn_init(*init_args)``."""
+    """A pool worker's first step: make it die with the process that made the pool, then ``fn_init(*init_args)``
+    (an error is kept for the first item to raise, as the item's error)."""
     die_with(main)
     if fn_init is not None:
-        fn_init(*init_args)
+        try:
+            fn_init(*init_args)
+        except (Exception, SystemExit) as exc:
+            _INIT_ERROR.append(exc)
+
+
+def _worker_call(fn: Callable[[Any], Any], item: Any) -> Any:
+    if _INIT_ERROR:
+        raise _INIT_ERROR[0]
+    try:
+        return fn(item)
+    except SystemExit as exc:  # sys.exit() in the user's code: the item's failure, not the worker's end
+        raise RuntimeError(f"SystemExit({exc.code})") from None
 
 
 def _process_id(pid: int) -> tuple[int, str | None]:

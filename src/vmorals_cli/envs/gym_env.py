@@ -69,6 +69,20 @@ class GymEnv(EnvById):
         self.observation_space = self.env.observation_space
         self.action_space = self.env.action_space
         self.control_dt = float(getattr(u, "dt", model.opt.timestep))
+        if render_mode is not None:
+            self._fix_view()
+
+    def _fix_view(self) -> None:
+        """Make the offscreen viewer now, at the model's reference state: gymnasium points its free camera at the
+        median of the geoms' positions when the viewer is made, i.e. at the first frame it renders, so the view (and
+        every frame) would depend on which trajectory a process renders first (a resumed collect, a worker)."""
+        renderer = getattr(self.env.unwrapped, "mujoco_renderer", None)
+        get_viewer = getattr(renderer, "_get_viewer", None)
+        if not callable(get_viewer):
+            return
+        mujoco.mj_resetData(self.model, self.data)
+        mujoco.mj_forward(self.model, self.data)
+        get_viewer("rgb_array")
 
     # ------------------------------------------------------------------ state
     def set_state(self, state: np.ndarray) -> None:
