@@ -108,6 +108,12 @@ def _source(kind: str, new_project: bool = False):
     return setup
 
 
+def _lock_link(root: Path, tmp: Path) -> None:
+    """.vmorals.lock a symbolic link to a file outside the project (whose content the hash covers)."""
+    (tmp / "outside.txt").write_text("not vmorals' file\n")
+    (root / ".vmorals.lock").symlink_to(tmp / "outside.txt")
+
+
 TINY_COLLECT = ["-n", "8", "--steps", "10", "--size", "16"]
 TINY_TRAIN = ["--history", "2", "--latent-dim", "2", "--width", "4", "--hidden", "16", "--batch-size", "16",
               "--epochs", "1", "--threads", "1"]
@@ -230,6 +236,13 @@ CASES = [
     ("status-unknown-stage-key", ["status"], "stages.nostage is not a stage of this version",
      _json("manifest.json", lambda m: {**m, "stages": {**m["stages"], "nostage": {"run_id": "x"}}}), 1),
     ("status-manifest-not-json", ["status"], "is not valid JSON", _write("manifest.json", b"{ not json"), 1),
+    # the lock file (issue 35): never written through a link
+    ("lock-link-mask", ["mask", "--size", "3"], "is a symbolic link, not a lock file", _lock_link, 1),
+    ("lock-link-report", ["report"], "is a symbolic link, not a lock file", _lock_link, 1),
+    ("collect-force-option-nan", ["collect", *TINY_COLLECT, "--force", "--controller-option", "cutoff=nan"],
+     "--controller-option cutoff must be a finite number, got nan", None, 2),
+    ("collect-force-option-list-inf", ["collect", *TINY_COLLECT, "--force", "--controller-option", "gains=[1, inf]"],
+     "--controller-option gains[1] must be a finite number, got inf", None, 2),
     ("status-manifest-is-a-directory", ["status"], "is a directory, not a file", _dir_instead("manifest.json"), 1),
 ]
 
@@ -275,3 +288,30 @@ def test_the_table_is_large_enough():
     commands = {p.values[1][0] for p in PARAMS}
     assert len(CASES) >= 40
     assert commands >= {"collect", "import", "mask", "train", "graph", "roa", "score", "export-dot", "run", "status"}
+
+
+# ------------------------------------------------------------------------------------- issue 35
+def _files(root: Path) -> dict[str, str]:
+    """tree_hash without reading what is not a regular file (a FIFO would block)."""
+    import hashlib
+    import stat
+
+    out = {}
+    for path in sorted(root.rglob("*")):
+        mode = path.lstat().st_mode
+        out[str(path.relative_to(root))] = (hashlib.sha256(path.read_bytes()).hexdigest() if stat.S_ISREG(mode)
+                                            else stat.filemode(mode))
+    return out
+
+
+@pytest.mark.parametrize("args", [["mask", "--size", "16"], ["report"]], ids=["mask", "report"])
+def test_a_fifo_as_the_lock_file_is_one_line_not_a_hang(built, tmp_path, cli, args):
+    import os
+
+    root = tiny_project.copy(built, tmp_path / "proj")
+    os.mkfifo(root / ".vmorals.lock")
+    before = _files(root)
+    res = cli(*args, project_dir=root)
+    errors = [line for line in _lines(res.output) if line.startswith("error:")]
+    assert res.exit_code == 1 and len(errors) == 1 and "is not a regular file" in errors[0], res.output
+    assert _files(root) == before

@@ -126,15 +126,20 @@ def test_a_mask_failing_midway_keeps_the_old_set_and_the_next_run_resumes(masked
 
 
 # ---------------------------------------------------------------------------------------------- item 4
-def test_mask_refuses_the_data_of_a_killed_collect_of_another_dataset(masked):
-    before = hashes(masked / "masks")
-    killed(masked, "collect:2", "collect", "--force", "-n", "6", "--steps", "14", "--seed", "5", "--size", "32",
-           "--no-progress")
-    res = cli(masked, "mask", "--size", "16", "--no-progress", code=1)
-    line = one_line(res)
-    assert "data/" in line and "`vmorals collect` again" in line and "kept" not in res.output
+def test_a_killed_collect_of_another_dataset_leaves_the_data_and_the_masks(masked):
+    """`collect --force` builds the new dataset in data.new/ (issue 35): killed, the old data and masks are whole and
+    recorded, mask has nothing to redo; the same collect again resumes in data.new/ and swaps it in."""
+    before, data = hashes(masked / "masks"), hashes(masked / "data")
+    force = ["collect", "--force", "-n", "6", "--steps", "14", "--seed", "5", "--size", "32", "--no-progress"]
+    killed(masked, "collect:2", *force)
+    assert hashes(masked / "data") == data and (masked / "data.new").is_dir()
+    assert not any(r["problems"] for r in Project(masked).status(verify=True))
+    cli(masked, "mask", "--size", "16", "--no-progress")
     assert hashes(masked / "masks") == before
-    assert "data" in {r["stage"] for r in Project(masked).status() if r["problems"]}
+    res = cli(masked, *force)
+    assert "resuming: 2 of 6" in res.output and not (masked / "data.new").exists()
+    assert Project(masked).record("data")["params"]["seed"] == 5 and len(Project(masked).trajectory_indices()) == 6
+    assert "`vmorals mask` again" in one_line(cli(masked, *TRAIN, code=1))  # the masks are of the old data
 
 
 def test_train_refuses_missing_extra_or_stale_masks(masked):

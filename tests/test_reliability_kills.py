@@ -314,3 +314,114 @@ def test_workers_die_with_a_killed_collect(tmp_path):
         time.sleep(0.2)
     assert alive() == []
     assert snapshot() == first
+
+
+# ------------------------------------------------------------------------------------- issue 35
+def _run(project: Path, *args: str, env: dict | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
+    """``vmorals -p project ARGS`` in a subprocess (MUJOCO_GL kept; ``env`` added), bounded by ``timeout``."""
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), **(env or {})}
+    return subprocess.run([sys.executable, "-m", "vmorals_cli", "-p", str(project), *args], env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _one_error(proc: subprocess.CompletedProcess) -> str:
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    errors = [ln for ln in lines if ln.startswith("error:")]
+    assert "Traceback" not in proc.stderr and len(errors) == 1, proc.stderr[-2000:]
+    return errors[0]
+
+
+def test_a_killed_collect_worker_is_one_line_at_once_and_the_rerun_resumes(made, tmp_path):
+    """A local worker killed mid-rollout (issue 35, item 4): the pool used to wait for its task forever, holding
+    the lock. Now one line within seconds, exit 1, the lock free; the same command resumes to the uninterrupted
+    data."""
+    import time
+
+    proj = tmp_path / "p"
+    t0 = time.monotonic()
+    proc = _run(proj, *COLLECT, "--workers", "2",
+                env={"VMORALS_KILL_AT": "rollout:9", "VMORALS_KILL_ONCE": str(tmp_path / "once")}, timeout=90)
+    assert proc.returncode == 1 and time.monotonic() - t0 < 60
+    assert "a worker process died" in _one_error(proc)
+    assert (tmp_path / "once").exists()
+    cli(proj, *COLLECT, "--workers", "2")  # the lock was released; it resumes
+    assert leftovers(proj) == [] and problems(proj) == {}
+    assert content(proj) == content(made["collected"])
+
+
+def test_a_killed_import_worker_is_one_line_at_once_and_the_rerun_resumes(tmp_path):
+    from test_import import make_state_dataset
+
+    src = tmp_path / "src"
+    make_state_dataset(src, n=4, rows=5)
+    args = ["import", str(src), "--env", "pendulum", "--size", "16", "--workers", "2"]
+    ref = tmp_path / "ref"
+    cli(ref, *args[:-2])
+    proj = tmp_path / "p"
+    proc = _run(proj, *args, env={"VMORALS_KILL_AT": "import.render:3", "VMORALS_KILL_ONCE": str(tmp_path / "once")},
+                timeout=90)
+    assert proc.returncode == 1 and "a worker process died" in _one_error(proc)
+    cli(proj, *args)
+    assert problems(proj) == {} and content(proj) == content(ref)
+
+
+#: Module --success functions of the user's: one that fails on the third trajectory it sees (trajectory 0 is
+#: tried alone first), one that calls sys.exit.
+PREDICATES = '''
+CALLS = [0]
+def late(trajectory):
+    CALLS[0] += 1
+    if CALLS[0] >= 3:
+        raise ValueError("late failure")
+    return True
+def leave(state):
+    import sys
+    sys.exit(3)
+'''
+
+
+@pytest.mark.parametrize("extra", [["--success", "preds35:late"], ["--controller-option", "cutoff=nan"]],
+                         ids=["a predicate failing on a later trajectory", "cutoff=nan"])
+def test_a_failing_collect_force_keeps_the_old_dataset(made, tmp_path, extra):
+    """`collect --force` of another dataset that fails after it began (issue 35, item 2): the old dataset and its
+    record stay whole (the new one was built in data.new/), one line names the trajectory."""
+    (tmp_path / "preds35.py").write_text(PREDICATES)
+    proj = tmp_path / "p"
+    shutil.copytree(made["collected"], proj)
+    before = content(proj)
+    proc = _run(proj, *COLLECT, "--force", "--seed", "4", *extra, env={"PYTHONPATH": f"{tmp_path}:{os.environ.get('PYTHONPATH', '')}"})
+    line = _one_error(proc)
+    assert proc.returncode in (1, 2), proc.stderr
+    assert ("trajectory 2" in line and "late failure" in line) or "cutoff must be a finite number" in line, line
+    kept = {k: v for k, v in content(proj).items() if not k.startswith("data.new/")}  # resumable, not live
+    assert kept == before and problems(proj) == {}
+
+
+def test_a_predicate_calling_sys_exit_is_one_line(tmp_path):
+    (tmp_path / "preds35.py").write_text(PREDICATES)
+    proc = _run(tmp_path / "p", *COLLECT, "--success", "preds35:leave",
+                env={"PYTHONPATH": f"{tmp_path}:{os.environ.get('PYTHONPATH', '')}"})
+    assert proc.returncode == 1 and "SystemExit" in _one_error(proc) and "trajectory 0" in _one_error(proc)
+    assert not list((tmp_path / "p").rglob("traj_*.npz"))
+
+
+GYM = ["collect", "--env", "gym:InvertedPendulum-v5", "--controller", "random", "--success", "alive", "-n", "6",
+       "--steps", "20", "--size", "16", "--no-progress"]
+
+
+def _bytes(project: Path) -> dict[str, str]:
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted((project / "data").glob("traj_*.npz"))}
+
+
+@pytest.mark.parametrize("seg", [[], ["--no-segmentation"]], ids=["segmentation", "no segmentation"])
+def test_a_resumed_or_parallel_gym_collect_is_byte_identical(tmp_path, seg):
+    """gymnasium points its free camera where the geoms are when its viewer is made (issue 35, item 3): the frames
+    depended on the first trajectory a process rendered. A resumed collect and --workers 2 now make the same bytes."""
+    ref, resumed, parallel = tmp_path / "ref", tmp_path / "resumed", tmp_path / "parallel"
+    cli(ref, *GYM, *seg)
+    killed(resumed, "collect:2", *GYM, *seg)
+    cli(resumed, *GYM, *seg)
+    cli(parallel, *GYM, *seg, "--workers", "2")
+    assert len(_bytes(ref)) == 6
+    assert _bytes(resumed) == _bytes(ref)
+    assert _bytes(parallel) == _bytes(ref)
