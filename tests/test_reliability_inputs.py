@@ -114,6 +114,13 @@ def _lock_link(root: Path, tmp: Path) -> None:
     (root / ".vmorals.lock").symlink_to(tmp / "outside.txt")
 
 
+def _preset(text: str):
+    """A preset file tmp/p.toml holding ``text``."""
+    def setup(root: Path, tmp: Path) -> None:
+        (tmp / "p.toml").write_text(text.replace("{tmp}", str(tmp)))
+    return setup
+
+
 TINY_COLLECT = ["-n", "8", "--steps", "10", "--size", "16"]
 TINY_TRAIN = ["--history", "2", "--latent-dim", "2", "--width", "4", "--hidden", "16", "--batch-size", "16",
               "--epochs", "1", "--threads", "1"]
@@ -243,6 +250,27 @@ CASES = [
      "--controller-option cutoff must be a finite number, got nan", None, 2),
     ("collect-force-option-list-inf", ["collect", *TINY_COLLECT, "--force", "--controller-option", "gains=[1, inf]"],
      "--controller-option gains[1] must be a finite number, got inf", None, 2),
+    # hostile presets (issue 35): the whole file is checked before any stage, --dry-run included
+    *[(f"run-preset-{name}", ["run", "--preset", "{tmp}/p.toml", "--dry-run"], expected, _preset(text),
+       1 if "sb3" in name else 2)
+      for name, text, expected in [
+          ("train-is-5", "train = 5", "[train] must be a table of train's settings, got 5"),
+          ("collect-is-a-string", 'collect = "x"', "[collect] must be a table"),
+          ("train-d2-is-5", "train_d2 = 5", "[train_d2] must be a table"),
+          ("train-state-is-5", "train_state = 5", "[train_state] must be a table"),
+          ("graph-d2-is-a-string", 'graph_d2 = "x"', "[graph_d2] must be a table"),
+          ("nested-3000-deep", "a = " + "[" * 3000 + "]" * 3000, "nests its arrays or tables too deeply"),
+          ("misspelt-table", "[trian]\nepochs = 3\n", "unknown table [trian] (did you mean [train]?)"),
+          ("unknown-table", "[bogus]\n", "unknown table [bogus]"),
+          ("variant-key-unknown", "[graph_d2]\nsubdivv = 3\n", "preset table [graph_d2] has unknown key(s) subdivv"),
+          ("variant-key-type", "[train_state]\nepochs = \"x\"\n", "[train_state]: epochs must be an integer"),
+          ("model-path", '[train]\nmodel = "../x"\n', "model name '../x' is not valid"),
+          ("camera-nan", '[collect]\ncamera = "{distance = nan}"\n', "bad field distance = nan"),
+          ("sb3-not-a-policy", '[collect]\ncontroller = "sb3:{tmp}/p.toml"\n', "is not a stable-baselines3 model"),
+          ("force-with-nan", '[collect]\nforce = true\ncontroller_options = {cutoff = nan}\n',
+           "--controller-option cutoff must be a finite number"),
+      ]],
+    ("collect-sb3-empty", ["collect", "--controller", "sb3:"], "names no policy", None, 2),
     ("status-manifest-is-a-directory", ["status"], "is a directory, not a file", _dir_instead("manifest.json"), 1),
 ]
 
@@ -315,3 +343,26 @@ def test_a_fifo_as_the_lock_file_is_one_line_not_a_hang(built, tmp_path, cli, ar
     errors = [line for line in _lines(res.output) if line.startswith("error:")]
     assert res.exit_code == 1 and len(errors) == 1 and "is not a regular file" in errors[0], res.output
     assert _files(root) == before
+
+
+def test_run_takes_fresh(built, tmp_path, cli):
+    """`vmorals run --fresh` (issue 35, item 12): train's "pass --fresh to retrain it" works for run too."""
+    root = tiny_project.copy(built, tmp_path / "proj")
+    res = cli("run", "--fresh", "--dry-run", project_dir=root)
+    assert res.exit_code == 0, res.output
+    assert any(line.split("│")[2:4] == [" fresh ", " True  "] or ("fresh" in line and "True" in line)
+               for line in res.output.splitlines()), res.output
+
+
+def test_the_idp_preset_is_described_as_it_is():
+    """docs/your_env.md names the cartpole [train] settings the IDP example leaves at their defaults."""
+    import tomllib
+    from importlib import resources
+
+    root = Path(__file__).resolve().parents[1]
+    idp = tomllib.loads((root / "examples/inverted_double_pendulum/idp.toml").read_text())
+    cartpole = tomllib.loads(resources.files("vmorals_cli.presets").joinpath("cartpole.toml").read_text())
+    lacking = sorted(set(cartpole["train"]) - set(idp["train"]))
+    doc = (root / "docs/your_env.md").read_text()
+    assert lacking == ["dyn_refit", "history_stride", "w_hold"]
+    assert all(f"`{key}`" in doc for key in lacking)

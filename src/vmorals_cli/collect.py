@@ -154,11 +154,29 @@ class CollectConfig:
             if not all(b.strip() for b in self.mask_bodies.split(",")):
                 raise UsageError(f"--mask-bodies {self.mask_bodies!r} must be comma-separated body names, e.g. cart,pole")
         check_init_success(self.env, self.init, self.success)
+        self._check_camera_and_policy()
         check_env_size(self.env, self.size)
         if self.resolved().controller is None:
             names = ", ".join(sorted(registry.controller_names(env_scope(self.env)))) or "none registered"
             raise UsageError(f"environment {self.env!r} has no default controller: pass --controller ({names}, or "
                              "sb3:POLICY.zip or package.module:attr)")
+
+    def _check_camera_and_policy(self) -> None:
+        """A free camera's table (finite numbers, known fields) and an ``sb3:`` policy file (there, a
+        stable-baselines3 zip within the bounds), checked here so that `vmorals run --dry-run` sees them too."""
+        from .envs.base import free_camera_spec
+
+        try:
+            free_camera_spec(self.camera)
+        except ValueError as exc:
+            raise UsageError(str(exc).splitlines()[0]) from exc
+        if (self.controller or "").startswith(sb3.SCHEME):
+            path = self.controller[len(sb3.SCHEME):]
+            if not path.strip():
+                raise UsageError(f"--controller {self.controller!r} names no policy: give sb3:PATH.zip (the .zip "
+                                 "stable-baselines3 saved) or sb3:@NAME (a shipped policy, `vmorals controllers`)")
+            options = self.controller_options
+            sb3.read_spec(sb3.policy_path(path), algo=str(options.get("algo") or ""), net_arch=options.get("net_arch"))
 
     def resolved(self) -> CollectConfig:
         """A copy with the env's defaults filled in: its default controller and default steps (the controller

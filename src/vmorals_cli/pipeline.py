@@ -45,9 +45,14 @@ def load_preset(name: str) -> dict[str, Any]:
             raise UsageError(f"preset file {name} not found (a preset is a built-in name, "
                              f"{', '.join(available_presets())}, or the path of a TOML file of the same form)")
         try:
-            return tomllib.loads(path.read_text(encoding="utf-8"))
+            return check_preset(tomllib.loads(path.read_text(encoding="utf-8")), f"preset file {name}")
         except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
             raise UsageError(f"preset file {name} is not valid TOML: {exc}".splitlines()[0]) from exc
+        except RecursionError:
+            raise UsageError(f"preset file {name} nests its arrays or tables too deeply: a preset is one table "
+                             "per stage") from None
+        except OSError as exc:
+            raise UsageError(f"preset file {name} cannot be read: {exc.strerror}") from exc
     names = available_presets()
     if name not in names:
         import difflib
@@ -56,7 +61,45 @@ def load_preset(name: str) -> dict[str, Any]:
         hint = f" Did you mean {close[0]!r}?" if close else ""
         raise UsageError(f"unknown preset {name!r} (available: {', '.join(names)}).{hint}")
     text = resources.files("vmorals_cli.presets").joinpath(f"{name}.toml").read_text(encoding="utf-8")
-    return tomllib.loads(text)
+    return check_preset(tomllib.loads(text), f"preset {name}")
+
+
+#: Top-level keys of a preset besides the stages' tables (and their [<stage>_d<d>] variants, [train_state]).
+PRESET_KEYS = {"description": str}
+
+
+def check_preset(preset: dict[str, Any], where: str) -> dict[str, Any]:
+    """The whole preset checked before anything uses it (-> the preset): every top-level key known (a stage's
+    table, ``[<stage>_d<d>]`` for d = 1..16, ``[train_state]``, ``description``; a misspelt one gets the closest
+    name), every table a table, and every key of each table a field of that stage's config with a value of its
+    type. A one-line UsageError names the first problem. The values' ranges are checked with the whole stage
+    config by :func:`plan`."""
+    import difflib
+    import re
+
+    stages = [st.name for st in stage_table.STAGES]
+    known = [*stages, "train_state", *PRESET_KEYS]
+    for key, value in preset.items():
+        if key in PRESET_KEYS:
+            if not isinstance(value, PRESET_KEYS[key]):
+                raise UsageError(f"{where}: {key} must be a string, got {_short(value)}")
+            continue
+        m = re.fullmatch(r"([a-z_]+?)_d(\d{1,2})", key)
+        stage = "train" if key == "train_state" else m.group(1) if m else key
+        if stage not in stages or (m and not 1 <= int(m.group(2)) <= 16):
+            close = difflib.get_close_matches(key, known, n=1)
+            hint = f" (did you mean [{close[0]}]?)" if close else ""
+            raise UsageError(f"{where} has an unknown table [{key}]{hint}: its tables are the stages' ({', '.join(stages)}), "
+                             "[<stage>_d<d>] for latent dimension d, [train_state] and description")
+        if not isinstance(value, dict):
+            raise UsageError(f"{where}: [{key}] must be a table of {stage}'s settings, got {_short(value)}")
+        check_types(stage, value, key)
+    return preset
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def resolve_preset(
@@ -183,18 +226,18 @@ def _typed(value: Any, hint: Any, parse: Callable[[Any], Any] | None) -> tuple[b
     return True, value
 
 
-def build_config(stage: str, table: dict[str, Any]) -> Any:
-    """The config of ``stage`` from a preset table: unknown keys and values of the wrong type are one-line
-    UsageErrors naming the table, then the config's own ``check()`` runs (so a bad value stops ``vmorals run``,
-    and ``--dry-run``, before any stage has run)."""
+def check_types(stage: str, table: dict[str, Any], name: str = "") -> dict[str, Any]:
+    """The values of a preset table ``[name]`` (default: the stage's own) as ``stage``'s config takes them: unknown
+    keys and values of the wrong type are one-line UsageErrors naming the table."""
     import typing
 
+    name = name or stage
     cls = stage_table.get(stage).config_class()
     names = _field_names(cls)
     unknown = sorted(set(table) - names)
     if unknown:
         raise UsageError(
-            f"preset table [{stage}] has unknown key(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}"
+            f"preset table [{name}] has unknown key(s) {', '.join(unknown)}; valid: {', '.join(sorted(names))}"
         )
     hints = typing.get_type_hints(cls)
     values: dict[str, Any] = {}
@@ -205,14 +248,27 @@ def build_config(stage: str, table: dict[str, Any]) -> Any:
         if not ok:
             example = f.default if f.default not in (None, dataclasses.MISSING) else "VALUE"
             example = example if isinstance(example, str) else json.dumps(example)
-            raise UsageError(f"preset table [{stage}]: {f.name} must be {_kind(hints[f.name])}, "
-                             f"got {table[f.name]!r} (e.g. --set {stage}.{f.name}={example})")
+            raise UsageError(f"preset table [{name}]: {f.name} must be {_kind(hints[f.name])}, "
+                             f"got {_short(table[f.name])} (e.g. --set {stage}.{f.name}={example})")
+    return values
+
+
+def build_config(stage: str, table: dict[str, Any]) -> Any:
+    """The config of ``stage`` from a preset table: unknown keys and values of the wrong type are one-line
+    UsageErrors naming the table, then the config's own ``check()`` runs (so a bad value stops ``vmorals run``,
+    and ``--dry-run``, before any stage has run), and a model name must be one the project can hold."""
+    from .project import check_model_name
+
+    cls = stage_table.get(stage).config_class()
+    values = check_types(stage, table)
     try:
         cfg = cls(**values)
     except (TypeError, ValueError) as exc:
         raise UsageError(f"preset table [{stage}]: {exc}".splitlines()[0]) from exc
     try:
         cfg.check()
+        if isinstance(getattr(cfg, "model", None), str) and cfg.model:
+            check_model_name(cfg.model)
     except VmoralsError as exc:
         exc.args = (f"preset table [{stage}]: {exc}",)
         raise

@@ -161,7 +161,7 @@ def _zip_ok(path: Path) -> bool:
         return False
 
 
-def _check_model_name(model: str) -> str:
+def check_model_name(model: str) -> str:
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}", model):
         raise UsageError(f"model name {model!r} is not valid: use letters, digits, '_', '-', '.'")
     return model
@@ -252,7 +252,7 @@ class Project:
         if folder in ("data", "masks"):
             return self.root / folder / filename
         if folder == "policies":
-            return self.policies_dir / filename.format(policy=_check_model_name(model))
+            return self.policies_dir / filename.format(policy=check_model_name(model))
         return self.stage_dir(folder, model) / filename
 
     def score_path(self, model: str, split: str) -> Path:
@@ -295,7 +295,7 @@ class Project:
                 os.replace(old, live)
 
     def model_dir(self, model: str = DEFAULT_MODEL) -> Path:
-        return self.root / "models" / _check_model_name(model)
+        return self.root / "models" / check_model_name(model)
 
     def stage_dir(self, stage: str, model: str = DEFAULT_MODEL) -> Path:
         """Folder of a per-model stage's outputs: models/<model>/ for train, models/<model>/<stage>/ otherwise."""

@@ -58,7 +58,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("mask", "mask", "vmorals_cli.masking", "MaskConfig", "vmorals mask", "masks", needs=("data",),
           images_only=True),
     Stage("train", "train", "vmorals_cli.train", "TrainConfig", "vmorals train", "trained model '{model}'",
-          per_model=True, needs=("mask",), run_only=frozenset({"threads", "preview", "ddp", "ddp_backend"})),
+          per_model=True, needs=("mask",), run_only=frozenset({"threads", "preview", "ddp", "ddp_backend", "fresh"})),
     Stage("graph", "graph", "vmorals_cli.graph", "GraphConfig", "vmorals graph", "Morse graph for model '{model}'",
           per_model=True, needs=("train",), run_only=frozenset({"batch_size", "device", "max_memory_gb"})),
     Stage("roa", "roa", "vmorals_cli.roa", "RoaConfig", "vmorals roa", "regions of attraction for model '{model}'",

@@ -18,6 +18,7 @@ def run(
     observations: str = typer.Option("image", "--observations", help="image (V-MORALS) or state (MORALS reference)."),
     model: Optional[str] = typer.Option(None, "--model", help="Model name [default: vmorals, or morals for states]."),
     overrides: List[str] = typer.Option([], "--set", help="Override a preset value: stage.field=value (repeatable)."),
+    fresh: bool = typer.Option(False, "--fresh", help="Retrain the model from scratch, ignoring its checkpoint (= --set train.fresh=true): needed when the preset's [train] changes a trained model's architecture."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the resolved settings of every stage and stop."),
     list_presets: bool = typer.Option(False, "--list", help="List the presets and exit."),
 ) -> None:
@@ -33,7 +34,8 @@ def run(
         return
     project = project_of(ctx)
     table, stages, model = pipeline.resolve_preset(preset, latent_dim=latent_dim, seed=seed,
-                                                   observations=observations, model=model, overrides=overrides)
+                                                   observations=observations, model=model,
+                                                   overrides=[*overrides, *(["train.fresh=true"] if fresh else [])])
     if not dry_run:
         lock_project(ctx)  # before the plan, which reads the manifest; the stages run under the same lock
     steps = pipeline.plan(project, table, stages, model)
