@@ -366,3 +366,45 @@ def test_the_idp_preset_is_described_as_it_is():
     doc = (root / "docs/your_env.md").read_text()
     assert lacking == ["dyn_refit", "history_stride", "w_hold"]
     assert all(f"`{key}`" in doc for key in lacking)
+
+
+INIT = '''
+import numpy as np
+BOX = {box}
+def wide(rng, env):
+    return rng.uniform(-BOX, BOX, size=2)
+def huge(rng, env):
+    return np.array([1e200, 0.0])
+def complex_state(rng, env):
+    return np.array([0.1 + 1j, 0.0])
+'''
+
+
+def test_an_edited_init_function_is_another_dataset(tmp_path, cli, monkeypatch):
+    """The source of --init is part of the dataset's identity (issue 35, item 11), as a policy file's hash is: an
+    edited box is refused as another dataset (not "resuming"), status calls the data stale, run --dry-run plans the
+    collect instead of "done with these parameters"."""
+    monkeypatch.syspath_prepend(str(tmp_path))
+    (tmp_path / "starts35.py").write_text(INIT.format(box=0.5))
+    args = ["collect", "-n", "4", "--steps", "4", "--size", "16", "--init", "starts35:wide", "--no-progress"]
+    assert cli(*args).exit_code == 0
+    (tmp_path / "starts35.py").write_text(INIT.format(box=2.5))
+    res = cli(*args)
+    assert res.exit_code == 2 and "made with other parameters" in res.output and "resuming" not in res.output
+    assert "starts35.py" in res.output
+    from vmorals_cli.project import Project
+
+    assert {r["stage"]: r["state"] for r in Project(cli.project).status()}["data"] == "stale"
+    res = cli("run", "--dry-run", "--set", "collect.n=4", "--set", "collect.steps=4", "--set", "collect.size=16",
+              "--set", "collect.init=starts35:wide", "--set", "collect.workers=1")
+    assert res.exit_code == 0 and "done with these parameters" not in res.output.split("mask")[0], res.output
+
+
+@pytest.mark.parametrize("fn, expected", [("huge", "beyond 1e+06"), ("complex_state", "complex128 values")])
+def test_an_init_of_complex_or_huge_values_is_refused(tmp_path, cli, monkeypatch, fn, expected):
+    monkeypatch.syspath_prepend(str(tmp_path))
+    (tmp_path / "starts35b.py").write_text(INIT.format(box=0.5))
+    res = cli("collect", "-n", "2", "--steps", "4", "--size", "16", "--init", f"starts35b:{fn}", "--no-progress")
+    errors = [line for line in _lines(res.output) if line.startswith("error:")]
+    assert res.exit_code == 1 and len(errors) == 1 and expected in errors[0] and "trajectory 0" in errors[0], res.output
+    assert "Warning" not in res.output and "QPOS" not in res.output
