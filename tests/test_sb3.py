@@ -407,3 +407,34 @@ def test_policy_train_net_arch_makes_a_smaller_policy_that_loads(tmp_path):
     assert "other parameters (net_arch='16,16')" in one_line_error(res)
     for bad in ("0,4", "a,b", ""):
         assert "--net-arch" in one_line_error(cli("-p", tmp_path, "policy", "train", *common, "--net-arch", bad))
+
+
+def test_policy_train_checks_success_first_and_refuses_a_tampered_checkpoint(tmp_path, monkeypatch):
+    """Issue 35, item 6: a --success that fails stops `policy train` before any training or file; a checkpoint
+    whose policy.pth is a pickle, or whose count of steps is absurd, is one line on resume."""
+    (tmp_path / "late35.py").write_text("def bad(state):\n    raise ValueError('nope')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    proj = tmp_path / "p"
+    base = ["-p", proj, "policy", "train", "--algo", "sac", "--steps", "10", "--checkpoint-every", "50",
+            "--no-progress"]
+    res = cli(*base, "--timesteps", "100", "--success", "late35:bad", "--eval-episodes", "2")
+    assert "late35:bad" in one_line_error(res) and "nope" in one_line_error(res)
+    assert not (proj / "policies").exists()
+    assert cli(*base, "--timesteps", "100", "--eval-episodes", "0").exit_code == 0
+    p = Project(proj)
+    ckpt, info = p.path("policy_checkpoint", "pendulum_sac"), p.path("policy_checkpoint_info", "pendulum_sac")
+    good_ckpt, good_info = ckpt.read_bytes(), info.read_text()
+
+    meta = json.loads(good_info)
+    info.write_text(json.dumps({**meta, "num_timesteps": 10**12}))
+    assert "num_timesteps 1000000000000 is not a count" in one_line_error(
+        cli(*base, "--timesteps", "150", "--eval-episodes", "0"))
+    info.write_text(good_info)
+
+    with zipfile.ZipFile(tmp_path / "bad.zip", "w") as out, zipfile.ZipFile(ckpt) as src:
+        for item in src.infolist():
+            data = src.read(item.filename)
+            out.writestr(item, pickle.dumps({"x": 1}) if item.filename == "policy.pth" else data)
+    ckpt.write_bytes((tmp_path / "bad.zip").read_bytes())
+    assert "does not load into a sac policy" in one_line_error(cli(*base, "--timesteps", "150", "--eval-episodes", "0"))
+    assert ckpt.read_bytes() != good_ckpt  # left as it was, for the user to see

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from .errors import DataError, TrainingError
-from .fileio import atomic_path, atomic_save_npz, atomic_write_json, load_npz, read_json
+from .fileio import atomic_path, atomic_save_npz, atomic_write_json, file_hash, load_npz, open_regular, read_json
 from .project import Project
 
 __all__ = [
@@ -153,8 +153,10 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
         raise TrainingError(f"checkpoint {path} is a directory, not a file: remove it and retrain with "
                             f"`vmorals train --model {model} --fresh`")
     try:
-        with torch.serialization.safe_globals(_numpy_array_globals()):
-            ck = torch.load(path, map_location="cpu", weights_only=True)
+        with torch.serialization.safe_globals(_numpy_array_globals()), open_regular(path, "checkpoint") as fh:
+            ck = torch.load(fh, map_location="cpu", weights_only=True)
+    except DataError:
+        raise
     except Exception as exc:
         text = str(exc)
         if "Weights only load failed" in text or "Unsupported global" in text or "weights_only" in text:
@@ -354,10 +356,14 @@ def _roa_info_problem(info: Any) -> str:
     for key in ("attractors", "success_attractors", "terminals", "success_terminals"):
         if (key in info or key in ("attractors", "success_attractors")) and not _ints(info.get(key), low=0):
             return f"{key} is not a list of Morse set ids"
-    counts = info.get("final_latent_counts", {})
-    if not isinstance(counts, dict) or not all(
-            isinstance(c, dict) and all(_ints([v], low=0) for v in c.values()) for c in counts.values()):
-        return "final_latent_counts is not an object of {success, failure} counts"
+    for key in ("final_latent_counts", "labelled_by_passing"):
+        counts = info.get(key, {})
+        if not isinstance(counts, dict) or not all(
+                str(k).isdigit() and isinstance(c, dict) and all(_ints([v], low=0) for v in c.values())
+                for k, c in counts.items()):
+            return f"{key} is not an object of {{success, failure}} counts by Morse set id"
+    if "outcomes" in info and not isinstance(info["outcomes"], bool):
+        return "outcomes is not true or false"
     for key in ("terminal_rule", "labels_from", "rule"):
         if key in info and not isinstance(info[key], str):
             return f"{key} is not a string"
@@ -370,6 +376,50 @@ def save_score(project: Project, model: str, split: str, result: dict[str, Any])
 
 
 def load_score(project: Project, model: str, split: str) -> dict[str, Any] | None:
-    """score_<split>.json, or None when that split was not scored."""
+    """score_<split>.json, or None when that split was not scored; checked: the content the score record lists
+    for it (the latest split's), and the fields the report and `vmorals run` show."""
     path = project.score_path(model, split)
-    return read_json(path, "score") if path.exists() else None
+    if not path.exists():
+        return None
+    rec = project.record(f"score:{model}") or {}
+    recorded = (rec.get("outputs") or {}).get(project.relpath(path))
+    if isinstance(recorded, str) and file_hash(path) != recorded:
+        raise DataError(f"{project.relpath(path)} changed since `vmorals score` wrote it: run `"
+                        f"{_command('score', model)} --split {split}` again")
+    return _checked_json(path, "score", _score_problem, f"run `{_command('score', model)} --split {split}` again")
+
+
+def _score_problem(result: Any) -> str:
+    """What is wrong with a score file read back (the fields report.py and `vmorals run` read), or ""."""
+    if not isinstance(result, dict):
+        return f"{type(result).__name__}, not an object"
+    if not _ints([result.get("trajectories"), result.get("successes")], low=0):
+        return "trajectories or successes is not a count"
+    if not _number(result.get("coverage")):
+        return "coverage is not a number"
+    methods = result.get("methods")
+    if not isinstance(methods, dict) or not all(isinstance(m, dict) for m in methods.values()):
+        return "methods is not an object of methods"
+    for name, m in methods.items():
+        confusion = m.get("confusion")
+        if not isinstance(confusion, dict) or not _ints([confusion.get(k) for k in ("tp", "fp", "fn", "tn")], low=0):
+            return f"the confusion of method {name} is not four counts"
+        if not all(m.get(k) is None or _number(m.get(k)) for k in ("precision", "recall", "f1", "accuracy")):
+            return f"a metric of method {name} is not a number"
+    if "rule" in result and not isinstance(result["rule"], dict):
+        return "rule is not an object"
+    g = result.get("graph")
+    if g is not None:
+        if not isinstance(g, dict) or not isinstance(g.get("attractors"), list) or not all(
+                isinstance(a, dict) and _ints([a.get("id"), a.get("size")], low=0) for a in g["attractors"]):
+            return "graph.attractors is not a list of attractors"
+        if not _ints([g.get("morse_sets"), g.get("data_terminal_sets", 0)], low=0):
+            return "graph.morse_sets is not a count"
+        lacking = [k for k in ("outcomes_as_attractors", "nontrivial_morse_sets") if k not in g]
+        if lacking or not all("outcome" in a for a in g["attractors"]):
+            return f"graph lacks {', '.join(lacking) or 'an attractor outcome'}"
+    return ""
+
+
+def _number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from .errors import DataError
-from .fileio import atomic_save_npz, atomic_write_bytes, load_npz, npz_bytes
+from .fileio import atomic_save_npz, atomic_write_bytes, load_npz, npz_bytes, open_regular
 
 __all__ = ["Trajectory", "save_trajectory", "trajectory_bytes", "load_trajectory", "save_masks", "load_masks", "load_label", "load_states",
            "load_terminated_at", "has_segmentation"]
@@ -123,8 +123,10 @@ def load_masks(path: Path) -> tuple[np.ndarray, int]:
 def _read(path: Path, fn: Any) -> Any:
     """``fn(npz)`` on a trajectory or mask file, opened without pickles; a corrupt file is a one-line DataError."""
     try:
-        with np.load(path, allow_pickle=False) as npz:
+        with open_regular(path, "file") as fh, np.load(fh, allow_pickle=False) as npz:
             return fn(npz)
+    except DataError:
+        raise
     except Exception as exc:
         raise DataError(f"file {path} is corrupt or truncated ({type(exc).__name__}): delete it and re-run") from exc
 

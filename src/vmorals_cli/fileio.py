@@ -24,6 +24,7 @@ from .errors import DataError, ResourceError
 
 __all__ = [
     "read_text",
+    "open_regular",
     "atomic_path",
     "atomic_write_bytes",
     "atomic_write_text",
@@ -111,13 +112,39 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
+def open_regular(path: str | os.PathLike, what: str = "file") -> io.BufferedReader:
+    """``path`` opened for reading, refused in one line unless it is a regular file: a FIFO (which would block
+    the reader, holding the project lock, forever), a socket or a device is a DataError, as is a file that cannot be
+    read (permissions, a directory). A missing file raises FileNotFoundError, for the caller to word."""
+    import stat
+
+    path = Path(path)
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except FileNotFoundError:
+        raise
+    except IsADirectoryError as exc:
+        raise DataError(f"{what} {path} is a directory, not a file: move it away (or restore the file)") from exc
+    except OSError as exc:
+        raise DataError(f"{what} {path} cannot be read: {exc.strerror}") from exc
+    mode = os.fstat(fd).st_mode
+    if stat.S_ISDIR(mode):
+        os.close(fd)
+        raise DataError(f"{what} {path} is a directory, not a file: move it away (or restore the file)")
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        raise DataError(f"{what} {path} is not a regular file (a FIFO, socket or device): move it away")
+    return os.fdopen(fd, "rb")
+
+
 def read_text(path: str | os.PathLike, what: str = "file", encoding: str = "utf-8", fix: str = "") -> str:
     """A text file's content; a missing, unreadable or undecodable one raises a one-line DataError naming it
     (``fix`` is appended to the message of a file whose content is wrong, e.g. "restore or delete it")."""
     path = Path(path)
     hint = f": {fix}" if fix else ""
     try:
-        return path.read_text(encoding=encoding)
+        with open_regular(path, what) as fh:
+            return fh.read().decode(encoding)
     except IsADirectoryError as exc:
         raise DataError(f"{what} {path} is a directory, not a file: move it away (or restore the file)") from exc
     except FileNotFoundError as exc:
@@ -163,10 +190,12 @@ def load_npz(path: str | os.PathLike, keys: tuple[str, ...] = (), what: str = "f
     """Load a whole .npz into memory; a truncated/corrupt file or a missing key raises a one-line DataError."""
     path = Path(path)
     try:
-        with np.load(path, allow_pickle=False) as npz:
+        with open_regular(path, what) as fh, np.load(fh, allow_pickle=False) as npz:
             out = {k: npz[k] for k in npz.files}
     except FileNotFoundError as exc:
         raise DataError(f"{what} {path} does not exist") from exc
+    except DataError:
+        raise
     except Exception as exc:  # zipfile.BadZipFile, ValueError, EOFError, OSError, zlib.error ...
         raise DataError(
             f"{what} {path} is corrupt or truncated ({type(exc).__name__}): delete it and re-run the stage that wrote it"
@@ -180,7 +209,7 @@ def load_npz(path: str | os.PathLike, keys: tuple[str, ...] = (), what: str = "f
 def file_hash(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
     """SHA-256 of a file's content, as 'sha256:<hex>'."""
     h = hashlib.sha256()
-    with open(path, "rb") as fh:
+    with open_regular(path) as fh:
         while True:
             block = fh.read(chunk)
             if not block:

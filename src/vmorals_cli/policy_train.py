@@ -57,6 +57,15 @@ def _arch(cfg: PolicyTrainConfig) -> dict[str, Any]:
     return {k: getattr(cfg, k) for k in ARCH_FIELDS if k not in frames_only}
 
 
+#: The most environment steps a policy trains for (--timesteps, and a checkpoint's count).
+MAX_TIMESTEPS = 100_000_000
+
+
+def _short(value: Any) -> str:
+    text = repr(value)
+    return text if len(text) <= 30 else text[:27] + "..."
+
+
 @dataclass
 class PolicyTrainConfig:
     env: str = option("pendulum", "Environment name (see `vmorals envs`) or package.module:Class.", "--env", "-e")
@@ -90,7 +99,7 @@ class PolicyTrainConfig:
             raise UsageError(f"--algo must be one of {', '.join(ALGOS)}, got {self.algo!r}")
         if self.observations not in OBSERVATIONS:
             raise UsageError(f"--observations must be state or frames, got {self.observations!r}")
-        check_range(self, "timesteps", 1, 100_000_000)
+        check_range(self, "timesteps", 1, MAX_TIMESTEPS)
         check_range(self, "size", 36, 256, "SB3's CNN needs frames of 36 px or more")
         check_range(self, "frame_stack", 1, 16)
         check_range(self, "steps", 1, 100_000)
@@ -226,8 +235,9 @@ def _resume(project: Project, cfg: PolicyTrainConfig, model: Any, cb: Callbacks)
         cb.note(f"--force: starting {cfg.name} again (the checkpoint had other parameters)")
         return 0
     done = info.get("num_timesteps")
-    if not isinstance(done, int) or isinstance(done, bool) or done < 0:
-        raise DataError(f"{project.relpath(info_path)}: num_timesteps is not a count: delete the checkpoint files")
+    if not isinstance(done, int) or isinstance(done, bool) or not 0 <= done <= MAX_TIMESTEPS:
+        raise DataError(f"{project.relpath(info_path)}: num_timesteps {_short(done)} is not a count of steps "
+                        f"(0 to {MAX_TIMESTEPS:,}): delete the checkpoint files, or --force")
     try:
         model.set_parameters(str(ckpt), exact_match=True, device="cpu")  # only the .pth members, weights_only
         names = model._get_torch_save_params()[1]
@@ -239,7 +249,7 @@ def _resume(project: Project, cfg: PolicyTrainConfig, model: Any, cb: Callbacks)
                 for part in name.split("."):
                     obj = getattr(obj, part)
                 obj.data.copy_(variables[name].data)
-    except (ValueError, KeyError, RuntimeError, zipfile.BadZipFile) as exc:
+    except Exception as exc:  # a pickle where a .pth belongs (weights_only refuses it), a truncated member, ...
         raise DataError(f"{project.relpath(ckpt)} does not load into a {cfg.algo} policy "
                         f"({type(exc).__name__}): delete the checkpoint files, or --force") from exc
     model.num_timesteps = done
@@ -315,11 +325,43 @@ def evaluate(cfg: PolicyTrainConfig, policy_zip: Any, episodes: int) -> tuple[fl
         env.close()
 
 
+class _Still:
+    """The controller of the evaluation's probe: the middle of the action space at every step."""
+
+    def __init__(self, env: Any) -> None:
+        space = env.action_space
+        self.action = ((np.asarray(space.low, dtype=np.float64) + np.asarray(space.high, dtype=np.float64)) / 2
+                       ).reshape(-1)
+
+    def act(self, obs: Any, frame: Any = None) -> np.ndarray:
+        return self.action
+
+
+def _probe_evaluation(cfg: PolicyTrainConfig) -> None:
+    """Roll out the evaluation's first episode with a still controller, so that an --init or --success of the
+    user's that fails, or returns what it must not, stops ``policy train`` in one line before any training and
+    before any file is written (the evaluation calls them again on every episode)."""
+    from .success import make_predicate
+
+    env = make_env(cfg.env, cfg.size)
+    try:
+        success = make_predicate(cfg.success, env)
+        init = load_init(cfg.init) if cfg.init else None
+        if init is None and (success is None or not success.user_code):
+            return
+        rollout(env, _Still(env), "still", int(cfg.steps), trajectory_seed(cfg.seed, 0), 0, success=success,
+                init=init, init_spec=cfg.init or "")
+    finally:
+        env.close()
+
+
 def run(project: Project, cfg: PolicyTrainConfig, callbacks: Callbacks | None = None) -> dict[str, Any]:
     """Train (or continue) policy ``cfg.name`` to ``cfg.timesteps`` steps, evaluate it, record ``policy:NAME``."""
     cb = _callbacks.of(callbacks)
     cfg.check()
     cfg = cfg.resolved()
+    if cfg.eval_episodes:
+        _probe_evaluation(cfg)  # a --success / --init of the user's that fails does so now, not after training
     rec = project.start("policy", cfg.name, params=dataclasses.asdict(cfg) | {"force": False})
     project.policies_dir.mkdir(parents=True, exist_ok=True)
     from .envs.rewards import shaped_reward_of

@@ -204,6 +204,41 @@ def _check_manifest(path: Path, data: dict[str, Any]) -> None:
         for up, run in (rec.get("upstream") or {}).items():
             if not isinstance(run, str):
                 raise bad(f"stages.{key}.upstream.{up}", f"is {run!r:.40}, not a run id")
+        for section in ("inputs", "outputs", "sources"):
+            for rel, desc in (rec.get(section) or {}).items():
+                if section == "inputs" and isinstance(desc, str):
+                    continue  # an import's inputs name its source folder and labels file
+                problem = _file_entry_problem(desc, folder=section != "sources")
+                if problem:
+                    raise bad(f"stages.{key}.{section}.{rel}", problem)
+
+
+#: The most trajectory files a folder entry of a record may describe (collect's -n bound).
+MAX_RECORDED_FILES = 1_000_000
+_RANGES_RE = re.compile(r"(\d{1,9}(-\d{1,9})?)(,\d{1,9}(-\d{1,9})?)*")
+
+
+def _file_entry_problem(desc: Any, folder: bool = True) -> str:
+    """What is wrong with one file entry of a record ("" when nothing): a "sha256:..." string, or (``folder``) a
+    folder of trajectory files {"files": count, "hash": str, "indices": ranges}, bounded so that reading it
+    allocates nothing big."""
+    if isinstance(desc, str):
+        return "" if desc.startswith("sha256:") else f"is {desc!r:.40}, not a sha256 hash"
+    if not folder or not isinstance(desc, dict):
+        return f"is {desc!r:.40}, not a sha256 hash" + (" or a folder's entry" if folder else "")
+    files, digest, indices = desc.get("files"), desc.get("hash"), desc.get("indices")
+    if not isinstance(files, int) or isinstance(files, bool) or not 0 <= files <= MAX_RECORDED_FILES:
+        return f"has files {files!r:.40}, not a count of 0 to {MAX_RECORDED_FILES:,}"
+    if not isinstance(digest, str):
+        return f"has hash {digest!r:.40}, not a string"
+    if indices is None:
+        return ""  # a record made before "indices": the count only
+    if not isinstance(indices, str) or (indices and not _RANGES_RE.fullmatch(indices)):
+        return f"has indices {indices!r:.40}, not ranges like 0-7,9"
+    spans = [tuple(int(x) for x in (p.split("-") * 2)[:2]) for p in filter(None, indices.split(","))]
+    if any(b < a for a, b in spans) or sum(b - a + 1 for a, b in spans) != files:
+        return f"has indices {indices!r:.40} that do not number its {files} files"
+    return ""
 
 
 class Project:
@@ -569,9 +604,14 @@ class Project:
         sources = rec.get("sources")
         for path, digest in (sources.items() if isinstance(sources, dict) else ()):
             p = Path(path) if Path(path).is_absolute() else self.root / path
+            try:
+                changed = p.is_file() and file_hash(p) != digest
+            except OSError as exc:  # a special file, one without permission
+                out.append(f"{path} (read by `vmorals {rec.get('command', '?')}`) cannot be read: {exc.strerror}")
+                continue
             if not p.is_file():
                 out.append(f"{path} (read by `vmorals {rec.get('command', '?')}`) is gone")
-            elif file_hash(p) != digest:
+            elif changed:
                 out.append(f"{path} changed since `vmorals {rec.get('command', '?')}` read it (sha256 differs)")
         return out
 

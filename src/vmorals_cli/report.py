@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from .artifacts import load_score
-from .fileio import atomic_write_text
+from .fileio import atomic_write_text, open_regular, remove_temp_files
 from .project import DEFAULT_MODEL, Project
 from .success import phase_hint
 
@@ -63,7 +63,8 @@ def _fmt(v: Any) -> str:
 
 
 def _image(path: Path) -> str:
-    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    with open_regular(path, "figure") as fh:  # a FIFO there is one line, not a report waiting forever
+        data = base64.b64encode(fh.read()).decode("ascii")
     return f'<img src="data:image/png;base64,{data}" alt="{_e(path.name)}">'
 
 
@@ -148,4 +149,6 @@ def render_report(project: Project, model: str = DEFAULT_MODEL) -> str:
 
 def write_report(project: Project, model: str = DEFAULT_MODEL) -> Path:
     """Write models/<model>/report.html (atomically) and return its path."""
-    return atomic_write_text(project.path("report", model), render_report(project, model))
+    path = project.path("report", model)
+    remove_temp_files(path.parent, (path.name,))  # a killed report's temporary
+    return atomic_write_text(path, render_report(project, model))

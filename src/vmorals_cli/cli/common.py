@@ -73,8 +73,18 @@ def command_errors(func: F) -> F:
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
+        import warnings
+
+        caught: list[warnings.WarningMessage] = []
         try:
-            return func(*args, **kwargs)
+            # a library's warnings are held back until the command ends: shown after a success, dropped before an
+            # error line (which says what is wrong; with --verbose its cause follows)
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("default")
+                result = func(*args, **kwargs)
+            for w in caught:
+                warnings.showwarning(w.message, w.category, w.filename, w.lineno)
+            return result
         except VmoralsError as exc:
             cause = exc.__cause__
             if cause is not None and _verbose(args, kwargs):  # --verbose: the underlying error, one more line
@@ -86,6 +96,10 @@ def command_errors(func: F) -> F:
             raise typer.Exit(130)
         except MemoryError:
             fail("out of memory: use a smaller size, batch or --subdiv")
+        except OSError as exc:  # a file of an odd kind where vmorals reads or writes: a folder, no permission, ...
+            where = " -> ".join(str(f) for f in (exc.filename, exc.filename2) if f is not None) or "a file"
+            fail(f"cannot use {where}: {exc.strerror or type(exc).__name__} (vmorals reads or writes it there: move "
+                 "it away or fix its permissions, then run the command again)")
 
     return wrapper  # type: ignore[return-value]
 
