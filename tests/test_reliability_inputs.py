@@ -59,6 +59,15 @@ def _dir_instead(rel: str):
     return setup
 
 
+SCORE = "models/vmorals/score/score_val.json"
+
+
+def _mkdir(rel: str):
+    def setup(root: Path, tmp: Path) -> None:
+        (root / rel).mkdir()
+    return setup
+
+
 def _write(rel: str, data: bytes, rehash: bool = False):
     def setup(root: Path, tmp: Path) -> None:
         path = root / rel
@@ -271,6 +280,29 @@ CASES = [
            "--controller-option cutoff must be a finite number"),
       ]],
     ("collect-sb3-empty", ["collect", "--controller", "sb3:"], "names no policy", None, 2),
+    # hand-edited records (issue 35): read through checked readers
+    ("status-outputs-files-a-string", ["status"], "stages.data.outputs.data/traj_*.npz has files 'x'",
+     _manifest_stage("data", lambda r: {**r, "outputs": {"data/traj_*.npz": {**r["outputs"]["data/traj_*.npz"],
+                                                                             "files": "x"}}}), 1),
+    ("status-outputs-a-number", ["status"], "stages.mask.outputs.masks/preview.png is 5",
+     _manifest_stage("mask", lambda r: {**r, "outputs": {**r["outputs"], "masks/preview.png": 5}}), 1),
+    ("status-indices-20-million", ["status"], "do not number its 8 files",
+     _manifest_stage("data", lambda r: {**r, "outputs": {"data/traj_*.npz": {**r["outputs"]["data/traj_*.npz"],
+                                                                             "indices": "0-20000000"}}}), 1),
+    ("report-score-edited", ["report"], "score_val.json changed since `vmorals score` wrote it",
+     _json(SCORE, lambda r: {**r, "coverage": "x"}), 1),
+    ("report-score-field-removed", ["report"], "methods is not an object",
+     _json(SCORE, lambda r: {k: v for k, v in r.items() if k != "methods"}, rehash=True), 1),
+    ("report-score-retyped", ["report"], "trajectories or successes is not a count",
+     _json(SCORE, lambda r: {**r, "trajectories": "8"}, rehash=True), 1),
+    ("export-dot-passing-retyped", ["export-dot"], "labelled_by_passing is not an object",
+     _json("models/vmorals/roa/roa.json", lambda r: {**r, "labelled_by_passing": 5}, rehash=True), 1),
+    # odd files (issue 35)
+    ("report-figure-is-a-directory", ["report"], "loss_curve.png is missing",
+     _dir_instead("models/vmorals/loss_curve.png"), 1),
+    ("report-html-is-a-directory", ["report"], "report.html", _mkdir("models/vmorals/report.html"), 1),
+    ("policy-train-policies-is-a-file", ["policy", "train", "--timesteps", "10", "--eval-episodes", "0"],
+     "policies", _write("policies", b"x"), 1),
     ("status-manifest-is-a-directory", ["status"], "is a directory, not a file", _dir_instead("manifest.json"), 1),
 ]
 
@@ -408,3 +440,42 @@ def test_an_init_of_complex_or_huge_values_is_refused(tmp_path, cli, monkeypatch
     errors = [line for line in _lines(res.output) if line.startswith("error:")]
     assert res.exit_code == 1 and len(errors) == 1 and expected in errors[0] and "trajectory 0" in errors[0], res.output
     assert "Warning" not in res.output and "QPOS" not in res.output
+
+
+@pytest.mark.parametrize("rel, args, expected", [
+    ("masks/preview.png", ["report"], "preview.png is not a regular file"),
+    ("data/traj_00003.npz", ["mask", "--size", "12"], "traj_00003.npz"),
+    ("models/vmorals/checkpoint.pt", ["graph"], "checkpoint.pt"),
+], ids=["report: a FIFO preview", "mask: a FIFO trajectory", "graph: a FIFO checkpoint"])
+def test_a_fifo_in_the_project_is_one_line_not_a_hang(built, tmp_path, rel, args, expected):
+    """A reader given a FIFO would wait forever, holding the lock (issue 35, item 8): in a subprocess with a time
+    limit, one line."""
+    import os
+    import subprocess
+    import sys
+
+    root = tiny_project.copy(built, tmp_path / "proj")
+    (root / rel).unlink()
+    os.mkfifo(root / rel)
+    before = _files(root)
+    proc = subprocess.run([sys.executable, "-m", "vmorals_cli", "-p", str(root), *args], capture_output=True,
+                          text=True, timeout=120, env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert proc.returncode == 1 and len(errors) == 1 and expected in errors[0], proc.stderr
+    assert "Traceback" not in proc.stderr and _files(root) == before
+
+
+def test_a_recorded_source_that_cannot_be_read_is_a_problem_not_a_traceback(built, tmp_path, cli):
+    root = tiny_project.copy(built, tmp_path / "proj")
+    _manifest_stage("data", lambda r: {**r, "sources": {"/proc/self/mem": "sha256:00"}})(root, tmp_path)
+    res = cli("status", project_dir=root)
+    assert "Traceback" not in res.output and not isinstance(res.exception, OSError), res.output
+    assert "/proc/self/mem" in res.output and "cannot be read" in res.output
+
+
+def test_export_dot_of_a_redone_graph_notes_the_stale_roa(built, tmp_path, cli):
+    """export-dot used to draw the labels of a roa.json made from an earlier graph (issue 35, item 7)."""
+    root = tiny_project.copy(built, tmp_path / "proj")
+    assert cli("graph", "--subdiv", "2", "--steps", "2", project_dir=root).exit_code == 0
+    res = cli("export-dot", project_dir=root)
+    assert res.exit_code == 0 and "earlier graph" in res.output and "vmorals roa" in res.output, res.output
