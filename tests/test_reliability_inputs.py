@@ -113,6 +113,28 @@ def _source(kind: str, new_project: bool = False):
             for name in ("a", "b"):
                 (src / f"{name}.csv").write_text("0.1,0.2\n0.3,0.4\n")
             (src / "labels.csv").write_text("a,1\nb,2\n")
+        elif kind == "dup_stems":  # a.txt and a.csv: one name
+            for name in ("a.txt", "a.csv", "b.csv"):
+                (src / name).write_text("0.1,0.2\n0.3,0.4\n")
+            (src / "labels.csv").write_text("a,1\nb,0\n")
+        elif kind in ("label_twice", "label_path"):
+            for name in ("a", "b"):
+                (src / f"{name}.csv").write_text("0.1,0.2\n0.3,0.4\n")
+            twice = "a,1\na.csv,0\nb,0\n" if kind == "label_twice" else "../a,1\nb,0\n"
+            (src / "labels.csv").write_text(twice)
+        elif kind in ("huge_png", "big_png"):  # a PNG header declaring 50 000 (16 000) px a side, then nothing
+            import struct
+            import zlib
+
+            side = 50_000 if kind == "huge_png" else 16_000
+            ihdr = struct.pack(">IIBBBBB", side, side, 8, 2, 0, 0, 0)
+            png = (b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
+                   + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)) + b"\x00" * 64)
+            for name in ("a", "b"):
+                (src / name).mkdir()
+                for t in range(3):
+                    (src / name / f"frame_{t}.png").write_bytes(png)
+            (src / "labels.csv").write_text("a,1\nb,0\n")
         return tmp / "new" if new_project else None
     return setup
 
@@ -162,6 +184,16 @@ CASES = [
     ("import-other-dataset", ["import", "{tmp}/src"], "--force", _source("videos"), 2),
     ("import-bad-label", ["import", "{tmp}/src", "--env", "pendulum"], "is not 0 or 1",
      _source("bad_label", new_project=True), 1),
+    ("import-two-files-one-name", ["import", "{tmp}/src", "--env", "pendulum"], "would both import as trajectory 'a'",
+     _source("dup_stems", new_project=True), 1),
+    ("import-labelled-twice", ["import", "{tmp}/src", "--env", "pendulum"], "labels trajectory 'a' twice",
+     _source("label_twice", new_project=True), 1),
+    ("import-label-a-path", ["import", "{tmp}/src", "--env", "pendulum"], "names '../a', a path",
+     _source("label_path", new_project=True), 1),
+    ("import-png-50000-px", ["import", "{tmp}/src"], "declares 50000 x 50000 pixels",
+     _source("huge_png", new_project=True), 1),
+    ("import-png-16000-px", ["import", "{tmp}/src"], "declares 16000 x 16000 pixels",
+     _source("big_png", new_project=True), 1),
     # mask
     ("mask-noise-nan", ["mask", "--noise", "nan"], "--noise must be a finite number", None, 2),
     ("mask-noise-huge", ["mask", "--noise", "1000"], "--noise must be at most 255", None, 2),

@@ -214,16 +214,23 @@ class Item:
 def _kinds(source: Path, labels_path: Path) -> dict[str, dict[str, Path]]:
     """name -> path for each layout found in ``source``."""
     out: dict[str, dict[str, Path]] = {"frames": {}, "video": {}, "states": {}}
-    for p in source.iterdir():
+    for p in sorted(source.iterdir()):
         if p.name.startswith("."):
             continue
+        kind, name = None, p.stem
         if p.is_dir():
             if any(c.is_file() and c.suffix.lower() in IMAGE_SUFFIXES for c in p.iterdir()):
-                out["frames"][p.name] = p
+                kind, name = "frames", p.name
         elif p.suffix.lower() in VIDEO_SUFFIXES:
-            out["video"][p.stem] = p
+            kind = "video"
         elif p.suffix.lower() in STATE_SUFFIXES and p.resolve() != labels_path.resolve():
-            out["states"][p.stem] = p
+            kind = "states"
+        if kind is None:
+            continue
+        if name in out[kind]:  # a.txt and a.csv: one trajectory name, two files
+            raise DataError(f"{out[kind][name].name} and {p.name} in {source} would both import as trajectory "
+                            f"{name!r}: rename or move one of them")
+        out[kind][name] = p
     return out
 
 
@@ -260,10 +267,17 @@ def discover(cfg: ImportConfig) -> tuple[str, Path, Path, list[Item]]:
         what = {"frames": "sub-folders of frames", "video": "video files", "states": "state files (.csv/.txt)"}[fmt]
         raise DataError(f"source folder {source} holds no {what} (--format {fmt})")
     # a labels file may name a file with its extension
-    by_label = {}
+    by_label: dict[str, int] = {}
+    given: dict[str, str] = {}
     for name, lab in labels.items():
+        if "/" in name or "\\" in name or name in (".", ".."):
+            raise DataError(f"labels file {labels_path} names {name!r}, a path: name each trajectory by its file or "
+                            f"folder name in {source}")
         key = name if name in found else Path(name).stem if fmt != "frames" and Path(name).stem in found else name
-        by_label[key] = lab
+        if key in by_label:  # "a" and "a.txt": one trajectory labelled twice
+            raise DataError(f"labels file {labels_path} labels trajectory {key!r} twice (as {given[key]!r} and "
+                            f"{name!r}): keep one line")
+        by_label[key], given[key] = lab, name
     unknown = sorted(set(by_label) - set(found), key=natural_key)
     if unknown:
         raise DataError(
@@ -300,6 +314,54 @@ def _quiet_cv2() -> Any:
     return cv2
 
 
+#: The most pixels a frame file may hold (checked in its header before it is decoded).
+MAX_FRAME_PIXELS = 4096 * 4096
+
+
+def image_size(raw: bytes) -> tuple[int, int] | None:
+    """(width, height) a PNG or JPEG declares in its header, read without decoding; None when not found."""
+    import struct
+
+    if raw[:8] == b"\x89PNG\r\n\x1a\n" and len(raw) >= 24 and raw[12:16] == b"IHDR":
+        return struct.unpack(">II", raw[16:24])
+    if raw[:2] == b"\xff\xd8":
+        i = 2
+        while i + 9 <= len(raw):
+            if raw[i] != 0xFF:
+                return None
+            marker = raw[i + 1]
+            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:
+                i += 2
+                continue
+            length = struct.unpack(">H", raw[i + 2:i + 4])[0]
+            if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):  # a start of frame
+                height, width = struct.unpack(">HH", raw[i + 5:i + 9])
+                return width, height
+            i += 2 + length
+    return None
+
+
+@contextlib.contextmanager
+def _quiet_stderr() -> Iterator[None]:
+    """The process's stderr (file descriptor 2) sent to /dev/null for the body: a C library's own lines."""
+    import os
+    import sys
+
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):
+        yield
+        return
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def _decode_image(path: Path) -> np.ndarray:
     """One frame file -> uint8 (H, W) grey or (H, W, 3) RGB."""
     cv2 = _quiet_cv2()
@@ -310,7 +372,15 @@ def _decode_image(path: Path) -> np.ndarray:
         raise DataError(f"frame file {path} cannot be read: {exc.strerror}") from exc
     if not raw:
         raise DataError(f"frame file {path} is empty")
-    img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+    size = image_size(raw)
+    if size is not None and (size[0] * size[1] > MAX_FRAME_PIXELS or min(size) <= 0):
+        raise DataError(f"frame file {path} declares {size[0]} x {size[1]} pixels, more than the "
+                        f"{MAX_FRAME_PIXELS:,} vmorals decodes (or none): not a frame to import")
+    try:
+        with _quiet_stderr():  # libpng / libjpeg print their own warning lines for a damaged file
+            img = cv2.imdecode(np.frombuffer(raw, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:
+        img = None
     if img is None or img.size == 0:
         raise DataError(f"frame file {path} is not a readable PNG/JPEG image")
     if img.dtype == np.uint16:
