@@ -312,6 +312,8 @@ CASES = [
            "--controller-option cutoff must be a finite number"),
       ]],
     ("collect-sb3-empty", ["collect", "--controller", "sb3:"], "names no policy", None, 2),
+    ("collect-env-emoji-code", ["collect", "--env", "gym:a:x:b"], "'gym:a:x:b'", None, 2),
+    ("collect-env-markup", ["collect", "--env", "[bold]x[/]"], "'[bold]x[/]'", None, 1),
     # hand-edited records (issue 35): read through checked readers
     ("status-outputs-files-a-string", ["status"], "stages.data.outputs.data/traj_*.npz has files 'x'",
      _manifest_stage("data", lambda r: {**r, "outputs": {"data/traj_*.npz": {**r["outputs"]["data/traj_*.npz"],
@@ -511,3 +513,48 @@ def test_export_dot_of_a_redone_graph_notes_the_stale_roa(built, tmp_path, cli):
     assert cli("graph", "--subdiv", "2", "--steps", "2", project_dir=root).exit_code == 0
     res = cli("export-dot", project_dir=root)
     assert res.exit_code == 0 and "earlier graph" in res.output and "vmorals roa" in res.output, res.output
+
+
+def test_a_library_warning_does_not_precede_the_error_line(tmp_path):
+    """gymnasium warns that InvertedPendulum-v2 is out of date before it fails: the command prints our line alone."""
+    import os
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "vmorals_cli", "-p", str(tmp_path / "p"), "collect", "--env",
+                           "gym:InvertedPendulum-v2", "--success", "alive", "--controller", "random", "-n", "1",
+                           "--steps", "2", "--size", "16", "--no-progress"], capture_output=True, text=True,
+                          timeout=120, env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 1 and len(lines) == 1 and lines[0].startswith("error:"), proc.stderr
+
+
+def test_a_damaged_shipped_manifest_is_one_line(tmp_path):
+    from vmorals_cli import policies
+    from vmorals_cli.errors import DataError
+
+    for text in ("[acro\nnot toml", "x = 5\n", '[p]\nenv = 1\nsha256 = 2\nsidecar_sha256 = 3\ncommand = 4\nseed = 0\n'
+                 'timesteps = 1\nsuccess_rate = 0.5\neval_episodes = 1\n'):
+        (tmp_path / "shipped.toml").write_text(text)
+        with pytest.raises(DataError, match="is damaged"):
+            policies.shipped(tmp_path / "shipped.toml")
+
+
+def test_report_removes_a_killed_reports_temporary(built, tmp_path, cli):
+    root = tiny_project.copy(built, tmp_path / "proj")
+    left = root / "models" / "vmorals" / ".report.html.abcd1234.tmp"
+    left.write_text("half a report")
+    assert cli("report", project_dir=root).exit_code == 0
+    assert not left.exists() and (root / "models" / "vmorals" / "report.html").is_file()
+
+
+def test_a_state_file_error_does_not_print_its_content(tmp_path, cli):
+    """A state file may be a link to a file not meant to be printed (issue 35, item 10)."""
+    src = tmp_path / "src"
+    src.mkdir()
+    (tmp_path / "secret.txt").write_text("0.1,0.2\nroot:x:0:0:secret,1\n")
+    (src / "a.csv").symlink_to(tmp_path / "secret.txt")
+    (src / "b.csv").write_text("0.1,0.2\n0.3,0.4\n")
+    (src / "labels.csv").write_text("a,1\nb,0\n")
+    res = cli("import", str(src), "--env", "pendulum", project_dir=tmp_path / "p")
+    assert res.exit_code == 1 and "column 1 is not a number" in res.output and "secret" not in res.output, res.output

@@ -86,8 +86,8 @@ class RichCallbacks(Callbacks):
             return
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-        columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
+        columns = [TextColumn("{task.description}", style="bold", markup=False), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn()]
         if "status" in fields:
-            columns.append(TextColumn("{task.fields[status]}"))
+            columns.append(TextColumn("{task.fields[status]}", markup=False))
         with Progress(*columns, console=self.console, transient=False) as progress:
             yield _RichTask(progress, progress.add_task(description, total=total, **fields))

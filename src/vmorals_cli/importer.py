@@ -135,7 +135,7 @@ def read_labels(path: Path) -> dict[str, int]:
         if len(parts) != 2:
             if header_allowed:
                 continue
-            raise DataError(f"labels file {path} line {lineno}: expected 'name,label', got {line!r}")
+            raise DataError(f"labels file {path} line {lineno}: expected 'name,label', got {len(parts)} fields")
         name, lab = parts
         try:
             value = float(lab)
@@ -164,8 +164,9 @@ def read_state_file(path: Path) -> np.ndarray:
         except ValueError:
             if header_allowed:
                 continue
-            bad = next(p for p in parts if not _is_float(p))
-            raise DataError(f"state file {path} row {lineno}: {bad!r} is not a number") from None
+            column = next(i for i, p in enumerate(parts, 1) if not _is_float(p))
+            raise DataError(f"state file {path} row {lineno}: column {column} is not a number") from None  # the
+            # value is not shown: the file may be a link to one whose content is not to be printed
         if not all(np.isfinite(row)):
             raise DataError(f"state file {path} row {lineno}: holds a non-finite value (nan or inf)")
         if rows and len(row) != len(rows[0]):

@@ -16,8 +16,10 @@ __all__ = ["AppState", "console", "err_console", "command_errors", "project_of",
            "fail"]
 
 #: Tables and results go to stdout; progress, notes and errors to stderr (so `export-dot > mg.dot` stays clean).
-console = Console()
-err_console = Console(stderr=True)
+#: No markup and no emoji codes: text is printed as it is (a user's "[x]" or ":a:" stays), styles are given as
+#: rich Text objects.
+console = Console(markup=False, emoji=False)
+err_console = Console(stderr=True, markup=False, emoji=False)
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -62,9 +64,9 @@ def callbacks_of(ctx: typer.Context | None = None, progress: bool = True):
 
 def fail(message: str, code: int = 1) -> None:
     """Print one error line to stderr and exit with ``code`` (the message is text, not markup: "[train]" stays)."""
-    from rich.markup import escape
+    from rich.text import Text
 
-    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False, soft_wrap=True)
+    err_console.print(Text.assemble(("error:", "bold red"), " ", message), highlight=False, soft_wrap=True)
     raise typer.Exit(code)
 
 

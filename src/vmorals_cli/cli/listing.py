@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Optional
 
 import typer
+from rich.text import Text
 
 from .common import command_errors, console, fail
 
@@ -39,7 +40,7 @@ def envs(
             row = (state, str(getattr(cls, "default_controller", "")), str(getattr(cls, "default_steps", "")),
                    str(getattr(cls, "control_dt", "")))
         except Exception as exc:  # a broken plugin is listed with its error, not fatal for the listing
-            row = (f"[red]cannot load: {str(exc).splitlines()[0]}[/]", "", "", "")
+            row = (Text(f"cannot load: {str(exc).splitlines()[0]}", style="red"), "", "", "")
         table.add_row(name, *row, entry.dist)
     console.print(table)
     forms = Table(title="environments by id (`vmorals envs --ids gym|dmc` lists every id)", title_justify="left")
@@ -93,5 +94,5 @@ def _options(spec: str) -> str:
     try:
         names, more = registry.option_names(registry.load_spec(spec, "controller"))
     except Exception as exc:  # a broken plugin is listed with its error, not fatal for the listing
-        return f"[red]cannot load: {str(exc).splitlines()[0]}[/]"
+        return Text(f"cannot load: {str(exc).splitlines()[0]}", style="red")
     return ", ".join(names + (["..."] if more else [])) or "-"

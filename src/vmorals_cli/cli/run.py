@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import List, Optional
 
 import typer
+from rich.text import Text
 
 from .common import callbacks_of, command_errors, console, err_console, lock_project, project_of
 
@@ -51,7 +52,7 @@ def run(
             err_console.print(f"{step.stage}: {step.skip_reason}" + (", skipped" if done else ""),
                               style="dim" if done else None, highlight=False, markup=False, soft_wrap=True)
         elif event == "start":
-            err_console.rule(f"[bold]{step.stage}")
+            err_console.rule(Text(step.stage, style="bold"))
         elif event == "end" and rec is not None:
             reporters[step.stage](project, rec)
 

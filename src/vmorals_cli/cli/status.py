@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import typer
 from rich.table import Table
+from rich.text import Text
 
 from .. import stages
 from ..artifacts import load_split
@@ -41,7 +42,7 @@ def status(
             headline = f"{row['problems'][0]}{more}: run `{row['command']}` again"
         table.add_row(
             row["stage"],
-            f"[{colours[state]}]{state}[/]",
+            Text(state, style=colours[state]),
             rec.get("ended", ""),
             f"{rec['duration_s']:.1f}s" if "duration_s" in rec else "",
             headline,

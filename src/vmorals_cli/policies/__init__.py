@@ -56,15 +56,24 @@ class ShippedPolicy:
 
 def shipped(manifest: Path = MANIFEST) -> dict[str, ShippedPolicy]:
     """The entries of ``shipped.toml`` (files in the manifest's folder), by name."""
-    with open(manifest, "rb") as fh:
-        table = tomllib.load(fh)
+    damaged = f"{manifest} is damaged"
+    try:
+        with open(manifest, "rb") as fh:
+            table = tomllib.load(fh)
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError, RecursionError) as exc:
+        raise DataError(f"{damaged} ({type(exc).__name__}): reinstall vmorals") from exc
     out = {}
     for name, entry in table.items():
+        if not isinstance(entry, dict):
+            raise DataError(f"{damaged} ([{name}] is not a table): reinstall vmorals")
         missing = [k for k in _FIELDS if k not in entry]
         if missing:
             raise DataError(f"{manifest}: [{name}] lacks {', '.join(missing)}")
-        out[name] = ShippedPolicy(name=name, folder=Path(manifest).resolve().parent,
-                                  **{k: entry[k] for k in (*_FIELDS, "note") if k in entry})
+        policy = ShippedPolicy(name=name, folder=Path(manifest).resolve().parent,
+                               **{k: entry[k] for k in (*_FIELDS, "note") if k in entry})
+        if not all(isinstance(getattr(policy, k), str) for k in ("sha256", "sidecar_sha256", "env", "command")):
+            raise DataError(f"{damaged} ([{name}] has a field of the wrong type): reinstall vmorals")
+        out[name] = policy
     return out
 
 
