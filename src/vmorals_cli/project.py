@@ -525,8 +525,27 @@ class Project:
         self.ensure()
         self.load_manifest()  # fail early on an invalid manifest
         key = stage_key(stage, model)
+        self.check_targets(key)
         self.remove_temp_files(key)
         return StageRun(self, key, dict(params or {}))
+
+    def check_targets(self, key: str) -> None:
+        """A one-line DataError, before a stage writes anything, when something other than a regular file (a
+        folder, a FIFO) or than a folder stands where stage ``key`` writes its files (e.g. a folder named roa.png):
+        the stage would otherwise fail midway, its first files written."""
+        base, _, model = key.partition(":")
+        for folder in self.stage_folders(key):
+            for p in [folder, *folder.parents]:
+                if self.root in p.parents and p.exists() and not p.is_dir():
+                    raise DataError(f"{self.relpath(p)} is a file where vmorals keeps a folder: move it away")
+        folder = {"data": "data", "mask": "masks", "policy": "policies"}.get(base, base)
+        for name, (where, filename) in FILES.items():
+            if where != folder or "{" in filename:
+                continue
+            path = self.path(name, model or DEFAULT_MODEL)
+            if path.exists() and not path.is_file():
+                kind = "a folder" if path.is_dir() else "not a regular file"
+                raise DataError(f"{self.relpath(path)} is {kind} where `vmorals {base}` writes its file: move it away")
 
     def stage_folders(self, key: str) -> list[Path]:
         """The folders stage ``key`` writes in (not the project root, which every stage shares)."""
