@@ -270,7 +270,7 @@ def test_a_free_camera_placed_by_a_table(tmp_path):
     assert np.array_equal(seen("gym:InvertedDoublePendulum-v5", "{}")[0], seen("gym:InvertedDoublePendulum-v5", "-1")[0])
     for bad, text in (("{distance = -1}", "distance must be positive"), ("{zoom = 2}", "bad field zoom"),
                       ("{distance = ", "is not a TOML table"), ("{lookat = [0, 1]}", "bad field lookat")):
-        one_line_error(cli("-p", tmp_path / "bad", *small("pendulum", "--camera", bad)), 1, text)
+        one_line_error(cli("-p", tmp_path / "bad", *small("pendulum", "--camera", bad)), 2, text)  # a usage error, from check()
 
 
 # ------------------------------------------------------------------------------------------- success and init

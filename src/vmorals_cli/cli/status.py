@@ -49,8 +49,9 @@ def status(
         )
     console.print(table)
     for folder in project.interrupted():
-        console.print(f"{folder} was left by an interrupted run (`vmorals mask`, `vmorals import --force`): run the "
-                      "same command again to finish it", highlight=False)
+        by = "`vmorals mask`" if folder.startswith("masks") else "`vmorals collect --force`, `vmorals import --force`"
+        console.print(f"{folder} was left by an interrupted or failed run ({by}): run the same command again to finish "
+                      "it", highlight=False, soft_wrap=True)
     for row in rows:
         for problem in row["problems"]:
             console.print(f"{row['stage']}: {problem}: run `{row['command']}` again", highlight=False, soft_wrap=True)
