@@ -561,4 +561,4 @@ def test_a_state_file_error_does_not_print_its_content(tmp_path, cli):
     (src / "b.csv").write_text("0.1,0.2\n0.3,0.4\n")
     (src / "labels.csv").write_text("a,1\nb,0\n")
     res = cli("import", str(src), "--env", "pendulum", project_dir=tmp_path / "p")
-    assert res.exit_code == 1 and "column 1 is not a number" in res.output and "secret" not in res.output, res.output
+    assert res.exit_code == 1 and "column 1 is not a number" in res.output and "root:x" not in res.output, res.output

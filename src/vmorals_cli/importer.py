@@ -164,9 +164,10 @@ def read_state_file(path: Path) -> np.ndarray:
         except ValueError:
             if header_allowed:
                 continue
-            column = next(i for i, p in enumerate(parts, 1) if not _is_float(p))
-            raise DataError(f"state file {path} row {lineno}: column {column} is not a number") from None  # the
-            # value is not shown: the file may be a link to one whose content is not to be printed
+            column, bad = next((i, p) for i, p in enumerate(parts, 1) if not _is_float(p))
+            # a link's target is not quoted: it may be a file whose content is not to be printed
+            shown = "" if Path(path).is_symlink() else f": {bad[:40]!r}"
+            raise DataError(f"state file {path} row {lineno}, column {column} is not a number{shown}") from None
         if not all(np.isfinite(row)):
             raise DataError(f"state file {path} row {lineno}: holds a non-finite value (nan or inf)")
         if rows and len(row) != len(rows[0]):
