@@ -438,3 +438,15 @@ def test_policy_train_checks_success_first_and_refuses_a_tampered_checkpoint(tmp
     ckpt.write_bytes((tmp_path / "bad.zip").read_bytes())
     assert "does not load into a sac policy" in one_line_error(cli(*base, "--timesteps", "150", "--eval-episodes", "0"))
     assert ckpt.read_bytes() != good_ckpt  # left as it was, for the user to see
+
+
+def test_policy_train_does_not_resume_across_an_edited_init(tmp_path, monkeypatch):
+    """The --init module's source is part of what a policy checkpoint resumes (issue 35, item 11)."""
+    monkeypatch.syspath_prepend(str(tmp_path))
+    code = "import numpy as np\ndef wide(rng, env):\n    return rng.uniform(-{b}, {b}, size=2)\n"
+    (tmp_path / "pstarts35.py").write_text(code.format(b=0.5))
+    base = ["-p", tmp_path / "p", "policy", "train", "--algo", "sac", "--steps", "10", "--eval-episodes", "0",
+            "--init", "pstarts35:wide", "--checkpoint-every", "50", "--no-progress"]
+    assert cli(*base, "--timesteps", "60").exit_code == 0
+    (tmp_path / "pstarts35.py").write_text(code.format(b=2.5))
+    assert "init_sha256" in one_line_error(cli(*base, "--timesteps", "80"))

@@ -54,7 +54,11 @@ ARCH_FIELDS = ("env", "algo", "observations", "size", "steps", "frame_stack", "s
 
 def _arch(cfg: PolicyTrainConfig) -> dict[str, Any]:
     frames_only = () if cfg.observations == "frames" else ("size", "frame_stack")
-    return {k: getattr(cfg, k) for k in ARCH_FIELDS if k not in frames_only}
+    arch = {k: getattr(cfg, k) for k in ARCH_FIELDS if k not in frames_only}
+    init_source = registry.spec_source(cfg.init)
+    if init_source is not None:  # the training starts come from this code: an edit is another training
+        arch["init_sha256"] = file_hash(init_source)
+    return arch
 
 
 #: The most environment steps a policy trains for (--timesteps, and a checkpoint's count).
