@@ -59,6 +59,15 @@ def _dir_instead(rel: str):
     return setup
 
 
+SCORE = "models/vmorals/score/score_val.json"
+
+
+def _mkdir(rel: str):
+    def setup(root: Path, tmp: Path) -> None:
+        (root / rel).mkdir()
+    return setup
+
+
 def _write(rel: str, data: bytes, rehash: bool = False):
     def setup(root: Path, tmp: Path) -> None:
         path = root / rel
@@ -104,7 +113,42 @@ def _source(kind: str, new_project: bool = False):
             for name in ("a", "b"):
                 (src / f"{name}.csv").write_text("0.1,0.2\n0.3,0.4\n")
             (src / "labels.csv").write_text("a,1\nb,2\n")
+        elif kind == "dup_stems":  # a.txt and a.csv: one name
+            for name in ("a.txt", "a.csv", "b.csv"):
+                (src / name).write_text("0.1,0.2\n0.3,0.4\n")
+            (src / "labels.csv").write_text("a,1\nb,0\n")
+        elif kind in ("label_twice", "label_path"):
+            for name in ("a", "b"):
+                (src / f"{name}.csv").write_text("0.1,0.2\n0.3,0.4\n")
+            twice = "a,1\na.csv,0\nb,0\n" if kind == "label_twice" else "../a,1\nb,0\n"
+            (src / "labels.csv").write_text(twice)
+        elif kind in ("huge_png", "big_png"):  # a PNG header declaring 50 000 (16 000) px a side, then nothing
+            import struct
+            import zlib
+
+            side = 50_000 if kind == "huge_png" else 16_000
+            ihdr = struct.pack(">IIBBBBB", side, side, 8, 2, 0, 0, 0)
+            png = (b"\x89PNG\r\n\x1a\n" + struct.pack(">I", 13) + b"IHDR" + ihdr
+                   + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr)) + b"\x00" * 64)
+            for name in ("a", "b"):
+                (src / name).mkdir()
+                for t in range(3):
+                    (src / name / f"frame_{t}.png").write_bytes(png)
+            (src / "labels.csv").write_text("a,1\nb,0\n")
         return tmp / "new" if new_project else None
+    return setup
+
+
+def _lock_link(root: Path, tmp: Path) -> None:
+    """.vmorals.lock a symbolic link to a file outside the project (whose content the hash covers)."""
+    (tmp / "outside.txt").write_text("not vmorals' file\n")
+    (root / ".vmorals.lock").symlink_to(tmp / "outside.txt")
+
+
+def _preset(text: str):
+    """A preset file tmp/p.toml holding ``text``."""
+    def setup(root: Path, tmp: Path) -> None:
+        (tmp / "p.toml").write_text(text.replace("{tmp}", str(tmp)))
     return setup
 
 
@@ -140,6 +184,16 @@ CASES = [
     ("import-other-dataset", ["import", "{tmp}/src"], "--force", _source("videos"), 2),
     ("import-bad-label", ["import", "{tmp}/src", "--env", "pendulum"], "is not 0 or 1",
      _source("bad_label", new_project=True), 1),
+    ("import-two-files-one-name", ["import", "{tmp}/src", "--env", "pendulum"], "would both import as trajectory 'a'",
+     _source("dup_stems", new_project=True), 1),
+    ("import-labelled-twice", ["import", "{tmp}/src", "--env", "pendulum"], "labels trajectory 'a' twice",
+     _source("label_twice", new_project=True), 1),
+    ("import-label-a-path", ["import", "{tmp}/src", "--env", "pendulum"], "names '../a', a path",
+     _source("label_path", new_project=True), 1),
+    ("import-png-50000-px", ["import", "{tmp}/src"], "declares 50000 x 50000 pixels",
+     _source("huge_png", new_project=True), 1),
+    ("import-png-16000-px", ["import", "{tmp}/src"], "declares 16000 x 16000 pixels",
+     _source("big_png", new_project=True), 1),
     # mask
     ("mask-noise-nan", ["mask", "--noise", "nan"], "--noise must be a finite number", None, 2),
     ("mask-noise-huge", ["mask", "--noise", "1000"], "--noise must be at most 255", None, 2),
@@ -231,6 +285,63 @@ CASES = [
     ("status-unknown-stage-key", ["status"], "stages.nostage is not a stage of this version",
      _json("manifest.json", lambda m: {**m, "stages": {**m["stages"], "nostage": {"run_id": "x"}}}), 1),
     ("status-manifest-not-json", ["status"], "is not valid JSON", _write("manifest.json", b"{ not json"), 1),
+    # the lock file (issue 35): never written through a link
+    ("lock-link-mask", ["mask", "--size", "3"], "is a symbolic link, not a lock file", _lock_link, 1),
+    ("lock-link-report", ["report"], "is a symbolic link, not a lock file", _lock_link, 1),
+    ("collect-force-option-nan", ["collect", *TINY_COLLECT, "--force", "--controller-option", "cutoff=nan"],
+     "--controller-option cutoff must be a finite number, got nan", None, 2),
+    ("collect-force-option-list-inf", ["collect", *TINY_COLLECT, "--force", "--controller-option", "gains=[1, inf]"],
+     "--controller-option gains[1] must be a finite number, got inf", None, 2),
+    # hostile presets (issue 35): the whole file is checked before any stage, --dry-run included
+    *[(f"run-preset-{name}", ["run", "--preset", "{tmp}/p.toml", "--dry-run"], expected, _preset(text),
+       1 if "sb3" in name else 2)
+      for name, text, expected in [
+          ("train-is-5", "train = 5", "[train] must be a table of train's settings, got 5"),
+          ("collect-is-a-string", 'collect = "x"', "[collect] must be a table"),
+          ("train-d2-is-5", "train_d2 = 5", "[train_d2] must be a table"),
+          ("train-state-is-5", "train_state = 5", "[train_state] must be a table"),
+          ("graph-d2-is-a-string", 'graph_d2 = "x"', "[graph_d2] must be a table"),
+          ("nested-3000-deep", "a = " + "[" * 3000 + "]" * 3000, "nests its arrays or tables too deeply"),
+          ("misspelt-table", "[trian]\nepochs = 3\n", "unknown table [trian] (did you mean [train]?)"),
+          ("unknown-table", "[bogus]\n", "unknown table [bogus]"),
+          ("variant-key-unknown", "[graph_d2]\nsubdivv = 3\n", "preset table [graph_d2] has unknown key(s) subdivv"),
+          ("variant-key-type", "[train_state]\nepochs = \"x\"\n", "[train_state]: epochs must be an integer"),
+          ("model-path", '[train]\nmodel = "../x"\n', "model name '../x' is not valid"),
+          ("camera-nan", '[collect]\ncamera = "{distance = nan}"\n', "bad field distance = nan"),
+          ("sb3-not-a-policy", '[collect]\ncontroller = "sb3:{tmp}/p.toml"\n', "is not a stable-baselines3 model"),
+          ("force-with-nan", '[collect]\nforce = true\ncontroller_options = {cutoff = nan}\n',
+           "--controller-option cutoff must be a finite number"),
+      ]],
+    ("collect-sb3-empty", ["collect", "--controller", "sb3:"], "names no policy", None, 2),
+    ("collect-env-emoji-code", ["collect", "--env", "gym:a:x:b"], "'gym:a:x:b'", None, 2),
+    ("collect-env-markup", ["collect", "--env", "[bold]x[/]"], "'[bold]x[/]'", None, 1),
+    # hand-edited records (issue 35): read through checked readers
+    ("status-outputs-files-a-string", ["status"], "stages.data.outputs.data/traj_*.npz has files 'x'",
+     _manifest_stage("data", lambda r: {**r, "outputs": {"data/traj_*.npz": {**r["outputs"]["data/traj_*.npz"],
+                                                                             "files": "x"}}}), 1),
+    ("status-outputs-a-number", ["status"], "stages.mask.outputs.masks/preview.png is 5",
+     _manifest_stage("mask", lambda r: {**r, "outputs": {**r["outputs"], "masks/preview.png": 5}}), 1),
+    ("status-indices-20-million", ["status"], "do not number its 8 files",
+     _manifest_stage("data", lambda r: {**r, "outputs": {"data/traj_*.npz": {**r["outputs"]["data/traj_*.npz"],
+                                                                             "indices": "0-20000000"}}}), 1),
+    ("report-score-edited", ["report"], "score_val.json changed since `vmorals score` wrote it",
+     _json(SCORE, lambda r: {**r, "coverage": "x"}), 1),
+    ("report-score-field-removed", ["report"], "methods is not an object",
+     _json(SCORE, lambda r: {k: v for k, v in r.items() if k != "methods"}, rehash=True), 1),
+    ("report-score-retyped", ["report"], "trajectories or successes is not a count",
+     _json(SCORE, lambda r: {**r, "trajectories": "8"}, rehash=True), 1),
+    ("export-dot-passing-retyped", ["export-dot"], "labelled_by_passing is not an object",
+     _json("models/vmorals/roa/roa.json", lambda r: {**r, "labelled_by_passing": 5}, rehash=True), 1),
+    # odd files (issue 35)
+    ("report-figure-is-a-directory", ["report"], "loss_curve.png is missing",
+     _dir_instead("models/vmorals/loss_curve.png"), 1),
+    ("report-html-is-a-directory", ["report"], "report.html", _mkdir("models/vmorals/report.html"), 1),
+    ("roa-png-is-a-directory", ["roa"], "roa.png is a folder where `vmorals roa` writes its file",
+     _mkdir("models/vmorals/roa/roa.png"), 1),
+    ("graph-folder-is-a-file", ["graph"], "models/vmorals/graph is a file where vmorals keeps a folder",
+     _write("models/vmorals/graph", b"x"), 1),
+    ("policy-train-policies-is-a-file", ["policy", "train", "--timesteps", "10", "--eval-episodes", "0"],
+     "policies", _write("policies", b"x"), 1),
     ("status-manifest-is-a-directory", ["status"], "is a directory, not a file", _dir_instead("manifest.json"), 1),
 ]
 
@@ -276,3 +387,179 @@ def test_the_table_is_large_enough():
     commands = {p.values[1][0] for p in PARAMS}
     assert len(CASES) >= 40
     assert commands >= {"collect", "import", "mask", "train", "graph", "roa", "score", "export-dot", "run", "status"}
+
+
+# ------------------------------------------------------------------------------------- issue 35
+def _files(root: Path) -> dict[str, str]:
+    """tree_hash without reading what is not a regular file (a FIFO would block)."""
+    import hashlib
+    import stat
+
+    out = {}
+    for path in sorted(root.rglob("*")):
+        mode = path.lstat().st_mode
+        out[str(path.relative_to(root))] = (hashlib.sha256(path.read_bytes()).hexdigest() if stat.S_ISREG(mode)
+                                            else stat.filemode(mode))
+    return out
+
+
+@pytest.mark.parametrize("args", [["mask", "--size", "16"], ["report"]], ids=["mask", "report"])
+def test_a_fifo_as_the_lock_file_is_one_line_not_a_hang(built, tmp_path, cli, args):
+    import os
+
+    root = tiny_project.copy(built, tmp_path / "proj")
+    os.mkfifo(root / ".vmorals.lock")
+    before = _files(root)
+    res = cli(*args, project_dir=root)
+    errors = [line for line in _lines(res.output) if line.startswith("error:")]
+    assert res.exit_code == 1 and len(errors) == 1 and "is not a regular file" in errors[0], res.output
+    assert _files(root) == before
+
+
+def test_run_takes_fresh(built, tmp_path, cli):
+    """`vmorals run --fresh` (issue 35, item 12): train's "pass --fresh to retrain it" works for run too."""
+    root = tiny_project.copy(built, tmp_path / "proj")
+    res = cli("run", "--fresh", "--dry-run", project_dir=root)
+    assert res.exit_code == 0, res.output
+    assert any(line.split("│")[2:4] == [" fresh ", " True  "] or ("fresh" in line and "True" in line)
+               for line in res.output.splitlines()), res.output
+
+
+def test_the_idp_preset_is_described_as_it_is():
+    """docs/your_env.md names the cartpole [train] settings the IDP example leaves at their defaults."""
+    import tomllib
+    from importlib import resources
+
+    root = Path(__file__).resolve().parents[1]
+    idp = tomllib.loads((root / "examples/inverted_double_pendulum/idp.toml").read_text())
+    cartpole = tomllib.loads(resources.files("vmorals_cli.presets").joinpath("cartpole.toml").read_text())
+    lacking = sorted(set(cartpole["train"]) - set(idp["train"]))
+    doc = (root / "docs/your_env.md").read_text()
+    assert lacking == ["dyn_refit", "history_stride", "w_hold"]
+    assert all(f"`{key}`" in doc for key in lacking)
+
+
+INIT = '''
+import numpy as np
+BOX = {box}
+def wide(rng, env):
+    return rng.uniform(-BOX, BOX, size=2)
+def huge(rng, env):
+    return np.array([1e200, 0.0])
+def complex_state(rng, env):
+    return np.array([0.1 + 1j, 0.0])
+'''
+
+
+def test_an_edited_init_function_is_another_dataset(tmp_path, cli, monkeypatch):
+    """The source of --init is part of the dataset's identity (issue 35, item 11), as a policy file's hash is: an
+    edited box is refused as another dataset (not "resuming"), status calls the data stale, run --dry-run plans the
+    collect instead of "done with these parameters"."""
+    monkeypatch.syspath_prepend(str(tmp_path))
+    (tmp_path / "starts35.py").write_text(INIT.format(box=0.5))
+    args = ["collect", "-n", "4", "--steps", "4", "--size", "16", "--init", "starts35:wide", "--no-progress"]
+    assert cli(*args).exit_code == 0
+    (tmp_path / "starts35.py").write_text(INIT.format(box=2.5))
+    res = cli(*args)
+    assert res.exit_code == 2 and "made with other parameters" in res.output and "resuming" not in res.output
+    assert "starts35.py" in res.output
+    from vmorals_cli.project import Project
+
+    assert {r["stage"]: r["state"] for r in Project(cli.project).status()}["data"] == "stale"
+    res = cli("run", "--dry-run", "--set", "collect.n=4", "--set", "collect.steps=4", "--set", "collect.size=16",
+              "--set", "collect.init=starts35:wide", "--set", "collect.workers=1")
+    assert res.exit_code == 0 and "done with these parameters" not in res.output.split("mask")[0], res.output
+
+
+@pytest.mark.parametrize("fn, expected", [("huge", "beyond 1e+06"), ("complex_state", "complex128 values")])
+def test_an_init_of_complex_or_huge_values_is_refused(tmp_path, cli, monkeypatch, fn, expected):
+    monkeypatch.syspath_prepend(str(tmp_path))
+    (tmp_path / "starts35b.py").write_text(INIT.format(box=0.5))
+    res = cli("collect", "-n", "2", "--steps", "4", "--size", "16", "--init", f"starts35b:{fn}", "--no-progress")
+    errors = [line for line in _lines(res.output) if line.startswith("error:")]
+    assert res.exit_code == 1 and len(errors) == 1 and expected in errors[0] and "trajectory 0" in errors[0], res.output
+    assert "Warning" not in res.output and "QPOS" not in res.output
+
+
+@pytest.mark.parametrize("rel, args, expected", [
+    ("masks/preview.png", ["report"], "preview.png is not a regular file"),
+    ("data/traj_00003.npz", ["mask", "--size", "12"], "traj_00003.npz"),
+    ("models/vmorals/checkpoint.pt", ["graph"], "checkpoint.pt"),
+], ids=["report: a FIFO preview", "mask: a FIFO trajectory", "graph: a FIFO checkpoint"])
+def test_a_fifo_in_the_project_is_one_line_not_a_hang(built, tmp_path, rel, args, expected):
+    """A reader given a FIFO would wait forever, holding the lock (issue 35, item 8): in a subprocess with a time
+    limit, one line."""
+    import os
+    import subprocess
+    import sys
+
+    root = tiny_project.copy(built, tmp_path / "proj")
+    (root / rel).unlink()
+    os.mkfifo(root / rel)
+    before = _files(root)
+    proc = subprocess.run([sys.executable, "-m", "vmorals_cli", "-p", str(root), *args], capture_output=True,
+                          text=True, timeout=120, env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert proc.returncode == 1 and len(errors) == 1 and expected in errors[0], proc.stderr
+    assert "Traceback" not in proc.stderr and _files(root) == before
+
+
+def test_a_recorded_source_that_cannot_be_read_is_a_problem_not_a_traceback(built, tmp_path, cli):
+    root = tiny_project.copy(built, tmp_path / "proj")
+    _manifest_stage("data", lambda r: {**r, "sources": {"/proc/self/mem": "sha256:00"}})(root, tmp_path)
+    res = cli("status", project_dir=root)
+    assert "Traceback" not in res.output and not isinstance(res.exception, OSError), res.output
+    assert "/proc/self/mem" in res.output and "cannot be read" in res.output
+
+
+def test_export_dot_of_a_redone_graph_notes_the_stale_roa(built, tmp_path, cli):
+    """export-dot used to draw the labels of a roa.json made from an earlier graph (issue 35, item 7)."""
+    root = tiny_project.copy(built, tmp_path / "proj")
+    assert cli("graph", "--subdiv", "2", "--steps", "2", project_dir=root).exit_code == 0
+    res = cli("export-dot", project_dir=root)
+    assert res.exit_code == 0 and "earlier graph" in res.output and "vmorals roa" in res.output, res.output
+
+
+def test_a_library_warning_does_not_precede_the_error_line(tmp_path):
+    """gymnasium warns that InvertedPendulum-v2 is out of date before it fails: the command prints our line alone."""
+    import os
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "vmorals_cli", "-p", str(tmp_path / "p"), "collect", "--env",
+                           "gym:InvertedPendulum-v2", "--success", "alive", "--controller", "random", "-n", "1",
+                           "--steps", "2", "--size", "16", "--no-progress"], capture_output=True, text=True,
+                          timeout=120, env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 1 and len(lines) == 1 and lines[0].startswith("error:"), proc.stderr
+
+
+def test_a_damaged_shipped_manifest_is_one_line(tmp_path):
+    from vmorals_cli import policies
+    from vmorals_cli.errors import DataError
+
+    for text in ("[acro\nnot toml", "x = 5\n", '[p]\nenv = 1\nsha256 = 2\nsidecar_sha256 = 3\ncommand = 4\nseed = 0\n'
+                 'timesteps = 1\nsuccess_rate = 0.5\neval_episodes = 1\n'):
+        (tmp_path / "shipped.toml").write_text(text)
+        with pytest.raises(DataError, match="is damaged"):
+            policies.shipped(tmp_path / "shipped.toml")
+
+
+def test_report_removes_a_killed_reports_temporary(built, tmp_path, cli):
+    root = tiny_project.copy(built, tmp_path / "proj")
+    left = root / "models" / "vmorals" / ".report.html.abcd1234.tmp"
+    left.write_text("half a report")
+    assert cli("report", project_dir=root).exit_code == 0
+    assert not left.exists() and (root / "models" / "vmorals" / "report.html").is_file()
+
+
+def test_a_state_file_error_does_not_print_its_content(tmp_path, cli):
+    """A state file may be a link to a file not meant to be printed (issue 35, item 10)."""
+    src = tmp_path / "src"
+    src.mkdir()
+    (tmp_path / "secret.txt").write_text("0.1,0.2\nroot:x:0:0:secret,1\n")
+    (src / "a.csv").symlink_to(tmp_path / "secret.txt")
+    (src / "b.csv").write_text("0.1,0.2\n0.3,0.4\n")
+    (src / "labels.csv").write_text("a,1\nb,0\n")
+    res = cli("import", str(src), "--env", "pendulum", project_dir=tmp_path / "p")
+    assert res.exit_code == 1 and "column 1 is not a number" in res.output and "root:x" not in res.output, res.output

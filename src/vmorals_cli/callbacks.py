@@ -88,11 +88,12 @@ class RichCallbacks(Callbacks):
         from rich.table import Column
 
         # the bar (40 wide at most) takes the width the text leaves, so a line with a short status (train's) stays
-        # whole in 80 columns; a status still too long is cut at its end
-        columns = [TextColumn("[bold]{task.description}"),
+        # whole in 80 columns; a status still too long is cut at its end; user text is never read as markup
+        columns = [TextColumn("{task.description}", style="bold", markup=False),
                    BarColumn(bar_width=None, table_column=Column(max_width=40)), MofNCompleteColumn(),
                    TimeElapsedColumn()]
         if "status" in fields:
-            columns.append(TextColumn("{task.fields[status]}", table_column=Column(no_wrap=True, overflow="ellipsis")))
+            columns.append(TextColumn("{task.fields[status]}", markup=False,
+                                      table_column=Column(no_wrap=True, overflow="ellipsis")))
         with Progress(*columns, console=self.console, transient=False) as progress:
             yield _RichTask(progress, progress.add_task(description, total=total, **fields))

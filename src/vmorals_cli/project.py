@@ -161,7 +161,7 @@ def _zip_ok(path: Path) -> bool:
         return False
 
 
-def _check_model_name(model: str) -> str:
+def check_model_name(model: str) -> str:
     if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}", model):
         raise UsageError(f"model name {model!r} is not valid: use letters, digits, '_', '-', '.'")
     return model
@@ -204,6 +204,41 @@ def _check_manifest(path: Path, data: dict[str, Any]) -> None:
         for up, run in (rec.get("upstream") or {}).items():
             if not isinstance(run, str):
                 raise bad(f"stages.{key}.upstream.{up}", f"is {run!r:.40}, not a run id")
+        for section in ("inputs", "outputs", "sources"):
+            for rel, desc in (rec.get(section) or {}).items():
+                if section == "inputs" and isinstance(desc, str):
+                    continue  # an import's inputs name its source folder and labels file
+                problem = _file_entry_problem(desc, folder=section != "sources")
+                if problem:
+                    raise bad(f"stages.{key}.{section}.{rel}", problem)
+
+
+#: The most trajectory files a folder entry of a record may describe (collect's -n bound).
+MAX_RECORDED_FILES = 1_000_000
+_RANGES_RE = re.compile(r"(\d{1,9}(-\d{1,9})?)(,\d{1,9}(-\d{1,9})?)*")
+
+
+def _file_entry_problem(desc: Any, folder: bool = True) -> str:
+    """What is wrong with one file entry of a record ("" when nothing): a "sha256:..." string, or (``folder``) a
+    folder of trajectory files {"files": count, "hash": str, "indices": ranges}, bounded so that reading it
+    allocates nothing big."""
+    if isinstance(desc, str):
+        return "" if desc.startswith("sha256:") else f"is {desc!r:.40}, not a sha256 hash"
+    if not folder or not isinstance(desc, dict):
+        return f"is {desc!r:.40}, not a sha256 hash" + (" or a folder's entry" if folder else "")
+    files, digest, indices = desc.get("files"), desc.get("hash"), desc.get("indices")
+    if not isinstance(files, int) or isinstance(files, bool) or not 0 <= files <= MAX_RECORDED_FILES:
+        return f"has files {files!r:.40}, not a count of 0 to {MAX_RECORDED_FILES:,}"
+    if not isinstance(digest, str):
+        return f"has hash {digest!r:.40}, not a string"
+    if indices is None:
+        return ""  # a record made before "indices": the count only
+    if not isinstance(indices, str) or (indices and not _RANGES_RE.fullmatch(indices)):
+        return f"has indices {indices!r:.40}, not ranges like 0-7,9"
+    spans = [tuple(int(x) for x in (p.split("-") * 2)[:2]) for p in filter(None, indices.split(","))]
+    if any(b < a for a, b in spans) or sum(b - a + 1 for a, b in spans) != files:
+        return f"has indices {indices!r:.40} that do not number its {files} files"
+    return ""
 
 
 class Project:
@@ -252,7 +287,7 @@ class Project:
         if folder in ("data", "masks"):
             return self.root / folder / filename
         if folder == "policies":
-            return self.policies_dir / filename.format(policy=_check_model_name(model))
+            return self.policies_dir / filename.format(policy=check_model_name(model))
         return self.stage_dir(folder, model) / filename
 
     def score_path(self, model: str, split: str) -> Path:
@@ -295,7 +330,7 @@ class Project:
                 os.replace(old, live)
 
     def model_dir(self, model: str = DEFAULT_MODEL) -> Path:
-        return self.root / "models" / _check_model_name(model)
+        return self.root / "models" / check_model_name(model)
 
     def stage_dir(self, stage: str, model: str = DEFAULT_MODEL) -> Path:
         """Folder of a per-model stage's outputs: models/<model>/ for train, models/<model>/<stage>/ otherwise."""
@@ -490,8 +525,27 @@ class Project:
         self.ensure()
         self.load_manifest()  # fail early on an invalid manifest
         key = stage_key(stage, model)
+        self.check_targets(key)
         self.remove_temp_files(key)
         return StageRun(self, key, dict(params or {}))
+
+    def check_targets(self, key: str) -> None:
+        """A one-line DataError, before a stage writes anything, when something other than a regular file (a
+        folder, a FIFO) or than a folder stands where stage ``key`` writes its files (e.g. a folder named roa.png):
+        the stage would otherwise fail midway, its first files written."""
+        base, _, model = key.partition(":")
+        for folder in self.stage_folders(key):
+            for p in [folder, *folder.parents]:
+                if self.root in p.parents and p.exists() and not p.is_dir():
+                    raise DataError(f"{self.relpath(p)} is a file where vmorals keeps a folder: move it away")
+        folder = {"data": "data", "mask": "masks", "policy": "policies"}.get(base, base)
+        for name, (where, filename) in FILES.items():
+            if where != folder or "{" in filename:
+                continue
+            path = self.path(name, model or DEFAULT_MODEL)
+            if path.exists() and not path.is_file():
+                kind = "a folder" if path.is_dir() else "not a regular file"
+                raise DataError(f"{self.relpath(path)} is {kind} where `vmorals {base}` writes its file: move it away")
 
     def stage_folders(self, key: str) -> list[Path]:
         """The folders stage ``key`` writes in (not the project root, which every stage shares)."""
@@ -569,9 +623,14 @@ class Project:
         sources = rec.get("sources")
         for path, digest in (sources.items() if isinstance(sources, dict) else ()):
             p = Path(path) if Path(path).is_absolute() else self.root / path
+            try:
+                changed = p.is_file() and file_hash(p) != digest
+            except OSError as exc:  # a special file, one without permission
+                out.append(f"{path} (read by `vmorals {rec.get('command', '?')}`) cannot be read: {exc.strerror}")
+                continue
             if not p.is_file():
                 out.append(f"{path} (read by `vmorals {rec.get('command', '?')}`) is gone")
-            elif file_hash(p) != digest:
+            elif changed:
                 out.append(f"{path} changed since `vmorals {rec.get('command', '?')}` read it (sha256 differs)")
         return out
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import typer
 from rich.table import Table
+from rich.text import Text
 
 from .. import stages
 from ..artifacts import load_split
@@ -41,15 +42,16 @@ def status(
             headline = f"{row['problems'][0]}{more}: run `{row['command']}` again"
         table.add_row(
             row["stage"],
-            f"[{colours[state]}]{state}[/]",
+            Text(state, style=colours[state]),
             rec.get("ended", ""),
             f"{rec['duration_s']:.1f}s" if "duration_s" in rec else "",
             headline,
         )
     console.print(table)
     for folder in project.interrupted():
-        console.print(f"{folder} was left by an interrupted run (`vmorals mask`, `vmorals import --force`): run the "
-                      "same command again to finish it", highlight=False)
+        by = "`vmorals mask`" if folder.startswith("masks") else "`vmorals collect --force`, `vmorals import --force`"
+        console.print(f"{folder} was left by an interrupted or failed run ({by}): run the same command again to finish "
+                      "it", highlight=False, soft_wrap=True)
     for row in rows:
         for problem in row["problems"]:
             console.print(f"{row['stage']}: {problem}: run `{row['command']}` again", highlight=False, soft_wrap=True)
