@@ -22,12 +22,10 @@ def predict(ctx: typer.Context, cfg: PredictConfig, progress: bool) -> None:
 
 def report(summary: dict) -> None:
     """Print the counts, the score beside the baselines (with labels) and the files written."""
-    from rich.markup import escape
-
     pred = summary["predictor"]
     cal = pred["calibration"]
     oc, bs = summary["outcomes"], summary["basins"]
-    console.print(f"model '{escape(pred['model'])}' of {escape(pred['project'])}: {summary['sequences']} sequences "
+    console.print(f"model '{pred['model']}' of {pred['project']}: {summary['sequences']} sequences "
                   f"({summary['source_kind']}); success {oc['success']}, failure {oc['failure']}, undetermined "
                   f"{oc['undetermined']}; basins: unique {bs['unique']}, ambiguous {bs['ambiguous']}, outside "
                   f"{bs['outside']}", highlight=False)
@@ -57,4 +55,4 @@ def report(summary: dict) -> None:
                       f"{'-' if on['median_lead_frames'] is None else on['median_lead_frames']} frames",
                       highlight=False)
     for f in summary["files"]:
-        console.print(f"wrote {escape(f)}", highlight=False)
+        console.print(f"wrote {f}", highlight=False)
