@@ -425,6 +425,20 @@ def test_run_takes_fresh(built, tmp_path, cli):
                for line in res.output.splitlines()), res.output
 
 
+def test_run_says_train_needs_fresh_before_any_stage(built, tmp_path, cli):
+    """A preset whose [train] changes a trained model's architecture: --dry-run says train needs --fresh, and run
+    stops with train's line before collect or mask run (item 12), changing nothing."""
+    root = tiny_project.copy(built, tmp_path / "proj")
+    res = cli("run", "--dry-run", project_dir=root)
+    assert res.exit_code == 0, res.output
+    assert "needs --fresh" in res.output and "pass --fresh to retrain it" in res.output
+    before = {k: v for k, v in tiny_project.tree_hash(root).items() if not k.startswith(".vmorals")}
+    res = cli("run", project_dir=root)
+    assert res.exit_code == 2 and len(res.output.strip().splitlines()) == 1, res.output
+    assert "pass --fresh to retrain it" in res.output and "Traceback" not in res.output
+    assert {k: v for k, v in tiny_project.tree_hash(root).items() if not k.startswith(".vmorals")} == before
+
+
 def test_the_idp_preset_is_described_as_it_is():
     """docs/your_env.md names the cartpole [train] settings the IDP example leaves at their defaults."""
     import tomllib

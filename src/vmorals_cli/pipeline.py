@@ -282,6 +282,8 @@ class StagePlan:
     model: str | None = None
     skip_reason: str = ""
     params: dict[str, Any] = field(default_factory=dict)
+    #: why a stage that is to run would stop at once ("" = it would not): train needing --fresh
+    blocked: str = ""
 
 
 def plan(project: Project, preset: dict[str, Any], stages: list[str], model: str | None) -> list[StagePlan]:
@@ -319,8 +321,25 @@ def plan(project: Project, preset: dict[str, Any], stages: list[str], model: str
             params = dict(rec.get("params") or {}) if skip else params  # --dry-run shows what the data were made by
         if not skip:
             rerun.add(st.key)
-        out.append(StagePlan(stage, cfg, getattr(cfg, "model", None), skip, params))
+        blocked = _needs_fresh(rec, cfg) if stage == "train" and not skip and rec is not None else ""
+        out.append(StagePlan(stage, cfg, getattr(cfg, "model", None), skip, params, blocked))
     return out
+
+
+def _needs_fresh(rec: dict[str, Any], cfg: Any) -> str:
+    """The one line `vmorals train` would stop with when this config changes the architecture of the model its
+    record describes without ``fresh`` ("" when it would not): `run` says it before any stage runs."""
+    from .train import ARCH_FIELDS
+
+    if cfg.fresh or getattr(cfg, "resplit", False):
+        return ""
+    old, new = rec.get("params") or {}, dataclasses.asdict(cfg.resolved())
+    changed = [f for f in ARCH_FIELDS if f in old and old[f] != new.get(f)]
+    if not changed:
+        return ""
+    desc = ", ".join(f"{f} {old[f]} -> {new.get(f)}" for f in changed)
+    return (f"model '{cfg.model}' was trained with other settings ({desc}): pass --fresh to retrain it, or choose a "
+            "new --model name")
 
 
 def _kept_data(rec: dict[str, Any], cfg: Any) -> str:

@@ -7,6 +7,7 @@ from typing import List, Optional
 import typer
 from rich.text import Text
 
+from ..errors import UsageError
 from .common import callbacks_of, command_errors, console, err_console, lock_project, project_of
 
 
@@ -43,6 +44,9 @@ def run(
     if dry_run:
         _print_plan(preset, steps)
         return
+    blocked = next((step.blocked for step in steps if step.blocked), "")
+    if blocked:  # before collect and mask run, not after them
+        raise UsageError(blocked)
 
     reporters = {step.stage: _reporter(step.stage) for step in steps}
 
@@ -92,6 +96,9 @@ def _print_plan(preset: str, steps) -> None:
         if step.skip_reason and step.skip_reason != pipeline.DONE:  # data kept: the reason is a sentence
             state = "kept (below)"
             notes.append(f"{step.stage}: {step.skip_reason}")
+        if step.blocked:
+            state = "needs --fresh (below)"
+            notes.append(f"{step.stage}: {step.blocked}")
         for key, value in step.params.items():
             table.add_row(step.stage if first else "", key, str(value), state if first else "")
             first = False
