@@ -264,3 +264,20 @@ def test_background_masked_model_answers_from_frames_and_plates(tmp_path):
         assert tr.plate is not None
         ans = p.predict(tr.frames, plate=tr.plate)
         assert np.allclose(ans.z0, lat["z0"][list(lat["traj_index"]).index(i)], atol=1e-5)
+
+
+def test_cli_mask_method_is_said_and_never_silently_replaced(cli, built, fresh, tmp_path):
+    """--mask-method background masks the fresh trajectories with their plates (a real camera's masks for a model
+    trained on exact ones) and the summary says so; segmentation asked for where none was recorded is one line."""
+    out = tmp_path / "bg.csv"
+    r = cli("predict", str(fresh), "--out", str(out), "--mask-method", "background", project_dir=built)
+    assert r.exit_code == 0, r.output
+    summary = json.loads((tmp_path / "bg.summary.json").read_text())
+    assert summary["masked_by"] == {"background": 6}
+    assert summary["predictor"]["trained_on_masks"] == "segmentation"
+    default = cli("predict", str(fresh), "--out", str(tmp_path / "d.csv"), project_dir=built)
+    assert json.loads((tmp_path / "d.summary.json").read_text())["masked_by"] == {"segmentation": 6}, default.output
+    with pytest.raises(Exception, match="mask method must be one of"):
+        from vmorals_cli import Predictor
+
+        Predictor.load(built, mask_method="sharpie")

@@ -64,6 +64,10 @@ class PredictConfig:
     ambiguous: str = option("auto", "Ambiguous cells: as `score --ambiguous` (auto: graph --select's choice).",
                             "--ambiguous")
     outside: str = option("nearest", "Starts outside the valid cells: nearest or failure (as `score`).", "--outside")
+    mask_method: str = option("auto", "Masks of the source: auto (the model project's own method and settings), "
+                              "colour, background (the plate a collect recorded, or the sequence's background) or "
+                              "segmentation: e.g. a real camera's masks for a model trained on exact ones.",
+                              "--mask-method")
     subsample: int = option(1, "Keep every N-th frame of a video or frame folder.", "--subsample")
     knn_k: int = option(5, "k of the k-NN baseline (with labels).", "--knn-k")
     bootstrap: int = option(2000, "Bootstrap resamples of the F1 intervals (with labels).", "--bootstrap")
@@ -350,9 +354,9 @@ def run(project: Project, cfg: PredictConfig, callbacks: Callbacks | None = None
     if not out.parent.is_dir():
         raise UsageError(f"--out {out}: folder {out.parent} does not exist")
     predictor = Predictor.load(project.root, cfg.model, alpha=cfg.alpha, precision=cfg.precision,
-                               ambiguous=cfg.ambiguous, outside=cfg.outside)
+                               ambiguous=cfg.ambiguous, outside=cfg.outside, mask_method=cfg.mask_method)
     kind, ids, seqs = sources(cfg, predictor)
-    stacks, labels, ends, online, terminations = [], [], [], [], []
+    stacks, labels, ends, online, terminations, rules = [], [], [], [], [], []
     lead = predictor.span - 1
     with cb.task("predict", len(ids)) as task:
         for seq in seqs:
@@ -364,6 +368,7 @@ def run(project: Project, cfg: PredictConfig, callbacks: Callbacks | None = None
                 masks = predictor.masks_of(seq.frames, seq.segmentation, seq.rng, first=predictor.span,
                                            plate=seq.plate)
             stacks.append(predictor.stack(masks))
+            rules.append(predictor.mask_rule(seq.frames, seq.segmentation, seq.plate))
             labels.append(seq.label)
             end = len(seq.frames) - 1
             ends.append(seq.terminated_at if seq.terminated_at is not None and seq.terminated_at >= 0 else end)
@@ -378,7 +383,9 @@ def run(project: Project, cfg: PredictConfig, callbacks: Callbacks | None = None
                                "outcomes": {o: int(np.sum(ans.outcome == o)) for o in ("success", "failure",
                                                                                         "undetermined")},
                                "basins": {b: int(np.sum(ans.basin == b)) for b in ("unique", "ambiguous", "outside")},
-                               "labelled": len(known)}
+                               "labelled": len(known),
+                               # how the sequences were masked (predictor.mask_rule): never silently another way
+                               "masked_by": {r: rules.count(r) for r in sorted(set(rules))}}
     written = []
     if known:
         y = np.asarray([labels[i] for i in known], dtype=np.int64)

@@ -30,7 +30,10 @@ from .errors import DataError, UsageError
 from .labelling import AMBIGUOUS_RULES, CellRule, chosen_rule, orbit_points
 from .project import Project
 
-__all__ = ["Predictor", "Prediction", "Predictions", "OUTCOMES", "BASINS"]
+__all__ = ["Predictor", "Prediction", "Predictions", "OUTCOMES", "BASINS", "MASK_METHODS"]
+
+#: ``mask_method`` of :meth:`Predictor.load`: auto (the model project's own) or one of the mask stage's methods.
+MASK_METHODS = ("auto", "colour", "background", "segmentation")
 
 OUTCOMES = ("success", "failure", "undetermined")
 #: The kind of a start's cell: in one attractor's basin, reaching several, or outside the valid cells (or reaching
@@ -96,10 +99,12 @@ class Predictor:
     @classmethod
     def load(cls, project_dir: str | os.PathLike = ".", model: str = "vmorals", *, alpha: float = 0.1,
              precision: float | None = None, ambiguous: str = "auto", outside: str = "nearest",
-             device: str = "cpu") -> "Predictor":
+             mask_method: str = "auto", device: str = "cpu") -> "Predictor":
         """Read model ``model`` of the project at ``project_dir`` (trained, graphed and with its regions of
         attraction); ``alpha``: the conformal sets' miscoverage; ``precision``: the precision mode's target P
-        (None: off); ``ambiguous`` / ``outside``: score's rules (auto = graph --select's choice)."""
+        (None: off); ``ambiguous`` / ``outside``: score's rules (auto = graph --select's choice); ``mask_method``:
+        auto (the model project's recorded method), or colour / background / segmentation with the recorded
+        settings (e.g. the masks a real camera gives, for a model trained on exact segmentation masks)."""
         from .artifacts import load_graph, load_latents, load_model, load_roa
 
         if not 0 < alpha < 1:
@@ -110,6 +115,8 @@ class Predictor:
             raise UsageError(f"ambiguous must be strict, lenient, weighted, orbit or auto (got {ambiguous!r})")
         if outside not in ("nearest", "failure"):
             raise UsageError(f"outside must be nearest or failure (got {outside!r})")
+        if mask_method not in MASK_METHODS:
+            raise UsageError(f"mask method must be one of {', '.join(MASK_METHODS)} (got {mask_method!r})")
         project = Project(project_dir)
         if not project.manifest_path.exists():
             raise DataError(f"{project.root} is not a vmorals project (no manifest.json): pass the folder that holds "
@@ -132,6 +139,10 @@ class Predictor:
         mask_rec = project.require("mask")
         self.mask_cfg = _mask_config(mask_rec.get("params") or {})
         self.mask_method = (mask_rec.get("figures") or {}).get("method", "colour")
+        self.recorded_mask_method = self.mask_method
+        if mask_method != "auto":
+            self.mask_method = mask_method
+            self.mask_cfg = dataclasses.replace(self.mask_cfg, method=mask_method)
         self.plate = self._plate_file(self.mask_cfg.plate) if self.mask_method == "background" else None
         data_rec = project.record("data") or {}
         self.env = (data_rec.get("params") or {}).get("env") if data_rec.get("command") != "import" else None
@@ -208,6 +219,7 @@ class Predictor:
         """What this predictor is: the model, its input, its rule and its calibration (JSON-ready)."""
         return {"project": str(self.project.root), "model": self.model_name, "env": self.env,
                 "frame_shape": list(self.frame_shape), "mask_size": self.size, "mask_method": self.mask_method,
+                "trained_on_masks": self.recorded_mask_method,
                 "history": self.history, "history_stride": self.stride, "frames_needed": self.span,
                 "rule": {"ambiguous": self.ambiguous, "outside": self.outside},
                 "calibration": None if self.calibration is None else self.calibration.describe()}
@@ -235,14 +247,32 @@ class Predictor:
         noisy = self.mask_cfg.noise > 0 and rng is not None
         whole = noisy or (self.mask_method == "background" and plate is None)
         keep = slice(None) if first is None or whole else slice(0, first)
-        if frames.ndim == 3 and frames.shape[1:] == (self.size, self.size):  # masks already
+        rule = self.mask_rule(frames, segmentation, plate)
+        if rule == "given":
             return (frames[keep] > 0).astype(np.uint8)
-        if segmentation is not None and self.mask_method == "segmentation":
+        if rule == "segmentation":
             masks, _ = mask_segmentation(np.asarray(segmentation)[keep], frames[keep], self.mask_cfg)
         else:  # the recorded colour or background rule; `mask --noise` only to reproduce the project's masks
             cfg = self.mask_cfg if noisy else dataclasses.replace(self.mask_cfg, noise=0.0)
             masks, _ = mask_frames(frames[keep], cfg, rng if noisy else None, plate=plate)
         return masks if first is None else masks[:first]
+
+    def mask_rule(self, frames: np.ndarray, segmentation: np.ndarray | None = None,
+                  plate: np.ndarray | None = None) -> str:
+        """How :meth:`masks_of` masks these frames: given (masks already), segmentation, background (with a plate or
+        the sequence's own background model) or colour. A model trained on segmentation masks masks RGB frames
+        without them by its recorded colour rule; a segmentation asked for explicitly (``mask_method``) must be
+        given."""
+        if np.ndim(frames) == 3 and np.shape(frames)[1:] == (self.size, self.size):
+            return "given"
+        if self.mask_method == "segmentation" and segmentation is not None:
+            return "segmentation"
+        if self.mask_method == "segmentation" and self.recorded_mask_method != "segmentation":
+            raise UsageError("mask method segmentation needs the frames' segmentation masks (collect records them for "
+                             "MuJoCo envs): pass them, or use another mask method")
+        if self.mask_method == "background":
+            return "background" if plate is not None or self.plate is not None else "background (sequence model)"
+        return "colour"
 
     def _check(self, frames: Any, batch: bool) -> np.ndarray:
         if not isinstance(frames, np.ndarray):

@@ -29,6 +29,8 @@ def report(summary: dict) -> None:
                   f"({summary['source_kind']}); success {oc['success']}, failure {oc['failure']}, undetermined "
                   f"{oc['undetermined']}; basins: unique {bs['unique']}, ambiguous {bs['ambiguous']}, outside "
                   f"{bs['outside']}", highlight=False)
+    masked = ", ".join(f"{k} {v}" for k, v in summary.get("masked_by", {}).items())
+    console.print(f"masks: {masked} (the model was trained on {pred.get('trained_on_masks')} masks)", highlight=False)
     if cal is None:
         err_console.print("note: the model's project has no validation split of both outcomes: no calibrated "
                           "probability or conformal set (the outcome is the graph's call)")
