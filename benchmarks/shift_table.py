@@ -47,6 +47,7 @@ def main() -> None:
     ap.add_argument("--sets", nargs="+", required=True)
     ap.add_argument("--mask-method", default="background")
     ap.add_argument("--out-dir", default="shift-table")
+    ap.add_argument("--figure", help="also write a PNG of each set's first trajectory: frames beside their masks")
     args = ap.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
     from vmorals_cli import Predictor
@@ -76,6 +77,29 @@ def main() -> None:
         print(f"| {Path(s).name} | {' | '.join(fmt(v) for v in f1)} | {fmt(med(f1))} | {fmt(med(lo))} / "
               f"{fmt(med(kn))} | {fmt(med(cov))} | {fmt(iou)} |", flush=True)
     (out_dir / "table.json").write_text(json.dumps({"models": args.models, "sets": args.sets}))
+    if args.figure:
+        figure(predictor, [Path(s) for s in args.sets], Path(args.figure))
+
+
+def figure(predictor, sets: list[Path], path: Path) -> None:
+    """One row per set (its first trajectory, 5 frames over time): the frame beside the mask predict used."""
+    import cv2
+
+    from vmorals_cli.data import load_trajectory
+    from vmorals_cli.masking import preview_image
+    from vmorals_cli.project import Project
+
+    rows = []
+    for s in sets:
+        proj = Project(s)
+        tr = load_trajectory(proj.traj_path(proj.trajectory_indices()[0]))
+        rows.append((tr.frames, predictor.masks_of(tr.frames, None, plate=tr.plate)))
+    img = preview_image(rows, cols=5, cell=96)
+    for k, s in enumerate(sets):  # the set's name on its row
+        cv2.putText(img, s.name, (6, 16 + k * img.shape[0] // len(sets)), cv2.FONT_HERSHEY_SIMPLEX, 0.45,
+                    (255, 255, 255), 1, cv2.LINE_AA)
+    ok, png = cv2.imencode(".png", img)
+    path.write_bytes(png.tobytes())
 
 
 if __name__ == "__main__":
