@@ -165,6 +165,9 @@ def model_row(project: Path, model: str) -> dict | None:
         "majority": res["methods"]["majority"],
         "logistic": res["methods"]["logistic"],
         "knn": res["methods"][knn],
+        # the paired 95 % bootstrap interval of the graph's F1 minus the logistic's (at / over / under), where the
+        # score file has it
+        "vs_logistic": ((res.get("intervals") or {}).get("difference") or {}).get("logistic", {}).get("verdict"),
         "coverage": res["coverage"],
         "success_fraction": stages["data"]["figures"].get("success_fraction"),
         "state_knn": state_knn_f1(project),
@@ -273,6 +276,7 @@ def write_report(root: Path, systems: list[str], dims: list[int], seeds: list[in
             target_rows.append(f"| {system.capitalize()} d={d} ≥ {goal:.2f} | {med:.4f} ({_med(g('mg', 'f1'))}) "
                                f"| {'yes' if med >= goal else '**no**'} |")
             per_seed = [f"{(r['mg']['f1'] or 0):.3f} vs {r['logistic']['f1'] or 0:.3f} / {r['knn']['f1'] or 0:.3f}"
+                        + (f" ({r['vs_logistic']} the logistic, paired 95 %)" if r.get("vs_logistic") else "")
                         for r in done]
             ok = all((r["mg"]["f1"] or 0) >= (r["logistic"]["f1"] or 0) - 1e-12
                      and (r["mg"]["f1"] or 0) >= (r["knn"]["f1"] or 0) - 0.02 for r in done)
