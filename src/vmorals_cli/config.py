@@ -49,6 +49,17 @@ def help_of(cls: type, name: str) -> str:
     return next(f.metadata.get("help", "") for f in fields(cls) if f.name == name)
 
 
+def inline_table(text: str, flag: str, form: str) -> dict[str, Any]:
+    """A TOML inline table written as an option's value (``{a = 1, b = "x"}``) as a dict; text that is not one
+    raises a one-line ValueError naming ``flag`` and the ``form`` it takes."""
+    import tomllib
+
+    try:
+        return tomllib.loads(f"t = {text}")["t"]
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"{flag} {text!r} is not a TOML table ({exc}): {form}".splitlines()[0]) from exc
+
+
 def parse_value(text: str) -> Any:
     """A value typed as ``KEY=VALUE`` (``--set``, ``--controller-option``): read as TOML (``0.5``, ``[1, 0.8]``,
     ``false``, ``"x"``), else kept as the stripped string."""

@@ -37,12 +37,13 @@ import colorsys
 import difflib
 import math
 import re
-import tomllib
 from dataclasses import dataclass
 from typing import Any
 
 import mujoco
 import numpy as np
+
+from ..config import inline_table
 
 __all__ = ["KINDS", "SIZES", "BACKGROUNDS", "MODES", "parse", "canonical", "apply", "add_elements",
            "prepare_model", "build_model", "photo_texture", "appearance_rng", "record", "render_plate", "STREAM"]
@@ -106,9 +107,9 @@ def parse(text: str | dict[str, Any] | None, flag: str = "--appearance") -> dict
         if not raw.startswith("{"):
             raise _usage(f"{flag} {raw!r} must be {_FORM}")
         try:
-            table = tomllib.loads(f"t = {raw}")["t"]
-        except tomllib.TOMLDecodeError as exc:
-            raise _usage(f"{flag} {raw!r} is not a TOML table ({exc}): {_FORM}".splitlines()[0]) from exc
+            table = inline_table(raw, flag, _FORM)
+        except ValueError as exc:
+            raise _usage(str(exc)) from exc
     spec: dict[str, Any] = {}
     for key, value in table.items():
         kind = KINDS.get(key)

@@ -11,7 +11,6 @@ type), from which ``segmentation_mask`` makes the exact mask of the system's geo
 from __future__ import annotations
 
 import os
-import tomllib
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -21,6 +20,8 @@ from typing import Any, ClassVar, Sequence
 import gymnasium as gym
 import mujoco
 import numpy as np
+
+from ..config import inline_table
 
 __all__ = ["ControlEnv", "EnvById", "MujocoState", "check_render_args", "wrap_angle",
            "env_angle_mask", "mujoco_state_layout", "camera_id", "system_geoms",
@@ -251,10 +252,7 @@ def free_camera_spec(camera: str | int | None) -> dict[str, Any] | None:
         return None
     form = ("a free camera is a table of " + ", ".join(FREE_CAMERA_FIELDS)
             + ', e.g. "{distance = 2.2, lookat = [0, 0, 0.6], elevation = 0}"')
-    try:
-        table = tomllib.loads(f"camera = {text}")["camera"]
-    except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"--camera {text!r} is not a TOML table ({exc}): {form}".splitlines()[0]) from exc
+    table = inline_table(text, "--camera", form)
     spec: dict[str, Any] = {}
     for key, value in table.items():
         n = FREE_CAMERA_FIELDS.get(key)
