@@ -281,3 +281,20 @@ def test_cli_mask_method_is_said_and_never_silently_replaced(cli, built, fresh, 
         from vmorals_cli import Predictor
 
         Predictor.load(built, mask_method="sharpie")
+
+
+def test_calibration_on_another_project(cli, built, fresh, tmp_path):
+    """--calibration PROJECT: the probability and sets are fitted on another project's labelled starts (said in the
+    summary); the model's own project is refused (its training trajectories fitted the model)."""
+    from vmorals_cli import Predictor
+    from vmorals_cli.errors import UsageError
+
+    labels = [int(np.load(fresh / f"data/traj_{i:05d}.npz")["label"]) for i in range(6)]
+    if min(labels) == max(labels):
+        pytest.skip("the fresh starts are all of one outcome")
+    p = Predictor.load(built, calibration=fresh)
+    assert p.calibration.n == 6 and p.describe()["calibration"]["calibrated_on"] == str(fresh.resolve())
+    with pytest.raises(UsageError, match="own project"):
+        Predictor.load(built, calibration=built)
+    r = cli("predict", str(fresh), "--out", str(tmp_path / "c.csv"), "--calibration", str(fresh), project_dir=built)
+    assert r.exit_code == 0, r.output

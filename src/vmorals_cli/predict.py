@@ -61,6 +61,10 @@ class PredictConfig:
     precision: float | None = option(None, "Decide success or failure only where the calibrated confidence reaches "
                                      "this precision P on the calibration starts; elsewhere undetermined.",
                                      "--precision")
+    calibration: str | None = option(None, "A vmorals project of labelled trajectories of the model's env that "
+                                     "nothing fitted (e.g. a second fresh collect) to calibrate the probability and "
+                                     "the sets on.", "--calibration", show_default="the model's validation split",
+                                     parse=str, typed=Path)
     ambiguous: str = option("auto", "Ambiguous cells: as `score --ambiguous` (auto: graph --select's choice).",
                             "--ambiguous")
     outside: str = option("nearest", "Starts outside the valid cells: nearest or failure (as `score`).", "--outside")
@@ -354,7 +358,8 @@ def run(project: Project, cfg: PredictConfig, callbacks: Callbacks | None = None
     if not out.parent.is_dir():
         raise UsageError(f"--out {out}: folder {out.parent} does not exist")
     predictor = Predictor.load(project.root, cfg.model, alpha=cfg.alpha, precision=cfg.precision,
-                               ambiguous=cfg.ambiguous, outside=cfg.outside, mask_method=cfg.mask_method)
+                               ambiguous=cfg.ambiguous, outside=cfg.outside, mask_method=cfg.mask_method,
+                               calibration=cfg.calibration)
     kind, ids, seqs = sources(cfg, predictor)
     stacks, labels, ends, online, terminations, rules = [], [], [], [], [], []
     lead = predictor.span - 1

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -99,12 +100,15 @@ class Predictor:
     @classmethod
     def load(cls, project_dir: str | os.PathLike = ".", model: str = "vmorals", *, alpha: float = 0.1,
              precision: float | None = None, ambiguous: str = "auto", outside: str = "nearest",
-             mask_method: str = "auto", device: str = "cpu") -> "Predictor":
+             mask_method: str = "auto", calibration: str | os.PathLike | None = None,
+             device: str = "cpu") -> "Predictor":
         """Read model ``model`` of the project at ``project_dir`` (trained, graphed and with its regions of
         attraction); ``alpha``: the conformal sets' miscoverage; ``precision``: the precision mode's target P
         (None: off); ``ambiguous`` / ``outside``: score's rules (auto = graph --select's choice); ``mask_method``:
         auto (the model project's recorded method), or colour / background / segmentation with the recorded
-        settings (e.g. the masks a real camera gives, for a model trained on exact segmentation masks)."""
+        settings (e.g. the masks a real camera gives, for a model trained on exact segmentation masks);
+        ``calibration``: another vmorals project of labelled trajectories of the model's env that nothing fitted
+        (e.g. a second fresh `collect`) to calibrate on instead of the validation split."""
         from .artifacts import load_graph, load_latents, load_model, load_roa
 
         if not 0 < alpha < 1:
@@ -169,7 +173,9 @@ class Predictor:
         self.margin_of = Margin.of_rule(self.rule)
         lat, split = load_latents(project, model, "predict")
         self.latents, self.split = lat, split
-        self.calibration = self._calibrate(lat, split)
+        self.calibration_source = "validation split" if calibration is None else str(Path(calibration).resolve())
+        self.calibration = (self._calibrate(lat, split) if calibration is None
+                            else self._calibrate_on(Path(calibration)))
         return self
 
     @staticmethod
@@ -209,6 +215,37 @@ class Predictor:
         pred, _, _ = self.rule.predict(z0, self._orbits(z0))
         return fit_calibration(self.margin_of.signed(z0, pred), y, self.alpha, self.precision)
 
+    def _calibrate_on(self, root: Path) -> Calibration:
+        """Platt scaling and conformal quantiles on the first stacks of another project's labelled trajectories."""
+        from .data import load_trajectory
+
+        if root.resolve() == self.project.root.resolve():
+            raise UsageError("calibration on the model's own project would reuse its training trajectories: leave "
+                             "it out (the validation split calibrates) or pass another project")
+        other = Project(root)
+        if not other.manifest_path.exists():
+            raise UsageError(f"calibration source {root} is not a vmorals project (no manifest.json)")
+        rec = other.require("data")
+        env = (rec.get("params") or {}).get("env") if rec.get("command") != "import" else None
+        if self.env is not None and env is not None and env != self.env:
+            raise UsageError(f"calibration project {root} holds {env} trajectories, model {self.model_name!r} was "
+                             f"trained on {self.env}")
+        stacks, labels = [], []
+        for i in other.trajectory_indices():
+            tr = load_trajectory(other.traj_path(i))
+            if tr.frames.shape[1:3] != self.frame_shape or len(tr.frames) < self.span:
+                raise UsageError(f"trajectory {i} of calibration project {root} does not fit model "
+                                 f"{self.model_name!r} (frames {tr.frames.shape[1:3]}, {len(tr.frames)} of them)")
+            masks = self.masks_of(tr.frames, tr.segmentation, first=self.span, plate=tr.plate)
+            stacks.append(self.stack(masks))
+            labels.append(tr.label)
+        y = np.asarray(labels, dtype=np.int64)
+        if y.size == 0 or y.min() == y.max():
+            raise UsageError(f"calibration project {root} needs trajectories of both outcomes")
+        z0 = self.encode(np.stack(stacks))
+        pred, _, _ = self.rule.predict(z0, self._orbits(z0))
+        return fit_calibration(self.margin_of.signed(z0, pred), y, self.alpha, self.precision)
+
     def _orbits(self, z0: np.ndarray):
         if self._orbit_map is None:
             return None
@@ -222,7 +259,8 @@ class Predictor:
                 "trained_on_masks": self.recorded_mask_method,
                 "history": self.history, "history_stride": self.stride, "frames_needed": self.span,
                 "rule": {"ambiguous": self.ambiguous, "outside": self.outside},
-                "calibration": None if self.calibration is None else self.calibration.describe()}
+                "calibration": None if self.calibration is None else {**self.calibration.describe(),
+                                                                      "calibrated_on": self.calibration_source}}
 
     # ------------------------------------------------------------------------------------------------- input
     def masks_of(self, frames: np.ndarray, segmentation: np.ndarray | None = None,

@@ -37,7 +37,9 @@ def report(summary: dict) -> None:
     else:
         mode = (f"precision mode P = {cal['precision_thresholds']['precision']}" if cal["precision_thresholds"]
                 else f"{1 - cal['alpha']:.0%} conformal sets")
-        console.print(f"outcome: {mode}, calibrated on {cal['calibration_starts']} validation starts of the model",
+        where = cal.get("calibrated_on", "validation split")
+        console.print(f"outcome: {mode}, calibrated on {cal['calibration_starts']} starts "
+                      + ("of the model's validation split" if where == "validation split" else f"of {where}"),
                       highlight=False)
     sc = summary.get("score")
     if sc:
