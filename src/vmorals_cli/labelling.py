@@ -267,8 +267,6 @@ def morse_predict(
     returning them; the orbit rule needs them). The case is the start's own cell's: an ambiguous start that the
     orbit rule resolves stays "ambiguous" (the basin-only count does not take it). Many calls on one graph:
     :class:`CellRule`."""
-    if ambiguous == "orbit" and orbit is None:
-        raise ValueError("the orbit rule needs the starts' LD orbits (orbit_points)")
     pred, case, _ = CellRule(grid, cells, reach, attractors, success, ambiguous, outside, counts).predict(z0, orbit)
     return pred, case
 

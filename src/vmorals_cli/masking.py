@@ -44,7 +44,7 @@ from .errors import DataError, UsageError
 from .fileio import atomic_write_bytes, atomic_write_json, kill_point, read_json
 from .project import Project
 
-__all__ = ["MaskConfig", "run", "mask_frames", "mask_segmentation", "preview_image", "resolve_method", "METHODS", "BG_MODELS",
+__all__ = ["MaskConfig", "run", "mask_frames", "mask_segmentation", "preview_image", "resolve_method", "frames_shape", "METHODS", "BG_MODELS",
            "MAX_EMPTY_FRACTION"]
 
 #: A mask set with more empty masks than this (a share of all frames) is refused: nothing can be learnt from it.
@@ -366,7 +366,7 @@ def preview_image(rows: list[tuple[np.ndarray, np.ndarray]], cols: int = 5, cell
     return np.concatenate(tiles, axis=0)
 
 
-def _frames_shape(path) -> tuple[int, ...]:
+def frames_shape(path) -> tuple[int, ...]:
     """The shape of a trajectory file's frames, read from the header of its frames member (nothing decompressed
     beyond it); a file that cannot be read so raises a one-line DataError."""
     import zipfile
@@ -388,7 +388,7 @@ def _check_frames(project: Project, indices: list[int], cfg: MaskConfig) -> None
     """Before anything is written: every trajectory file has readable frames, and the crop box lies inside them."""
     for i in indices:
         path = project.traj_path(i)
-        shape = _frames_shape(path)
+        shape = frames_shape(path)
         if len(shape) not in (3, 4) or shape[0] == 0:
             raise DataError(f"trajectory file {path} has malformed frames {shape}: re-run `vmorals collect`")
         if cfg.crop is not None and (cfg.crop[2] > shape[2] or cfg.crop[3] > shape[1]):
@@ -404,7 +404,7 @@ def _read_plate(project: Project, indices: list[int], path: str) -> np.ndarray:
         raise DataError(f"--plate {path}: not a readable image file (PNG, JPEG, ...)")
     img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
     for i in indices:
-        shape = _frames_shape(project.traj_path(i))
+        shape = frames_shape(project.traj_path(i))
         if len(shape) != 4 or tuple(shape[1:3]) != img.shape[:2]:
             raise DataError(f"--plate {path} is {img.shape[1]}x{img.shape[0]} px, the frames of "
                             f"{project.traj_path(i).name} are {'x'.join(map(str, shape[1:3][::-1]))}"

@@ -324,24 +324,13 @@ def _plot_online(path: Path, summary: dict[str, Any], model: str) -> None:
 
 
 def _plot_starts(path: Path, predictor: Predictor, ans: Predictions, y: np.ndarray | None) -> None:
-    from .artifacts import load_morse_graph, load_roa
-    from .labelling import drawn_morse_sets
     from .roa_plots import plot_roa
 
-    project, model = predictor.project, predictor.model_name
-    roa, info = load_roa(project, model)
-    mg = load_morse_graph(project, model, "predict")
-    terminals = predictor.rule.attractors
-    success = {int(t): int(t) in set(int(a) for a in info.get("success_terminals", info["success_attractors"]))
-               for t in terminals}
-    from .artifacts import load_graph
-
-    _, arrs, _ = load_graph(project, model, "predict")
-    shown = drawn_morse_sets(mg, arrs["morse_of_cell"], terminals)
     labels = y if y is not None else ans.success.astype(np.int64)
     what = "new starts (true outcome)" if y is not None else "new starts (coloured by the predicted outcome)"
-    plot_roa(path, predictor.grid, predictor.cells, roa["basin"], shown, terminals, success, ans.z0,
-             np.zeros((0, predictor.grid.dim)), labels, starts=what, title=f"New starts on model '{model}'")
+    plot_roa(path, predictor.grid, predictor.cells, predictor.basin, predictor.drawn_sets, predictor.rule.attractors,
+             predictor.terminal_success, ans.z0, np.zeros((0, predictor.grid.dim)), labels, starts=what,
+             title=f"New starts on model '{predictor.model_name}'")
 
 
 # ------------------------------------------------------------------------------------------------------- run

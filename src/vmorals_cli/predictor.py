@@ -28,7 +28,7 @@ import numpy as np
 
 from .calibration import Calibration, Margin, fit_calibration
 from .errors import DataError, UsageError
-from .labelling import AMBIGUOUS_RULES, CellRule, chosen_rule, orbit_points
+from .labelling import AMBIGUOUS_RULES, CellRule, chosen_rule, drawn_morse_sets, orbit_points
 from .project import Project
 
 __all__ = ["Predictor", "Prediction", "Predictions", "OUTCOMES", "BASINS", "MASK_METHODS"]
@@ -161,6 +161,10 @@ class Predictor:
         fc = {**info.get("final_latent_counts", {}), **info.get("labelled_by_passing", {})}
         counts = {t: [int(fc[str(t)]["success"]), int(fc[str(t)]["failure"])] for t in terminals if str(t) in fc}
         self.ambiguous = chosen_rule(mg, "ambiguous", ambiguous, "strict")
+        # what the ROA picture of new starts draws (predict.py): the basins, the Morse sets drawn dark, outcomes
+        self.basin = roa["basin"]
+        self.drawn_sets = drawn_morse_sets(mg, arrs["morse_of_cell"], terminals)
+        self.terminal_success = {t: t in success for t in terminals}
         self.outside = outside
         self.grid, self.cells = grid, arrs["cells"]
         self.rule = CellRule(grid, arrs["cells"], roa["reach"], terminals, success, self.ambiguous, outside, counts)
@@ -192,15 +196,17 @@ class Predictor:
         return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
 
     def _frame_shape(self, data_rec: dict[str, Any]) -> tuple[int, int]:
-        from .data import load_trajectory
+        """(H, W) of the model's frames: a collect's recorded size, else the first trajectory file's frames header
+        (nothing decompressed)."""
+        from .masking import frames_shape
 
+        size = (data_rec.get("params") or {}).get("size")
+        if data_rec.get("command") != "import" and isinstance(size, int):
+            return size, size
         ids = self.project.trajectory_indices()
         if ids:
-            frames = load_trajectory(self.project.traj_path(ids[0])).frames
-            return int(frames.shape[1]), int(frames.shape[2])
-        size = (data_rec.get("params") or {}).get("size")
-        if isinstance(size, int):
-            return size, size
+            shape = frames_shape(self.project.traj_path(ids[0]))
+            return int(shape[1]), int(shape[2])
         raise DataError(f"{self.project.data_dir} holds no trajectory file: the frame size of model "
                         f"{self.model_name!r} is unknown (run `vmorals collect` or `vmorals import` again)")
 
